@@ -1,0 +1,509 @@
+//! One planner tick of one hand: build the energy of every component, select
+//! the sub-goal `n*` (equation `eq:cost`), and take the barrier-constrained
+//! gradient step on the hand pose (equation `eq:gradient_update`).
+//!
+//! Pure: plain data in, plain data out; no I/O, no clock, no allocation.
+
+use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
+use world_state::{
+    feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
+    pose_feature, pose_is_finite, yaw_of, ArmId, ArmSpec, ComponentId, ComponentState, Feature, PlannerParams,
+    Workspace,
+};
+
+use crate::energy::{
+    achievable_goal_loss, reachable_goal, barrier_gradient, contact_log_gradient, energy, fraction_to_boundary,
+    in_contact,
+};
+
+/// Fraction-to-boundary parameter `τ`: a step may use up to 90 % of the
+/// remaining slack of any workspace constraint.
+const FRACTION_TO_BOUNDARY: f64 = 0.9;
+/// Margin kept inside the set by the feasibility-restoration step.
+const RESTORE_MARGIN: f64 = 0.005;
+/// A component is reachable when its grasp point is this far inside the set.
+const REACH_MARGIN: f64 = 0.002;
+
+/// A component as the planner sees it: pose and goal in both forms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ComponentView {
+    /// Which component.
+    pub id: ComponentId,
+    /// Current pose `c_n`.
+    pub pose: Isometry3<f64>,
+    /// `c̃_n`.
+    pub feature: Feature,
+    /// `c̃*_n`.
+    pub goal_feature: Feature,
+    /// The arm that carries it, if any.
+    pub held_by: Option<ArmId>,
+}
+
+impl ComponentView {
+    /// Build a view from a component's live state.
+    #[must_use]
+    pub fn new(state: &ComponentState) -> Self {
+        Self {
+            id: state.id,
+            pose: state.pose,
+            feature: pose_feature(&state.pose),
+            goal_feature: pose_feature(&state.goal),
+            held_by: state.held_by,
+        }
+    }
+
+    /// Goal loss `g(c̃_n)` (equation `eq:goal`).
+    #[must_use]
+    pub fn goal_loss(&self) -> f64 {
+        goal_loss(&self.feature, &self.goal_feature)
+    }
+}
+
+/// The measured state of this planner's hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandView {
+    /// Measured hand pose `h_i`.
+    pub pose: Isometry3<f64>,
+    /// Whether the gripper is closed.
+    pub gripper_closed: bool,
+}
+
+/// Another arm's latest published sub-goal: the only thing an arm knows of
+/// its peers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PeerSubGoal {
+    /// The peer.
+    pub arm: ArmId,
+    /// The component it works on, if any.
+    pub component: Option<ComponentId>,
+    /// Its energy `f^(n*)` for that component.
+    pub energy: f64,
+    /// Whether it holds that component.
+    pub holding: bool,
+}
+
+/// What the hand is doing this tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Phase {
+    /// Nothing to do: returning to the home pose.
+    Idle,
+    /// Moving toward the pre-grasp above the sub-goal component.
+    Approach,
+    /// Aligned above it: descending to the grasp.
+    Descend,
+    /// In contact (`P = 1`): closing the gripper.
+    Grasp,
+    /// Carrying the component down its goal-loss gradient.
+    Carry,
+    /// Opening the gripper: placed, or improved as far as this set allows.
+    Release,
+    /// The hand is outside its set: moving back in (feasibility restoration).
+    Recover,
+}
+
+impl Phase {
+    /// Lower-case name, as written in CSV and JSON.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Idle => "idle",
+            Self::Approach => "approach",
+            Self::Descend => "descend",
+            Self::Grasp => "grasp",
+            Self::Carry => "carry",
+            Self::Release => "release",
+            Self::Recover => "recover",
+        }
+    }
+}
+
+/// Gripper command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Gripper {
+    /// Open (release, or approach).
+    Open,
+    /// Closed (grasp or carry).
+    Closed,
+}
+
+/// The sub-goal this hand publishes for its peers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SubGoal {
+    /// The selected component `n*`, if any.
+    pub component: Option<ComponentId>,
+    /// Its energy `f^(n*)`; `0` when idle.
+    pub energy: f64,
+    /// Whether the hand holds it.
+    pub holding: bool,
+    /// What the hand does.
+    pub phase: Phase,
+}
+
+/// The hand target handed to the arm's controller.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandCommand {
+    /// Next hand pose `h_{t+1}`.
+    pub target: Isometry3<f64>,
+    /// Gripper command.
+    pub gripper: Gripper,
+}
+
+/// Result of one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// Published sub-goal.
+    pub sub_goal: SubGoal,
+    /// Hand target.
+    pub command: HandCommand,
+}
+
+/// Everything one tick reads.
+#[derive(Debug, Clone, Copy)]
+pub struct TickInput<'a> {
+    /// This hand.
+    pub hand: &'a HandView,
+    /// All components of the cell.
+    pub components: &'a [ComponentView],
+    /// The other arms' latest sub-goals (stale ones already dropped).
+    pub peers: &'a [PeerSubGoal],
+    /// This arm's own latest sub-goal as it was published (what the peers
+    /// currently see of it); `None` after a (re)start.
+    pub published: Option<&'a PeerSubGoal>,
+}
+
+/// The BGBG planner of one hand.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Planner {
+    arm: ArmId,
+    params: PlannerParams,
+    workspace: Workspace,
+    home: Isometry3<f64>,
+}
+
+impl Planner {
+    /// A planner for `arm` with its assigned workspace `H_i`.
+    #[must_use]
+    pub fn new(arm: &ArmSpec, params: PlannerParams) -> Self {
+        Self {
+            arm: arm.id,
+            params,
+            workspace: arm.workspace,
+            home: arm.home,
+        }
+    }
+
+    /// This planner's arm.
+    #[must_use]
+    pub fn arm(&self) -> ArmId {
+        self.arm
+    }
+
+    /// The parameters in use.
+    #[must_use]
+    pub fn params(&self) -> &PlannerParams {
+        &self.params
+    }
+
+    /// The workspace set the hand is constrained to.
+    #[must_use]
+    pub fn workspace(&self) -> &Workspace {
+        &self.workspace
+    }
+
+    /// Replace the workspace set (an arm grows into what it can physically
+    /// reach when its peers are gone, and shrinks back when they return).
+    pub fn set_workspace(&mut self, workspace: Workspace) {
+        self.workspace = workspace;
+    }
+
+    /// One planner tick.
+    #[must_use]
+    pub fn tick(&self, input: &TickInput<'_>) -> TickOutput {
+        let hand = input.hand;
+        if !pose_is_finite(&hand.pose) {
+            // Never derive a target from a non-finite measurement: park.
+            return self.idle(self.home);
+        }
+        if !(self.workspace.min_slack(&hand.pose.translation.vector) > 0.0) {
+            return self.restore(hand);
+        }
+        let hand_f = pose_feature(&hand.pose);
+
+        if hand.gripper_closed {
+            if let Some(held) = input
+                .components
+                .iter()
+                .find(|c| c.held_by == Some(self.arm))
+            {
+                return self.carry(hand, held);
+            }
+        }
+
+        match self.select(&hand_f, input) {
+            Some((component, f)) => self.approach(hand, &hand_f, component, f),
+            None => {
+                let home = pose_feature(&self.home);
+                self.idle(self.step_toward(hand, &hand_f, &home))
+            }
+        }
+    }
+
+    fn idle(&self, target: Isometry3<f64>) -> TickOutput {
+        TickOutput {
+            sub_goal: SubGoal {
+                component: None,
+                energy: 0.0,
+                holding: false,
+                phase: Phase::Idle,
+            },
+            command: HandCommand {
+                target,
+                gripper: Gripper::Open,
+            },
+        }
+    }
+
+    /// Sub-goal selection `n* = argmin_n { f^(n) | g_n > ε_g }`
+    /// (equation `eq:cost`), restricted to components this hand may work
+    /// on: not carried by another arm, reachable, improvable inside `H_i`,
+    /// and not claimed by a peer with priority (see [`peer_has_priority`]).
+    fn select<'a>(&self, hand_f: &Feature, input: &TickInput<'a>) -> Option<(&'a ComponentView, f64)> {
+        let p = &self.params;
+        let mut best: Option<(&ComponentView, f64)> = None;
+        for c in input.components {
+            if c.held_by.is_some_and(|arm| arm != self.arm) {
+                continue;
+            }
+            let g = c.goal_loss();
+            if !(g > p.goal_threshold) {
+                // Placed (or NaN: never act on a non-finite pose).
+                continue;
+            }
+            let grasp_p = Vector3::new(c.feature[0], c.feature[1], c.feature[2]);
+            if !self.workspace.contains(&grasp_p, REACH_MARGIN) {
+                continue;
+            }
+            let d2 = feature_distance_sq(hand_f, &c.feature);
+            let f = energy(g, d2, in_contact(hand_f, &c.feature, p.contact_threshold), p.contact_scale);
+            if best.is_some_and(|(_, bf)| bf <= f) {
+                continue;
+            }
+            if !self.improvable(g, &c.goal_feature) {
+                continue;
+            }
+            // My claim on n is what the peers see of me: my published energy
+            // if I already published n, else my current energy (a newcomer).
+            let claim = match input.published {
+                Some(mine) if mine.component == Some(c.id) && mine.energy.is_finite() => mine.energy,
+                _ => f,
+            };
+            if input
+                .peers
+                .iter()
+                .any(|peer| peer.arm != self.arm && peer_has_priority(peer, c.id, claim, self.arm))
+            {
+                continue;
+            }
+            best = Some((c, f));
+        }
+        best
+    }
+
+    /// Whether this hand can still improve a free component with goal loss
+    /// `g`. With the goal inside `H_i`: whenever it is not placed. With the
+    /// goal outside: only when the component is more than
+    /// `handover_tolerance` (m) farther from its goal than this hand can bring
+    /// it, so a part left at the boundary for the other arm is not picked
+    /// up again for a marginal gain (that would fight the other arm).
+    fn improvable(&self, g: f64, goal: &Feature) -> bool {
+        let p = &self.params;
+        let achievable = achievable_goal_loss(&self.workspace, goal, p.workspace_margin);
+        if achievable <= 0.0 {
+            return g > p.goal_threshold;
+        }
+        g.sqrt() - achievable.sqrt() > p.handover_tolerance
+    }
+
+    /// Not holding: ascend the contact surrogate toward the pre-grasp, then
+    /// the grasp; close the gripper on contact (`P = 1`).
+    fn approach(&self, hand: &HandView, hand_f: &Feature, c: &ComponentView, f: f64) -> TickOutput {
+        let p = &self.params;
+        let mut sub_goal = SubGoal {
+            component: Some(c.id),
+            energy: f,
+            holding: false,
+            phase: Phase::Approach,
+        };
+        if in_contact(hand_f, &c.feature, p.contact_threshold) {
+            sub_goal.phase = Phase::Grasp;
+            return TickOutput {
+                sub_goal,
+                command: HandCommand {
+                    target: hand.pose,
+                    gripper: Gripper::Closed,
+                },
+            };
+        }
+        let aligned = horizontal_distance_sq(hand_f, &c.feature) < p.pregrasp_switch;
+        let attractor = if aligned {
+            sub_goal.phase = Phase::Descend;
+            c.feature
+        } else {
+            let mut pre = c.feature;
+            pre[2] += p.pregrasp_height;
+            pre
+        };
+        let target = self.step_toward(hand, hand_f, &attractor);
+        TickOutput {
+            sub_goal,
+            command: HandCommand {
+                target,
+                gripper: Gripper::Open,
+            },
+        }
+    }
+
+    /// Holding: the component follows `−t_s ∇_c ‖c̃ − ã‖²` (the `P ∇_c g`
+    /// term of the per-hand gradient with `P = 1`), carried rigidly by the
+    /// hand. The attractor `ã` is the goal as far as `H_i` lets this hand
+    /// bring it, lifted by the pre-place height until the component is
+    /// aligned above it (the mirror of the pre-grasp), so carried parts pass
+    /// over the others instead of bulldozing them. Once aligned over a goal
+    /// inside the set, `ã = c̃*` and the step is exactly `−t_s ∇_c g`.
+    /// Release when placed, or when this set allows no further improvement.
+    fn carry(&self, hand: &HandView, c: &ComponentView) -> TickOutput {
+        let p = &self.params;
+        let g = c.goal_loss();
+        let achievable = achievable_goal_loss(&self.workspace, &c.goal_feature, p.workspace_margin);
+        let mut sub_goal = SubGoal {
+            component: Some(c.id),
+            energy: g,
+            holding: true,
+            phase: Phase::Carry,
+        };
+        // Done with it: placed, or within √ε_g (in distance) of the best this
+        // set allows; with the goal inside `H_i` both read `g ≤ ε_g`.
+        if !(g > p.goal_threshold) || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt() {
+            sub_goal.phase = Phase::Release;
+            return TickOutput {
+                sub_goal,
+                command: HandCommand {
+                    target: hand.pose,
+                    gripper: Gripper::Open,
+                },
+            };
+        }
+        let mut attractor = reachable_goal(&self.workspace, &c.goal_feature, p.workspace_margin);
+        if horizontal_distance_sq(&c.feature, &attractor) >= p.pregrasp_switch {
+            attractor[2] += p.preplace_height;
+        }
+        let next_c_f = c.feature - p.step_size * goal_loss_gradient(&c.feature, &attractor);
+        let next_c = feature_pose(&next_c_f, yaw_of(&c.pose));
+        // Rigid grasp: the hand keeps its pose relative to the component.
+        let grasp = c.pose.inverse() * hand.pose;
+        let desired = next_c * grasp;
+        let target = self.constrained_step(hand, &desired);
+        TickOutput {
+            sub_goal,
+            command: HandCommand {
+                target,
+                gripper: Gripper::Closed,
+            },
+        }
+    }
+
+    /// The hand update of equation `eq:gradient_update` toward an attractor
+    /// `a` in features: `h̃ + t_s σ² ∇_h log P̃ = h̃ − 2 t_s (h̃ − a)`. The
+    /// `σ²` preconditioner makes `t_s` alone set the rate, as in the
+    /// authors' code. Then the barrier-constrained step.
+    fn step_toward(&self, hand: &HandView, hand_f: &Feature, attractor: &Feature) -> Isometry3<f64> {
+        let p = &self.params;
+        let ascent = contact_log_gradient(hand_f, attractor, p.contact_scale) * p.contact_scale;
+        let desired = feature_pose(&(hand_f + p.step_size * ascent), yaw_of(&hand.pose));
+        self.constrained_step(hand, &desired)
+    }
+
+    /// Interior-point step: add the log-barrier descent direction
+    /// `−t_s ∇B` to the desired translation, clip to the trust region, then
+    /// apply the fraction-to-boundary rule so the hand stays inside `H_i`.
+    fn constrained_step(&self, hand: &HandView, desired: &Isometry3<f64>) -> Isometry3<f64> {
+        let p = &self.params;
+        let from = hand.pose.translation.vector;
+        let mut delta = desired.translation.vector - from
+            - p.step_size * barrier_gradient(&self.workspace, &from, p.barrier_weight);
+        let len = delta.norm();
+        if len > p.max_translation {
+            delta *= p.max_translation / len;
+        }
+        let alpha = fraction_to_boundary(&self.workspace, &from, &delta, FRACTION_TO_BOUNDARY);
+        let yaw0 = yaw_of(&hand.pose);
+        let dyaw = wrap_angle(yaw_of(desired) - yaw0).clamp(-p.max_rotation, p.max_rotation);
+        let to = from + delta * alpha;
+        world_state::table_pose(to.x, to.y, to.z, yaw0 + dyaw)
+    }
+
+    /// Feasibility restoration: a hand found outside its set (a workspace
+    /// change, or a measurement) moves straight back in before planning.
+    fn restore(&self, hand: &HandView) -> TickOutput {
+        let from = hand.pose.translation.vector;
+        let inside = self.workspace.project(&from, RESTORE_MARGIN);
+        let mut delta = inside - from;
+        let len = delta.norm();
+        if len > self.params.max_translation {
+            delta *= self.params.max_translation / len;
+        }
+        let to = from + delta;
+        TickOutput {
+            sub_goal: SubGoal {
+                component: None,
+                energy: 0.0,
+                holding: false,
+                phase: Phase::Recover,
+            },
+            command: HandCommand {
+                target: world_state::table_pose(to.x, to.y, to.z, yaw_of(&hand.pose)),
+                gripper: if hand.gripper_closed {
+                    Gripper::Closed
+                } else {
+                    Gripper::Open
+                },
+            },
+        }
+    }
+}
+
+/// The decentralised conflict rule, from published values alone: a peer
+/// keeps component `n` over me when it holds `n`, or when it targets `n`
+/// with a lower energy than my claim, or an equal energy and a lower arm id.
+/// My claim is my own published energy for `n` when I published `n` (so two
+/// incumbents compare the same pair of published numbers and agree), else
+/// my current energy (a newcomer must beat the incumbent's published value).
+#[must_use]
+pub fn peer_has_priority(peer: &PeerSubGoal, component: ComponentId, my_energy: f64, me: ArmId) -> bool {
+    if peer.component != Some(component) {
+        return false;
+    }
+    if peer.holding {
+        return true;
+    }
+    if !peer.energy.is_finite() {
+        return false;
+    }
+    peer.energy < my_energy || (peer.energy == my_energy && peer.arm < me)
+}
+
+/// Wrap an angle to `(-π, π]`.
+#[must_use]
+pub fn wrap_angle(a: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    let mut w = a % two_pi;
+    if w <= -std::f64::consts::PI {
+        w += two_pi;
+    } else if w > std::f64::consts::PI {
+        w -= two_pi;
+    }
+    w
+}

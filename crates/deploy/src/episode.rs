@@ -1,0 +1,273 @@
+//! One simulated assembly in one process: every arm runs the same
+//! [`agent_arm::Planner`] the agent processes run, sees only the component
+//! state, its own hand and the other arms' sub-goals published on the
+//! previous tick, and commands its hand in the simulated table.
+
+use std::time::{Duration, Instant};
+
+use agent_arm::{ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput, TickOutput};
+use world_state::{normalised_loss, ArmId, ComponentId, ComponentState, Scenario};
+
+use sim::{sample_initial_poses, SimError, Table};
+
+/// The paper's convergence criterion on the normalised loss.
+pub const CONVERGENCE_THRESHOLD: f64 = 0.05;
+
+/// What an arm did in one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmStep {
+    /// Its sub-goal component.
+    pub sub_goal: Option<ComponentId>,
+    /// Its published energy.
+    pub energy: f64,
+    /// Its phase.
+    pub phase: Phase,
+    /// Gripper closed after the step.
+    pub gripper_closed: bool,
+    /// What it holds after the step.
+    pub holding: Option<ComponentId>,
+}
+
+/// One row of a run's trajectory.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepRecord {
+    /// Step index; row 0 is the initial state, before any tick.
+    pub step: u32,
+    /// `Σ_n g_n` after the step.
+    pub total_loss: f64,
+    /// Components with `g_n ≤ ε_g` after the step.
+    pub placed: usize,
+    /// Per arm, by arm id.
+    pub arms: Vec<ArmStep>,
+    /// Who holds each component after the step, by component id.
+    pub held_by: Vec<Option<ArmId>>,
+    /// Deepest component overlap after the step, m.
+    pub max_penetration: f64,
+    /// Component poses after the step, by component id.
+    pub poses: Vec<nalgebra::Isometry3<f64>>,
+    /// Hand poses after the step, by arm id.
+    pub hands: Vec<nalgebra::Isometry3<f64>>,
+}
+
+/// The result of one run.
+#[derive(Debug, Clone)]
+pub struct Episode {
+    /// The seed of the initial poses.
+    pub seed: u64,
+    /// Rows, one per step plus the initial one.
+    pub records: Vec<StepRecord>,
+    /// Largest `Σ_n g_n` over the run: the normaliser of the paper's figure.
+    pub max_total_loss: f64,
+    /// Time spent inside planner ticks, all arms.
+    pub planner_time: Duration,
+    /// Duration of every planner tick.
+    pub tick_times: Vec<Duration>,
+    /// Time spent in the simulated table.
+    pub sim_time: Duration,
+    /// Number of components.
+    pub components: usize,
+    /// Every component placed and released at the end.
+    pub assembled: bool,
+}
+
+impl Episode {
+    /// Normalised loss of every row (`Σ g / max Σ g`).
+    #[must_use]
+    pub fn normalised_curve(&self) -> Vec<f64> {
+        self.records
+            .iter()
+            .map(|r| normalised_loss(r.total_loss, self.max_total_loss))
+            .collect()
+    }
+
+    /// Normalised loss at the end of the run.
+    #[must_use]
+    pub fn final_loss(&self) -> f64 {
+        self.records
+            .last()
+            .map_or(0.0, |r| normalised_loss(r.total_loss, self.max_total_loss))
+    }
+
+    /// First step whose normalised loss is below the paper's threshold.
+    #[must_use]
+    pub fn steps_to_converge(&self) -> Option<u32> {
+        self.records
+            .iter()
+            .find(|r| normalised_loss(r.total_loss, self.max_total_loss) < CONVERGENCE_THRESHOLD)
+            .map(|r| r.step)
+    }
+
+    /// The paper's criterion: final normalised loss below 0.05.
+    #[must_use]
+    pub fn converged(&self) -> bool {
+        self.final_loss() < CONVERGENCE_THRESHOLD
+    }
+}
+
+/// Why a run could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    /// The simulated table refused the scenario.
+    #[error("simulation: {0}")]
+    Sim(#[from] SimError),
+}
+
+/// Run options.
+#[derive(Debug, Clone, Copy)]
+pub struct RunOptions {
+    /// Stop as soon as everything is placed and no disturbance is pending.
+    pub stop_when_assembled: bool,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            stop_when_assembled: true,
+        }
+    }
+}
+
+/// Run one simulated assembly of `scenario` from the initial poses drawn
+/// with `seed`.
+///
+/// # Errors
+/// [`EpisodeError`] when no valid initial state exists.
+pub fn run_episode(scenario: &Scenario, seed: u64, options: RunOptions) -> Result<Episode, EpisodeError> {
+    let initial = sample_initial_poses(scenario, seed)?;
+    let mut table = Table::new(scenario, &initial)?;
+    let planners: Vec<Planner> = scenario
+        .arms
+        .iter()
+        .map(|a| Planner::new(a, scenario.planner))
+        .collect();
+    let eps_g = scenario.planner.goal_threshold;
+    let mut published: Vec<Option<PeerSubGoal>> = vec![None; planners.len()];
+    let mut states: Vec<ComponentState> = Vec::with_capacity(scenario.components.len());
+    let mut views: Vec<ComponentView> = Vec::with_capacity(scenario.components.len());
+    let mut peers: Vec<PeerSubGoal> = Vec::with_capacity(planners.len());
+    let mut outputs: Vec<TickOutput> = Vec::with_capacity(planners.len());
+    let mut tick_times = Vec::with_capacity(scenario.steps as usize * planners.len());
+    let mut planner_time = Duration::ZERO;
+    let mut sim_time = Duration::ZERO;
+
+    let idle_arms = vec![
+        ArmStep {
+            sub_goal: None,
+            energy: 0.0,
+            phase: Phase::Idle,
+            gripper_closed: false,
+            holding: None,
+        };
+        planners.len()
+    ];
+    let mut records = vec![record(&table, 0, eps_g, idle_arms)];
+    let mut disturbances = scenario.disturbances.iter().peekable();
+
+    for step in 0..scenario.steps {
+        let sim_start = Instant::now();
+        while let Some(d) = disturbances.next_if(|d| d.step == step) {
+            // A disturbance that cannot be placed is skipped, as a person
+            // would fail to put a part where another one is held.
+            let _ = table.disturb(d.component, &d.pose);
+        }
+        table.component_states_into(&mut states);
+        views.clear();
+        views.extend(states.iter().map(ComponentView::new));
+        sim_time += sim_start.elapsed();
+
+        outputs.clear();
+        for planner in &planners {
+            let me = planner.arm();
+            peers.clear();
+            peers.extend(published.iter().flatten().filter(|p| p.arm != me).copied());
+            let hand = table.hand(me)?;
+            let hand = HandView {
+                pose: hand.pose,
+                gripper_closed: hand.gripper_closed,
+            };
+            let input = TickInput {
+                hand: &hand,
+                components: &views,
+                peers: &peers,
+                published: published[usize::from(me.0)].as_ref(),
+            };
+            let started = Instant::now();
+            let out = planner.tick(&input);
+            let took = started.elapsed();
+            planner_time += took;
+            tick_times.push(took);
+            outputs.push(out);
+        }
+
+        // Every arm decided on the same snapshot; now the world moves and the
+        // sub-goals become visible to the peers, as on the bus.
+        let sim_start = Instant::now();
+        for (planner, out) in planners.iter().zip(&outputs) {
+            let close = out.command.gripper == Gripper::Closed;
+            table.command(planner.arm(), &out.command.target, close)?;
+            published[usize::from(planner.arm().0)] = Some(PeerSubGoal {
+                arm: planner.arm(),
+                component: out.sub_goal.component,
+                energy: out.sub_goal.energy,
+                holding: out.sub_goal.holding,
+            });
+        }
+        let arms = planners
+            .iter()
+            .zip(&outputs)
+            .map(|(p, out)| {
+                let hand = table.hands()[usize::from(p.arm().0)];
+                ArmStep {
+                    sub_goal: out.sub_goal.component,
+                    energy: out.sub_goal.energy,
+                    phase: out.sub_goal.phase,
+                    gripper_closed: hand.gripper_closed,
+                    holding: hand.holding.map(|(id, _)| id),
+                }
+            })
+            .collect();
+        let row = record(&table, step + 1, eps_g, arms);
+        sim_time += sim_start.elapsed();
+        let done = row.placed == scenario.components.len()
+            && row.held_by.iter().all(Option::is_none)
+            && disturbances.peek().is_none();
+        records.push(row);
+        if done && options.stop_when_assembled {
+            break;
+        }
+    }
+
+    let max_total_loss = records.iter().map(|r| r.total_loss).fold(0.0, f64::max);
+    let assembled = records
+        .last()
+        .is_some_and(|r| r.placed == scenario.components.len() && r.held_by.iter().all(Option::is_none));
+    Ok(Episode {
+        seed,
+        records,
+        max_total_loss,
+        planner_time,
+        tick_times,
+        sim_time,
+        components: scenario.components.len(),
+        assembled,
+    })
+}
+
+fn record(table: &Table, step: u32, eps_g: f64, arms: Vec<ArmStep>) -> StepRecord {
+    let placed = table
+        .specs()
+        .iter()
+        .zip(table.poses())
+        .filter(|(s, p)| world_state::goal_loss(&world_state::pose_feature(p), &s.goal_feature()) <= eps_g)
+        .count();
+    StepRecord {
+        step,
+        total_loss: table.total_goal_loss(),
+        placed,
+        arms,
+        held_by: table.held_by().to_vec(),
+        max_penetration: table.max_penetration(),
+        poses: table.poses().to_vec(),
+        hands: table.hands().iter().map(|h| h.pose).collect(),
+    }
+}

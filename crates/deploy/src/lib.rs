@@ -1,0 +1,6 @@
+//! The `bgbg` program's library: in-process simulated runs with the agents'
+//! planner, the paper's convergence and timing benchmarks, and their reports.
+
+pub mod episode;
+
+pub use episode::{run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD};

@@ -1,0 +1,501 @@
+//! The simulated table: cuboid components on a table plane, hands with
+//! grippers, rigid carrying, and quasi-static pushing resolved with parry
+//! contact queries.
+
+use nalgebra::{Isometry3, Vector3};
+use parry3d_f64::query;
+use parry3d_f64::shape::Cuboid;
+use world_state::{
+    feature_distance_sq, pose_feature, pose_is_finite, ArmId, ComponentId, ComponentSpec, ComponentState,
+    Scenario, SimParams,
+};
+
+/// Pushing iterations per sub-step before a motion counts as blocked.
+const MAX_PUSH_ROUNDS: usize = 16;
+/// Increments tried when a part slides off sideways (each `contact_slop`).
+const SIDEWAYS_STEPS: usize = 200;
+
+/// What the simulation refuses.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    /// An arm id the table does not have.
+    #[error("unknown arm {0}")]
+    UnknownArm(ArmId),
+    /// A component id the table does not have.
+    #[error("unknown component {0}")]
+    UnknownComponent(ComponentId),
+    /// A pose with NaN, infinite or non-unit parts.
+    #[error("pose is not finite")]
+    NonFinitePose,
+    /// The number of initial poses does not match the components.
+    #[error("expected {expected} initial poses, got {got}")]
+    PoseCount {
+        /// Components in the scenario.
+        expected: usize,
+        /// Poses given.
+        got: usize,
+    },
+    /// Two components overlap more than the contact slop.
+    #[error("components {a} and {b} interpenetrate by {depth:.4} m")]
+    Interpenetration {
+        /// First component.
+        a: String,
+        /// Second component.
+        b: String,
+        /// Penetration depth, m.
+        depth: f64,
+    },
+    /// No collision-free reachable initial pose was found.
+    #[error("no collision-free, reachable initial pose for `{component}` after {tries} tries")]
+    NoInitialPose {
+        /// The component.
+        component: String,
+        /// Attempts made.
+        tries: u32,
+    },
+    /// A disturbance could not be placed without unresolvable overlap.
+    #[error("cannot put component {0} there: the overlap cannot be pushed apart")]
+    Blocked(ComponentId),
+}
+
+/// One simulated hand.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SimHand {
+    /// Hand pose.
+    pub pose: Isometry3<f64>,
+    /// Gripper closed.
+    pub gripper_closed: bool,
+    /// The carried component and its pose in the hand frame.
+    pub holding: Option<(ComponentId, Isometry3<f64>)>,
+}
+
+/// What happened to a hand in one [`Table::command`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct MotionReport {
+    /// The gripper closed on a component this step.
+    pub grasped: Option<ComponentId>,
+    /// The gripper opened and let a component go this step.
+    pub released: Option<ComponentId>,
+    /// Components pushed by the carried one.
+    pub pushes: u32,
+    /// The motion stopped early against something that could not be pushed.
+    pub blocked: bool,
+}
+
+/// The simulated world.
+#[derive(Debug, Clone)]
+pub struct Table {
+    params: SimParams,
+    specs: Vec<ComponentSpec>,
+    shapes: Vec<Cuboid>,
+    radii: Vec<f64>,
+    poses: Vec<Isometry3<f64>>,
+    held_by: Vec<Option<ArmId>>,
+    hands: Vec<SimHand>,
+}
+
+impl Table {
+    /// A table with the scenario's components at `initial` poses and every
+    /// hand at its home pose with the gripper open.
+    ///
+    /// # Errors
+    /// When the poses are malformed or interpenetrate.
+    pub fn new(scenario: &Scenario, initial: &[Isometry3<f64>]) -> Result<Self, SimError> {
+        if initial.len() != scenario.components.len() {
+            return Err(SimError::PoseCount {
+                expected: scenario.components.len(),
+                got: initial.len(),
+            });
+        }
+        if !initial.iter().all(pose_is_finite) {
+            return Err(SimError::NonFinitePose);
+        }
+        let shapes: Vec<Cuboid> = scenario
+            .components
+            .iter()
+            .map(|c| Cuboid::new(c.half_extents()))
+            .collect();
+        let radii = shapes.iter().map(|s| s.half_extents.norm()).collect();
+        let table = Self {
+            params: scenario.sim,
+            specs: scenario.components.clone(),
+            shapes,
+            radii,
+            poses: initial.to_vec(),
+            held_by: vec![None; initial.len()],
+            hands: scenario
+                .arms
+                .iter()
+                .map(|a| SimHand {
+                    pose: a.home,
+                    gripper_closed: false,
+                    holding: None,
+                })
+                .collect(),
+        };
+        table.check_no_interpenetration()?;
+        Ok(table)
+    }
+
+    /// Simulation parameters.
+    #[must_use]
+    pub fn params(&self) -> &SimParams {
+        &self.params
+    }
+
+    /// Component specs, indexed by id.
+    #[must_use]
+    pub fn specs(&self) -> &[ComponentSpec] {
+        &self.specs
+    }
+
+    /// Current component poses, indexed by id.
+    #[must_use]
+    pub fn poses(&self) -> &[Isometry3<f64>] {
+        &self.poses
+    }
+
+    /// Who holds what, indexed by component id.
+    #[must_use]
+    pub fn held_by(&self) -> &[Option<ArmId>] {
+        &self.held_by
+    }
+
+    /// The hands, indexed by arm id.
+    #[must_use]
+    pub fn hands(&self) -> &[SimHand] {
+        &self.hands
+    }
+
+    /// One hand.
+    ///
+    /// # Errors
+    /// [`SimError::UnknownArm`].
+    pub fn hand(&self, arm: ArmId) -> Result<&SimHand, SimError> {
+        self.hands.get(usize::from(arm.0)).ok_or(SimError::UnknownArm(arm))
+    }
+
+    /// Live state of every component, written into `out` (reused buffer).
+    pub fn component_states_into(&self, out: &mut Vec<ComponentState>) {
+        out.clear();
+        out.extend(self.specs.iter().map(|s| ComponentState {
+            id: s.id,
+            pose: self.poses[usize::from(s.id.0)],
+            goal: s.goal,
+            held_by: self.held_by[usize::from(s.id.0)],
+        }));
+    }
+
+    /// Sum of the goal losses of all components, `Σ_n g(c̃_n)`.
+    #[must_use]
+    pub fn total_goal_loss(&self) -> f64 {
+        self.specs
+            .iter()
+            .zip(&self.poses)
+            .map(|(s, p)| world_state::goal_loss(&pose_feature(p), &s.goal_feature()))
+            .sum()
+    }
+
+    /// Deepest overlap between any two components, m (0 when apart).
+    #[must_use]
+    pub fn max_penetration(&self) -> f64 {
+        let mut worst: f64 = 0.0;
+        for a in 0..self.poses.len() {
+            for b in (a + 1)..self.poses.len() {
+                worst = worst.max(self.penetration(a, b).map_or(0.0, |(d, _)| d));
+            }
+        }
+        worst
+    }
+
+    fn check_no_interpenetration(&self) -> Result<(), SimError> {
+        for a in 0..self.poses.len() {
+            for b in (a + 1)..self.poses.len() {
+                if let Some((depth, _)) = self.penetration(a, b) {
+                    if depth > self.params.contact_slop + 1e-9 {
+                        return Err(SimError::Interpenetration {
+                            a: self.specs[a].name.clone(),
+                            b: self.specs[b].name.clone(),
+                            depth,
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Penetration depth of `a` and `b` (positive when overlapping) and the
+    /// unit normal pointing from `a` toward `b`.
+    fn penetration(&self, a: usize, b: usize) -> Option<(f64, Vector3<f64>)> {
+        self.penetration_between(a, &self.poses[a], b, &self.poses[b])
+    }
+
+    fn penetration_between(
+        &self,
+        a: usize,
+        pa: &Isometry3<f64>,
+        b: usize,
+        pb: &Isometry3<f64>,
+    ) -> Option<(f64, Vector3<f64>)> {
+        if (pa.translation.vector - pb.translation.vector).norm() > self.radii[a] + self.radii[b] {
+            return None;
+        }
+        match query::contact(pa, &self.shapes[a], pb, &self.shapes[b], 0.0) {
+            Ok(Some(c)) if c.dist < 0.0 => Some((-c.dist, c.normal1.into_inner())),
+            _ => None,
+        }
+    }
+
+    /// Lowest allowed height of a component's centre: resting on the table.
+    fn rest_height(&self, i: usize, pose: &Isometry3<f64>) -> f64 {
+        let he = self.shapes[i].half_extents;
+        let r = pose.rotation.to_rotation_matrix();
+        let m = r.matrix();
+        let depth = he.x * m[(2, 0)].abs() + he.y * m[(2, 1)].abs() + he.z * m[(2, 2)].abs();
+        self.params.table_height + depth
+    }
+
+    /// Apply a gripper command and move the hand to `target`, carrying and
+    /// pushing as it goes.
+    ///
+    /// # Errors
+    /// An unknown arm or a non-finite target (nothing is changed).
+    pub fn command(&mut self, arm: ArmId, target: &Isometry3<f64>, close: bool) -> Result<MotionReport, SimError> {
+        let h = usize::from(arm.0);
+        if h >= self.hands.len() {
+            return Err(SimError::UnknownArm(arm));
+        }
+        if !pose_is_finite(target) {
+            return Err(SimError::NonFinitePose);
+        }
+        let mut report = MotionReport::default();
+        self.apply_gripper(h, arm, close, &mut report);
+        self.move_hand(h, target, &mut report);
+        Ok(report)
+    }
+
+    fn apply_gripper(&mut self, h: usize, arm: ArmId, close: bool, report: &mut MotionReport) {
+        let hand = self.hands[h];
+        if close && !hand.gripper_closed {
+            let hand_f = pose_feature(&hand.pose);
+            let nearest = (0..self.poses.len())
+                .filter(|&i| self.held_by[i].is_none())
+                .map(|i| (i, feature_distance_sq(&hand_f, &pose_feature(&self.poses[i]))))
+                .filter(|&(_, d2)| d2 < self.params.grasp_threshold)
+                .min_by(|a, b| a.1.total_cmp(&b.1));
+            let hand = &mut self.hands[h];
+            hand.gripper_closed = true;
+            if let Some((i, _)) = nearest {
+                let id = self.specs[i].id;
+                hand.holding = Some((id, hand.pose.inverse() * self.poses[i]));
+                self.held_by[i] = Some(arm);
+                report.grasped = Some(id);
+            }
+        } else if !close && hand.gripper_closed {
+            let hand = &mut self.hands[h];
+            hand.gripper_closed = false;
+            if let Some((id, _)) = hand.holding.take() {
+                self.held_by[usize::from(id.0)] = None;
+                report.released = Some(id);
+            }
+        }
+    }
+
+    fn move_hand(&mut self, h: usize, target: &Isometry3<f64>, report: &mut MotionReport) {
+        let start = self.hands[h].pose;
+        let Some((held, grasp)) = self.hands[h].holding else {
+            self.hands[h].pose = *target;
+            return;
+        };
+        let c = usize::from(held.0);
+        // Sub-steps short enough that no point of the carried component moves
+        // more than `substep_length`, so nothing tunnels through a neighbour.
+        let lever = self.radii[c] + grasp.translation.vector.norm();
+        let dp = (target.translation.vector - start.translation.vector).norm();
+        let dr = start.rotation.angle_to(&target.rotation);
+        let sweep = dp + dr * lever;
+        let steps = (sweep / self.params.substep_length).ceil().clamp(1.0, 10_000.0);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let steps = steps as usize;
+        for k in 1..=steps {
+            #[allow(clippy::cast_precision_loss)]
+            let t = k as f64 / steps as f64;
+            let mut hand_pose = Isometry3::from_parts(
+                start
+                    .translation
+                    .vector
+                    .lerp(&target.translation.vector, t)
+                    .into(),
+                start.rotation.slerp(&target.rotation, t),
+            );
+            let mut comp_pose = hand_pose * grasp;
+            // The table supports the carried component: lift hand and part.
+            let floor = self.rest_height(c, &comp_pose) - self.params.contact_slop;
+            let sink = floor - comp_pose.translation.vector.z;
+            if sink > 0.0 {
+                hand_pose.translation.vector.z += sink;
+                comp_pose.translation.vector.z += sink;
+            }
+            let saved = self.poses.clone();
+            self.poses[c] = comp_pose;
+            match self.resolve_pushes(c) {
+                Some(pushes) => {
+                    report.pushes += pushes;
+                    self.hands[h].pose = hand_pose;
+                }
+                None => {
+                    self.poses = saved;
+                    report.blocked = true;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Quasi-static resolution after component `moved` changed pose: every
+    /// free component it overlaps by more than the slop is pushed out along
+    /// the contact normal, and may push others in turn. Returns the number
+    /// of pushes, or `None` when the overlap cannot be resolved (the chain
+    /// pushes back into the moving component, or parts are pinned against
+    /// the table).
+    fn resolve_pushes(&mut self, moved: usize) -> Option<u32> {
+        let slop = self.params.contact_slop;
+        let n = self.poses.len();
+        let mut active = vec![moved];
+        let mut pushes = 0;
+        for _ in 0..MAX_PUSH_ROUNDS {
+            let mut next = Vec::new();
+            for &a in &active {
+                for b in 0..n {
+                    if b == a {
+                        continue;
+                    }
+                    let Some((depth, normal)) = self.penetration(a, b) else {
+                        continue;
+                    };
+                    if depth <= slop {
+                        continue;
+                    }
+                    if b == moved {
+                        return None;
+                    }
+                    self.poses[b] = self.pushed_pose(a, b, normal, depth - 0.5 * slop);
+                    pushes += 1;
+                    if !next.contains(&b) {
+                        next.push(b);
+                    }
+                }
+            }
+            if next.is_empty() {
+                self.sync_held_hands(moved);
+                return Some(pushes);
+            }
+            active = next;
+        }
+        let clear = (0..n).all(|a| ((a + 1)..n).all(|b| self.penetration(a, b).is_none_or(|(d, _)| d <= slop)));
+        if clear {
+            self.sync_held_hands(moved);
+        }
+        clear.then_some(pushes)
+    }
+
+    /// Where `b` goes when `a` pushes it by `distance` along `normal`. The
+    /// table supports components: a part pressed from above (or into the
+    /// table) slides off sideways instead, as far as it must to clear `a`.
+    fn pushed_pose(&self, a: usize, b: usize, normal: Vector3<f64>, distance: f64) -> Isometry3<f64> {
+        let mut pose = self.poses[b];
+        let rest = self.rest_height(b, &pose);
+        let z = pose.translation.vector.z;
+        if normal.z > -0.5 && z + normal.z * distance >= rest {
+            pose.translation.vector += normal * distance;
+            pose.translation.vector.z = pose.translation.vector.z.max(rest);
+            return pose;
+        }
+        let mut side = Vector3::new(normal.x, normal.y, 0.0);
+        if side.norm() < 0.1 {
+            let apart = pose.translation.vector - self.poses[a].translation.vector;
+            side = Vector3::new(apart.x, apart.y, 0.0);
+        }
+        let dir = if side.norm() > 1e-9 { side.normalize() } else { Vector3::x() };
+        let step = self.params.contact_slop.max(0.002);
+        let start = pose;
+        for k in 1..=SIDEWAYS_STEPS {
+            #[allow(clippy::cast_precision_loss)]
+            let offset = dir * (step * k as f64);
+            pose = start;
+            pose.translation.vector += offset;
+            let clear = self
+                .penetration_between(a, &self.poses[a], b, &pose)
+                .is_none_or(|(d, _)| d <= self.params.contact_slop);
+            if clear {
+                break;
+            }
+        }
+        pose
+    }
+
+    /// A component held by another hand that was pushed moves that hand with
+    /// it: the arms are compliant (impedance control), so a carried part
+    /// shoved by another carried part deflects the hand holding it.
+    fn sync_held_hands(&mut self, moved: usize) {
+        for hand in &mut self.hands {
+            if let Some((id, grasp)) = hand.holding {
+                let c = usize::from(id.0);
+                if c != moved {
+                    hand.pose = self.poses[c] * grasp.inverse();
+                }
+            }
+        }
+    }
+
+    /// A disturbance: a person puts component `id` at `pose` (taking it out
+    /// of a gripper if one held it); overlapped neighbours are pushed aside.
+    ///
+    /// # Errors
+    /// Unknown component, non-finite pose, or an overlap that cannot be
+    /// pushed apart (then nothing changes).
+    pub fn disturb(&mut self, id: ComponentId, pose: &Isometry3<f64>) -> Result<(), SimError> {
+        let c = usize::from(id.0);
+        if c >= self.poses.len() {
+            return Err(SimError::UnknownComponent(id));
+        }
+        if !pose_is_finite(pose) {
+            return Err(SimError::NonFinitePose);
+        }
+        let saved = (self.poses.clone(), self.held_by.clone(), self.hands.clone());
+        if let Some(arm) = self.held_by[c].take() {
+            if let Some(hand) = self.hands.get_mut(usize::from(arm.0)) {
+                hand.holding = None;
+            }
+        }
+        let mut pose = *pose;
+        let rest = self.rest_height(c, &pose);
+        pose.translation.vector.z = pose.translation.vector.z.max(rest);
+        self.poses[c] = pose;
+        if self.resolve_pushes(c).is_none() {
+            (self.poses, self.held_by, self.hands) = saved;
+            return Err(SimError::Blocked(id));
+        }
+        Ok(())
+    }
+
+    /// Put a hand somewhere without physics (tests and resets).
+    ///
+    /// # Errors
+    /// [`SimError::UnknownArm`] or a non-finite pose.
+    pub fn place_hand(&mut self, arm: ArmId, pose: &Isometry3<f64>) -> Result<(), SimError> {
+        if !pose_is_finite(pose) {
+            return Err(SimError::NonFinitePose);
+        }
+        let hand = self
+            .hands
+            .get_mut(usize::from(arm.0))
+            .ok_or(SimError::UnknownArm(arm))?;
+        hand.pose = *pose;
+        if let Some((id, grasp)) = hand.holding {
+            self.poses[usize::from(id.0)] = *pose * grasp;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,133 @@
+//! The paper's "universal joint" feature map and the goal loss.
+//!
+//! Section "Bimanual Assembly": every pose `x ∈ SE(3)` is mapped to `x̃` by
+//! replacing each free orientation angle `θ` by `(sin θ, cos θ)`. On a table the
+//! only free angle is the yaw, so a pose becomes the 5-vector
+//! `x̃ = (x, y, z, sin ψ, cos ψ)`. Hands and components use the same map.
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3, Vector5};
+
+/// Dimension of the universal-joint feature vector on a table.
+pub const FEATURE_DIM: usize = 5;
+
+/// A pose in universal-joint features `(x, y, z, sin ψ, cos ψ)`.
+pub type Feature = Vector5<f64>;
+
+/// Index of `sin ψ` in a [`Feature`].
+pub const SIN_YAW: usize = 3;
+/// Index of `cos ψ` in a [`Feature`].
+pub const COS_YAW: usize = 4;
+
+/// A table pose: position plus yaw (rotation about +z), roll and pitch zero.
+#[must_use]
+pub fn table_pose(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+    Isometry3::from_parts(
+        Translation3::new(x, y, z),
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+    )
+}
+
+/// Yaw (rotation about +z) of a pose, in radians, in `(-π, π]`.
+#[must_use]
+pub fn yaw_of(pose: &Isometry3<f64>) -> f64 {
+    // For a rotation R, yaw = atan2(R10, R00); exact for pure yaw rotations and
+    // the standard z-y-x Euler yaw otherwise.
+    let r = pose.rotation.to_rotation_matrix();
+    let m = r.matrix();
+    m[(1, 0)].atan2(m[(0, 0)])
+}
+
+/// The universal-joint feature map `x ↦ x̃` (section "Bimanual Assembly").
+#[must_use]
+pub fn pose_feature(pose: &Isometry3<f64>) -> Feature {
+    let t = &pose.translation.vector;
+    let yaw = yaw_of(pose);
+    Feature::new(t.x, t.y, t.z, yaw.sin(), yaw.cos())
+}
+
+/// Inverse of [`pose_feature`] for any feature vector: the `(sin, cos)` pair is
+/// re-normalised (the authors' code does the same after every step). When the
+/// pair is too close to zero to define an angle, `fallback_yaw` is used.
+#[must_use]
+pub fn feature_pose(feature: &Feature, fallback_yaw: f64) -> Isometry3<f64> {
+    let (s, c) = (feature[SIN_YAW], feature[COS_YAW]);
+    let yaw = if s.hypot(c) > 1e-9 {
+        s.atan2(c)
+    } else {
+        fallback_yaw
+    };
+    table_pose(feature[0], feature[1], feature[2], yaw)
+}
+
+/// Goal loss `g(c̃) = ‖c̃ − c̃*‖²₂`, equation `eq:goal`.
+#[must_use]
+pub fn goal_loss(component: &Feature, goal: &Feature) -> f64 {
+    (component - goal).norm_squared()
+}
+
+/// Gradient of the goal loss with respect to the component features,
+/// `∇_c̃ g = 2 (c̃ − c̃*)` (equation `eq:goal`).
+#[must_use]
+pub fn goal_loss_gradient(component: &Feature, goal: &Feature) -> Feature {
+    2.0 * (component - goal)
+}
+
+/// Squared feature distance `‖ã − b̃‖²₂`, the quantity the contact test of
+/// equation `eq:contact_dynamics` thresholds.
+#[must_use]
+pub fn feature_distance_sq(a: &Feature, b: &Feature) -> f64 {
+    (a - b).norm_squared()
+}
+
+/// Squared horizontal distance: position in the table plane plus the yaw pair,
+/// leaving out the height. Used to decide when a hand above a component is
+/// aligned enough to descend from its pre-grasp.
+#[must_use]
+pub fn horizontal_distance_sq(a: &Feature, b: &Feature) -> f64 {
+    let d = a - b;
+    d[0] * d[0] + d[1] * d[1] + d[SIN_YAW] * d[SIN_YAW] + d[COS_YAW] * d[COS_YAW]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    #[test]
+    fn feature_of_table_pose_is_position_and_yaw_pair() {
+        let f = pose_feature(&table_pose(0.1, -0.2, 0.04, std::f64::consts::FRAC_PI_2));
+        assert!((f - Feature::new(0.1, -0.2, 0.04, 1.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn goal_loss_gradient_matches_finite_differences() {
+        let c = Feature::new(0.3, -0.1, 0.05, 0.6, 0.8);
+        let g = Feature::new(-0.2, 0.4, 0.04, 0.0, 1.0);
+        let analytic = goal_loss_gradient(&c, &g);
+        let h = 1e-6;
+        for k in 0..FEATURE_DIM {
+            let mut plus = c;
+            let mut minus = c;
+            plus[k] += h;
+            minus[k] -= h;
+            let fd = (goal_loss(&plus, &g) - goal_loss(&minus, &g)) / (2.0 * h);
+            assert!((fd - analytic[k]).abs() < 1e-6, "component {k}: {fd} vs {}", analytic[k]);
+        }
+    }
+
+    #[test]
+    fn degenerate_yaw_pair_falls_back() {
+        let p = feature_pose(&Feature::new(1.0, 2.0, 3.0, 0.0, 0.0), 0.25);
+        assert!((yaw_of(&p) - 0.25).abs() < 1e-12);
+    }
+
+    proptest! {
+        #[test]
+        fn feature_round_trips(x in -2.0..2.0f64, y in -2.0..2.0f64, z in 0.0..1.0f64, yaw in -3.1..3.1f64) {
+            let pose = table_pose(x, y, z, yaw);
+            let back = feature_pose(&pose_feature(&pose), 0.0);
+            prop_assert!((back.translation.vector - pose.translation.vector).norm() < 1e-12);
+            prop_assert!((yaw_of(&back) - yaw).abs() < 1e-9);
+        }
+    }
+}

@@ -1,0 +1,30 @@
+//! The shared picture of a bgbg cell (paper: "Problem Formulation" and
+//! "Bimanual Assembly"): components with their goals, the goal loss, arms
+//! with their workspace sets, and scenario files. No planner logic lives here.
+
+pub mod feature;
+pub mod model;
+pub mod scenario;
+pub mod workspace;
+
+pub use feature::{
+    feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
+    pose_feature, table_pose, yaw_of, Feature, FEATURE_DIM,
+};
+pub use model::{
+    pose_is_finite, ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec, ComponentState,
+};
+pub use scenario::{Disturbance, PlannerParams, Randomise, Scenario, ScenarioError, SimParams};
+pub use workspace::{Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};
+
+/// Normalised total goal loss: `Σ_n g_n / max_total`, the quantity of the
+/// paper's convergence figure ("normalised so that the maximum goal loss is
+/// 1.0"). Returns 0 when `max_total` is not positive.
+#[must_use]
+pub fn normalised_loss(total: f64, max_total: f64) -> f64 {
+    if max_total > 0.0 {
+        total / max_total
+    } else {
+        0.0
+    }
+}

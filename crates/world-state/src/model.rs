@@ -1,0 +1,122 @@
+//! The shared model of a cell: components, arms and the identifiers every
+//! process uses for them.
+
+use std::fmt;
+
+use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::feature::{pose_feature, Feature};
+use crate::workspace::Workspace;
+
+/// Index of a component in its scenario (stable across processes that load
+/// the same scenario).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ComponentId(pub u16);
+
+/// Index of an arm in its scenario. Lower ids win exact ties in the
+/// decentralised conflict rule (see `docs/method.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub struct ArmId(pub u16);
+
+impl fmt::Display for ComponentId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "c{}", self.0)
+    }
+}
+
+impl fmt::Display for ArmId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "arm{}", self.0)
+    }
+}
+
+/// What a component is. Both are cuboids in the simulation; the kind is
+/// reported and lets scenarios and tools tell beams from pins.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ComponentKind {
+    /// A RAMP-style beam.
+    Beam,
+    /// A pin joining two beams.
+    Pin,
+}
+
+impl fmt::Display for ComponentKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Beam => "beam",
+            Self::Pin => "pin",
+        })
+    }
+}
+
+/// A component of the assembly and its goal pose `c*`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComponentSpec {
+    /// Stable id (index in the scenario).
+    pub id: ComponentId,
+    /// Human name from the scenario file.
+    pub name: String,
+    /// Beam or pin.
+    pub kind: ComponentKind,
+    /// Full extents of the cuboid along its local x, y, z axes, m.
+    pub size: Vector3<f64>,
+    /// Goal pose `c*_n`.
+    pub goal: Isometry3<f64>,
+    /// Fixed initial pose; `None` means "randomised around the goal".
+    pub start: Option<Isometry3<f64>>,
+}
+
+impl ComponentSpec {
+    /// Half extents of the cuboid, m.
+    #[must_use]
+    pub fn half_extents(&self) -> Vector3<f64> {
+        self.size / 2.0
+    }
+
+    /// The goal in universal-joint features `c̃*`.
+    #[must_use]
+    pub fn goal_feature(&self) -> Feature {
+        pose_feature(&self.goal)
+    }
+}
+
+/// An arm (one hand) of the cell.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmSpec {
+    /// Stable id (index in the scenario).
+    pub id: ArmId,
+    /// Name, e.g. `left`.
+    pub name: String,
+    /// Hand pose at start, also the pose an idle hand returns to.
+    pub home: Isometry3<f64>,
+    /// The assigned workspace set `H_i` the hand is constrained to.
+    pub workspace: Workspace,
+    /// Everything the hand can physically reach (a superset of
+    /// `workspace`); what an arm may grow into when its peers are gone.
+    pub reachable: Workspace,
+}
+
+/// Live state of one component, as world-state publishes it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ComponentState {
+    /// Which component.
+    pub id: ComponentId,
+    /// Measured pose `c_n`.
+    pub pose: Isometry3<f64>,
+    /// Goal pose `c*_n`.
+    pub goal: Isometry3<f64>,
+    /// The arm whose closed gripper carries it, if any.
+    pub held_by: Option<ArmId>,
+}
+
+/// Whether every coordinate of a pose is a finite number and the rotation is
+/// a unit quaternion; anything else is rejected at the edges of the system.
+#[must_use]
+pub fn pose_is_finite(pose: &Isometry3<f64>) -> bool {
+    let q = pose.rotation.coords;
+    pose.translation.vector.iter().all(|v| v.is_finite())
+        && q.iter().all(|v| v.is_finite())
+        && (q.norm() - 1.0).abs() < 1e-6
+}

@@ -1,0 +1,604 @@
+//! Scenario files (TOML): components with goals, arms with workspaces,
+//! randomisation of initial poses, thresholds, step size and step count.
+//! The format is documented in `docs/scenarios.md`.
+//!
+//! Parsing is two-stage: serde reads the raw file (unknown keys are errors),
+//! then [`Scenario::from_raw`] checks every value and reports the first bad
+//! one by its field path, e.g. `component[2].size`.
+
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+use nalgebra::{Isometry3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::feature::table_pose;
+use crate::model::{ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec};
+use crate::workspace::{Reach, Workspace};
+
+/// Why a scenario could not be loaded.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("cannot read scenario {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the format.
+    #[error("scenario {origin} is not a valid scenario file: {message}")]
+    Parse {
+        /// File path or `<string>`.
+        origin: String,
+        /// The parser's message, with line, column and key.
+        message: String,
+    },
+    /// A value is out of range or inconsistent.
+    #[error("scenario {origin}: field `{field}` {reason}")]
+    Invalid {
+        /// File path or `<string>`.
+        origin: String,
+        /// Path of the offending field, e.g. `component[2].size`.
+        field: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
+
+impl ScenarioError {
+    /// The field path of an [`ScenarioError::Invalid`] error.
+    #[must_use]
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            Self::Invalid { field, .. } => Some(field),
+            _ => None,
+        }
+    }
+}
+
+/// Planner parameters (the paper's `t_s`, `ε`, `ε_g` and the decisions of
+/// `docs/method.md`). Plain data; the planner in `agent-arm` reads it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerParams {
+    /// Step size `t_s` of equation `eq:gradient_update`.
+    pub step_size: f64,
+    /// `ε` of equation `eq:contact_dynamics`: contact when the squared
+    /// hand–component feature distance is below it.
+    pub contact_threshold: f64,
+    /// `ε_g`: a component with goal loss at or below it counts as placed.
+    pub goal_threshold: f64,
+    /// Height of the pre-grasp above the component, m.
+    pub pregrasp_height: f64,
+    /// Squared horizontal feature distance below which the hand descends
+    /// from the pre-grasp to the grasp (and a carried component from the
+    /// pre-place to its goal).
+    pub pregrasp_switch: f64,
+    /// Height above the goal a carried component travels at until it is
+    /// aligned over the goal (the pre-place), m.
+    pub preplace_height: f64,
+    /// `σ²` of the smooth contact surrogate `P̃ = exp(−d²/σ²)`, m².
+    pub contact_scale: f64,
+    /// Weight `μ` of the log barrier for the workspace constraints.
+    pub barrier_weight: f64,
+    /// Largest hand translation per tick (trust region), m.
+    pub max_translation: f64,
+    /// Largest hand yaw change per tick, rad.
+    pub max_rotation: f64,
+    /// Margin inside the workspace used when judging how far a component
+    /// can still be improved by this hand, m.
+    pub workspace_margin: f64,
+    /// A free component whose goal lies outside this hand's set is picked up
+    /// again only when it is this much farther from its goal than the hand
+    /// can bring it, m (hysteresis at handovers).
+    pub handover_tolerance: f64,
+}
+
+impl Default for PlannerParams {
+    fn default() -> Self {
+        Self {
+            step_size: 0.2,
+            contact_threshold: 1e-4,
+            goal_threshold: 1e-4,
+            pregrasp_height: 0.16,
+            pregrasp_switch: 0.01,
+            preplace_height: 0.1,
+            contact_scale: 1.0,
+            barrier_weight: 1e-5,
+            max_translation: 0.1,
+            max_rotation: 0.5,
+            workspace_margin: 0.02,
+            handover_tolerance: 0.05,
+        }
+    }
+}
+
+/// Simulation parameters of the table.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimParams {
+    /// Height of the table plane, m.
+    pub table_height: f64,
+    /// Penetration depth tolerated between touching components (mating
+    /// clearance), m. Deeper overlaps are resolved by pushing.
+    pub contact_slop: f64,
+    /// Longest hand translation between two contact resolutions, m.
+    pub substep_length: f64,
+    /// A closing gripper grasps the nearest free component whose squared
+    /// feature distance to the hand is below this.
+    pub grasp_threshold: f64,
+}
+
+impl Default for SimParams {
+    fn default() -> Self {
+        Self {
+            table_height: 0.0,
+            contact_slop: 0.003,
+            substep_length: 0.01,
+            grasp_threshold: 1e-4,
+        }
+    }
+}
+
+/// Randomisation of initial poses around the goals.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Randomise {
+    /// Uniform offset in x in `[−offset_x, offset_x]`, m.
+    pub offset_x: f64,
+    /// Uniform offset in y in `[−offset_y, offset_y]`, m.
+    pub offset_y: f64,
+    /// Yaw uniform in `[−yaw_deg, yaw_deg]`, degrees.
+    pub yaw_deg: f64,
+    /// Attempts per component to find a collision-free, reachable pose.
+    pub max_tries: u32,
+}
+
+impl Default for Randomise {
+    fn default() -> Self {
+        Self {
+            offset_x: 0.0,
+            offset_y: 0.0,
+            yaw_deg: 0.0,
+            max_tries: 1000,
+        }
+    }
+}
+
+/// A person moving a component at a given step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Disturbance {
+    /// Simulation step at which it happens (before the planners tick).
+    pub step: u32,
+    /// The component moved.
+    pub component: ComponentId,
+    /// Where it is put.
+    pub pose: Isometry3<f64>,
+}
+
+/// A validated scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    /// Short name.
+    pub name: String,
+    /// Free text.
+    pub description: String,
+    /// Number of planner steps in a run.
+    pub steps: u32,
+    /// Planner parameters.
+    pub planner: PlannerParams,
+    /// Simulation parameters.
+    pub sim: SimParams,
+    /// Initial pose randomisation.
+    pub randomise: Randomise,
+    /// Components, indexed by [`ComponentId`].
+    pub components: Vec<ComponentSpec>,
+    /// Arms, indexed by [`ArmId`].
+    pub arms: Vec<ArmSpec>,
+    /// Scheduled disturbances, sorted by step.
+    pub disturbances: Vec<Disturbance>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawFile {
+    scenario: RawHeader,
+    #[serde(default)]
+    planner: PlannerParams,
+    #[serde(default)]
+    sim: SimParams,
+    #[serde(default)]
+    randomise: Randomise,
+    #[serde(default)]
+    component: Vec<RawComponent>,
+    #[serde(default)]
+    arm: Vec<RawArm>,
+    #[serde(default)]
+    disturbance: Vec<RawDisturbance>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHeader {
+    name: String,
+    #[serde(default)]
+    description: String,
+    steps: u32,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawComponent {
+    name: String,
+    kind: ComponentKind,
+    size: [f64; 3],
+    goal: [f64; 4],
+    start: Option<[f64; 4]>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawArm {
+    name: String,
+    home: [f64; 4],
+    workspace: RawWorkspace,
+    reachable: Option<RawWorkspace>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawWorkspace {
+    min: [f64; 3],
+    max: [f64; 3],
+    reach_base: Option<[f64; 3]>,
+    reach_radius: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawDisturbance {
+    step: u32,
+    component: String,
+    pose: [f64; 4],
+}
+
+struct Checker<'a> {
+    origin: &'a str,
+}
+
+impl Checker<'_> {
+    fn fail(&self, field: impl Into<String>, reason: impl Into<String>) -> ScenarioError {
+        ScenarioError::Invalid {
+            origin: self.origin.to_owned(),
+            field: field.into(),
+            reason: reason.into(),
+        }
+    }
+
+    fn finite(&self, field: &str, values: &[f64]) -> Result<(), ScenarioError> {
+        if values.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(self.fail(field, "must contain only finite numbers"))
+        }
+    }
+
+    fn positive(&self, field: &str, value: f64) -> Result<(), ScenarioError> {
+        if value.is_finite() && value > 0.0 {
+            Ok(())
+        } else {
+            Err(self.fail(field, format!("must be a positive number (got {value})")))
+        }
+    }
+
+    fn non_negative(&self, field: &str, value: f64) -> Result<(), ScenarioError> {
+        if value.is_finite() && value >= 0.0 {
+            Ok(())
+        } else {
+            Err(self.fail(field, format!("must be a non-negative number (got {value})")))
+        }
+    }
+
+    fn pose(&self, field: &str, p: [f64; 4]) -> Result<Isometry3<f64>, ScenarioError> {
+        self.finite(field, &p)?;
+        Ok(table_pose(p[0], p[1], p[2], p[3].to_radians()))
+    }
+
+    fn workspace(&self, field: &str, raw: &RawWorkspace) -> Result<Workspace, ScenarioError> {
+        let reach = match (raw.reach_base, raw.reach_radius) {
+            (Some(base), Some(radius)) => Some(Reach {
+                base: Vector3::from(base),
+                radius,
+            }),
+            (None, None) => None,
+            _ => {
+                return Err(self.fail(
+                    field,
+                    "needs both reach_base and reach_radius, or neither",
+                ))
+            }
+        };
+        let ws = Workspace {
+            min: Vector3::from(raw.min),
+            max: Vector3::from(raw.max),
+            reach,
+        };
+        ws.validate().map_err(|e| self.fail(field, e.to_string()))?;
+        Ok(ws)
+    }
+
+    fn planner(&self, p: &PlannerParams) -> Result<(), ScenarioError> {
+        self.positive("planner.step_size", p.step_size)?;
+        if p.step_size >= 0.5 {
+            // 2 t_s ≥ 1 overshoots the quadratic goal loss (eq:goal) and diverges.
+            return Err(self.fail("planner.step_size", "must be below 0.5 (2 t_s < 1)"));
+        }
+        self.positive("planner.contact_threshold", p.contact_threshold)?;
+        self.positive("planner.goal_threshold", p.goal_threshold)?;
+        self.non_negative("planner.pregrasp_height", p.pregrasp_height)?;
+        self.positive("planner.pregrasp_switch", p.pregrasp_switch)?;
+        self.non_negative("planner.preplace_height", p.preplace_height)?;
+        self.positive("planner.contact_scale", p.contact_scale)?;
+        self.positive("planner.barrier_weight", p.barrier_weight)?;
+        self.positive("planner.max_translation", p.max_translation)?;
+        self.positive("planner.max_rotation", p.max_rotation)?;
+        self.non_negative("planner.workspace_margin", p.workspace_margin)?;
+        self.non_negative("planner.handover_tolerance", p.handover_tolerance)
+    }
+
+    fn sim(&self, s: &SimParams) -> Result<(), ScenarioError> {
+        self.finite("sim.table_height", &[s.table_height])?;
+        self.non_negative("sim.contact_slop", s.contact_slop)?;
+        self.positive("sim.substep_length", s.substep_length)?;
+        self.positive("sim.grasp_threshold", s.grasp_threshold)
+    }
+
+    fn randomise(&self, r: &Randomise) -> Result<(), ScenarioError> {
+        self.non_negative("randomise.offset_x", r.offset_x)?;
+        self.non_negative("randomise.offset_y", r.offset_y)?;
+        self.non_negative("randomise.yaw_deg", r.yaw_deg)?;
+        if r.yaw_deg > 180.0 {
+            return Err(self.fail("randomise.yaw_deg", "must be at most 180"));
+        }
+        if r.max_tries == 0 {
+            return Err(self.fail("randomise.max_tries", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+impl Scenario {
+    /// Load and validate a scenario file.
+    ///
+    /// # Errors
+    /// [`ScenarioError`] when the file cannot be read, parsed or validated.
+    pub fn load(path: &Path) -> Result<Self, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parse and validate scenario text; `origin` names it in errors.
+    ///
+    /// # Errors
+    /// [`ScenarioError::Parse`] or [`ScenarioError::Invalid`].
+    pub fn parse(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let raw: RawFile = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            origin: origin.to_owned(),
+            message: e.to_string(),
+        })?;
+        Self::from_raw(raw, origin)
+    }
+
+    fn from_raw(raw: RawFile, origin: &str) -> Result<Self, ScenarioError> {
+        let ck = Checker { origin };
+        if raw.scenario.name.trim().is_empty() {
+            return Err(ck.fail("scenario.name", "must not be empty"));
+        }
+        if raw.scenario.steps == 0 {
+            return Err(ck.fail("scenario.steps", "must be at least 1"));
+        }
+        ck.planner(&raw.planner)?;
+        ck.sim(&raw.sim)?;
+        ck.randomise(&raw.randomise)?;
+
+        if raw.component.is_empty() {
+            return Err(ck.fail("component", "at least one [[component]] is required"));
+        }
+        if raw.component.len() > usize::from(u16::MAX) {
+            return Err(ck.fail("component", "too many components"));
+        }
+        let mut names = HashSet::new();
+        let mut components = Vec::with_capacity(raw.component.len());
+        for (i, c) in raw.component.iter().enumerate() {
+            let field = |f: &str| format!("component[{i}].{f}");
+            if c.name.trim().is_empty() {
+                return Err(ck.fail(field("name"), "must not be empty"));
+            }
+            if !names.insert(c.name.clone()) {
+                return Err(ck.fail(field("name"), format!("`{}` is used twice", c.name)));
+            }
+            for (axis, v) in c.size.iter().enumerate() {
+                if !(v.is_finite() && *v > 0.0) {
+                    return Err(ck.fail(
+                        field("size"),
+                        format!("must be three positive numbers (entry {axis} is {v})"),
+                    ));
+                }
+            }
+            let goal = ck.pose(&field("goal"), c.goal)?;
+            let start = c.start.map(|s| ck.pose(&field("start"), s)).transpose()?;
+            components.push(ComponentSpec {
+                id: ComponentId(u16::try_from(i).map_err(|_| ck.fail("component", "too many"))?),
+                name: c.name.clone(),
+                kind: c.kind,
+                size: Vector3::from(c.size),
+                goal,
+                start,
+            });
+        }
+
+        if raw.arm.is_empty() {
+            return Err(ck.fail("arm", "at least one [[arm]] is required"));
+        }
+        let mut arm_names = HashSet::new();
+        let mut arms = Vec::with_capacity(raw.arm.len());
+        for (i, a) in raw.arm.iter().enumerate() {
+            let field = |f: &str| format!("arm[{i}].{f}");
+            let name_ok = !a.name.is_empty()
+                && a.name
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+            if !name_ok {
+                // Arm names become zenoh key segments: keep them plain.
+                return Err(ck.fail(field("name"), "must be non-empty ASCII letters, digits, '-' or '_'"));
+            }
+            if !arm_names.insert(a.name.clone()) {
+                return Err(ck.fail(field("name"), format!("`{}` is used twice", a.name)));
+            }
+            let home = ck.pose(&field("home"), a.home)?;
+            let workspace = ck.workspace(&field("workspace"), &a.workspace)?;
+            let reachable = match &a.reachable {
+                Some(r) => ck.workspace(&field("reachable"), r)?,
+                None => workspace,
+            };
+            if !workspace.contains(&home.translation.vector, 0.0) {
+                return Err(ck.fail(field("home"), "must lie inside the arm's workspace"));
+            }
+            arms.push(ArmSpec {
+                id: ArmId(u16::try_from(i).map_err(|_| ck.fail("arm", "too many"))?),
+                name: a.name.clone(),
+                home,
+                workspace,
+                reachable,
+            });
+        }
+
+        let mut disturbances = Vec::with_capacity(raw.disturbance.len());
+        for (i, d) in raw.disturbance.iter().enumerate() {
+            let field = |f: &str| format!("disturbance[{i}].{f}");
+            let Some(spec) = components.iter().find(|c| c.name == d.component) else {
+                return Err(ck.fail(field("component"), format!("names no component: `{}`", d.component)));
+            };
+            if d.step >= raw.scenario.steps {
+                return Err(ck.fail(field("step"), "must be below scenario.steps"));
+            }
+            disturbances.push(Disturbance {
+                step: d.step,
+                component: spec.id,
+                pose: ck.pose(&field("pose"), d.pose)?,
+            });
+        }
+        disturbances.sort_by_key(|d| d.step);
+
+        Ok(Self {
+            name: raw.scenario.name,
+            description: raw.scenario.description,
+            steps: raw.scenario.steps,
+            planner: raw.planner,
+            sim: raw.sim,
+            randomise: raw.randomise,
+            components,
+            arms,
+            disturbances,
+        })
+    }
+
+    /// The component with this name.
+    #[must_use]
+    pub fn component_by_name(&self, name: &str) -> Option<&ComponentSpec> {
+        self.components.iter().find(|c| c.name == name)
+    }
+
+    /// The arm with this name.
+    #[must_use]
+    pub fn arm_by_name(&self, name: &str) -> Option<&ArmSpec> {
+        self.arms.iter().find(|a| a.name == name)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = r#"
+[scenario]
+name = "t"
+steps = 10
+
+[[component]]
+name = "b"
+kind = "beam"
+size = [0.5, 0.042, 0.042]
+goal = [0.0, 0.0, 0.021, 0.0]
+
+[[arm]]
+name = "left"
+home = [0.0, 0.0, 0.3, 0.0]
+[arm.workspace]
+min = [-1.0, -1.0, 0.0]
+max = [1.0, 1.0, 0.6]
+"#;
+
+    fn field_of(text: &str) -> String {
+        match Scenario::parse(text, "<test>") {
+            Err(e) => e.field().map(str::to_owned).unwrap_or_else(|| e.to_string()),
+            Ok(_) => panic!("accepted an invalid scenario"),
+        }
+    }
+
+    #[test]
+    fn minimal_scenario_parses_with_defaults() {
+        let s = Scenario::parse(MINIMAL, "<test>").expect("valid");
+        assert_eq!(s.components.len(), 1);
+        assert_eq!(s.planner, PlannerParams::default());
+        assert_eq!(s.arms[0].reachable, s.arms[0].workspace);
+    }
+
+    #[test]
+    fn bad_values_are_rejected_with_the_field_named() {
+        assert_eq!(field_of(&MINIMAL.replace("[0.5, 0.042", "[-0.5, 0.042")), "component[0].size");
+        assert_eq!(field_of(&MINIMAL.replace("steps = 10", "steps = 0")), "scenario.steps");
+        assert_eq!(
+            field_of(&MINIMAL.replace("max = [1.0, 1.0, 0.6]", "max = [1.0, -2.0, 0.6]")),
+            "arm[0].workspace"
+        );
+        assert_eq!(
+            field_of(&MINIMAL.replace("home = [0.0, 0.0, 0.3", "home = [5.0, 0.0, 0.3")),
+            "arm[0].home"
+        );
+        assert_eq!(
+            field_of(&format!("{MINIMAL}\n[planner]\nstep_size = 0.7\n")),
+            "planner.step_size"
+        );
+        assert_eq!(
+            field_of(&format!(
+                "{MINIMAL}\n[[disturbance]]\nstep = 3\ncomponent = \"nope\"\npose = [0.0, 0.0, 0.0, 0.0]\n"
+            )),
+            "disturbance[0].component"
+        );
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_name_the_key() {
+        let e = Scenario::parse(&MINIMAL.replace("kind = \"beam\"", "kind = \"beam\"\nsise = 3"), "<test>")
+            .expect_err("unknown key");
+        assert!(e.to_string().contains("sise"), "{e}");
+        let e = Scenario::parse(&MINIMAL.replace("steps = 10", "steps = \"ten\""), "<test>")
+            .expect_err("wrong type");
+        assert!(e.to_string().contains("steps"), "{e}");
+        let e = Scenario::parse(&MINIMAL.replace("kind = \"beam\"", "kind = \"gear\""), "<test>")
+            .expect_err("unknown kind");
+        assert!(e.to_string().contains("gear") || e.to_string().contains("kind"), "{e}");
+    }
+
+    #[test]
+    fn missing_file_is_an_io_error() {
+        let e = Scenario::load(Path::new("/nonexistent/scenario.toml")).expect_err("missing");
+        assert!(matches!(e, ScenarioError::Io { .. }));
+    }
+}
