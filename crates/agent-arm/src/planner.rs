@@ -370,8 +370,9 @@ impl Planner {
     /// term of the per-hand gradient with `P = 1`), carried rigidly by the
     /// hand. The attractor `ã` is the goal as far as `H_i` lets this hand
     /// bring it, lifted by the pre-place height until the component is
-    /// aligned above it (the mirror of the pre-grasp), so carried parts pass
-    /// over the others instead of bulldozing them. Once aligned over a goal
+    /// aligned above it (the mirror of the pre-grasp; a part still low rises
+    /// in place first), so carried parts pass over the others instead of
+    /// bulldozing them. Once aligned over a goal
     /// inside the set, `ã = c̃*` and the step is exactly `−t_s ∇_c g`.
     /// Release when placed, or when this set allows no further improvement.
     fn carry(&self, hand: &HandView, c: &ComponentView) -> TickOutput {
@@ -398,7 +399,14 @@ impl Planner {
         }
         let mut attractor = reachable_goal(&self.workspace, &c.goal_feature, p.workspace_margin);
         if horizontal_distance_sq(&c.feature, &attractor) >= p.pregrasp_switch {
+            // Not aligned over the goal: travel at the pre-place height, and
+            // while still low, rise in place first so the part leaves its
+            // neighbours vertically.
             attractor[2] += p.preplace_height;
+            if c.feature[2] < attractor[2] - 0.5 * p.preplace_height {
+                attractor[0] = c.feature[0];
+                attractor[1] = c.feature[1];
+            }
         }
         let next_c_f = c.feature - p.step_size * goal_loss_gradient(&c.feature, &attractor);
         let next_c = feature_pose(&next_c_f, yaw_of(&c.pose));

@@ -1,6 +1,6 @@
 use world_state::*;
 fn main() {
-    let s = Scenario::load(std::path::Path::new("scenarios/square.toml")).unwrap();
+    let s = Scenario::load(std::path::Path::new(&std::env::var("SCEN").unwrap_or("scenarios/square.toml".into()))).unwrap();
     let seed: u64 = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(0);
     let at: usize = std::env::args().nth(2).and_then(|a| a.parse().ok()).unwrap_or(600);
     let e = deploy::run_episode(&s, seed, deploy::RunOptions::default()).unwrap();

@@ -1,5 +1,5 @@
 fn main() {
-    let s = world_state::Scenario::load(std::path::Path::new("scenarios/square.toml")).unwrap();
+    let s = world_state::Scenario::load(std::path::Path::new(&std::env::var("SCEN").unwrap_or("scenarios/square.toml".into()))).unwrap();
     let n: u64 = std::env::args().nth(1).and_then(|a| a.parse().ok()).unwrap_or(20);
     let mut conv = 0;
     let mut asm = 0;

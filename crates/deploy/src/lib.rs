@@ -1,6 +1,9 @@
 //! The `bgbg` program's library: in-process simulated runs with the agents'
 //! planner, the paper's convergence and timing benchmarks, and their reports.
 
+pub mod bench;
+pub mod cli;
 pub mod episode;
+pub mod report;
 
 pub use episode::{run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD};

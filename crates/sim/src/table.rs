@@ -12,7 +12,9 @@ use world_state::{
 
 /// Pushing iterations per sub-step before a motion counts as blocked.
 const MAX_PUSH_ROUNDS: usize = 16;
-/// Increments tried when a part slides off sideways (each `contact_slop`).
+/// Increments tried when a part slides off sideways (each `contact_slop`, at
+/// least 2 mm): a part that must slide farther than about 0.1 m to clear
+/// blocks the motion instead.
 const SIDEWAYS_STEPS: usize = 200;
 
 /// What the simulation refuses.

@@ -1,0 +1,221 @@
+//! The `bgbg` command line.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use world_state::Scenario;
+
+use crate::bench::{convergence_summary, run_many, timing_summary};
+use crate::episode::{run_episode, RunOptions, CONVERGENCE_THRESHOLD};
+use crate::report::{arm_summaries, ensure_dir, holders, plot_loss_curves, write_json, write_trajectory_csv};
+
+/// Exit status of `bgbg run` when the run finished but the assembly did not
+/// complete.
+pub const EXIT_NOT_ASSEMBLED: u8 = 2;
+
+/// BGBG: decentralised gradient-based planning for bimanual assembly.
+#[derive(Debug, Parser)]
+#[command(name = "bgbg", version, about, long_about = None)]
+pub struct Cli {
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Sub-commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// One simulated assembly in one process (all arms, the agents' planner).
+    Run(RunArgs),
+    /// The paper's experiments.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// `bgbg run`.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Scenario file (TOML).
+    #[arg(long, default_value = "scenarios/square.toml")]
+    pub scenario: PathBuf,
+    /// Seed of the random initial poses.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output directory for trajectory.csv and loss.png.
+    #[arg(long, default_value = "runs/latest")]
+    pub out: PathBuf,
+}
+
+/// `bgbg bench ...`.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Convergence over many random initial states (paper: 50 runs).
+    Convergence(ConvergenceArgs),
+    /// Planning time per component and per tick.
+    Timing(TimingArgs),
+}
+
+/// `bgbg bench convergence`.
+#[derive(Debug, Args)]
+pub struct ConvergenceArgs {
+    /// Scenario file (TOML).
+    #[arg(long, default_value = "scenarios/square.toml")]
+    pub scenario: PathBuf,
+    /// Number of runs (seeds S..S+N-1).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub runs: u32,
+    /// First seed S.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output directory for summary.json and loss_curves.png.
+    #[arg(long, default_value = "runs/convergence")]
+    pub out: PathBuf,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// `bgbg bench timing`.
+#[derive(Debug, Args)]
+pub struct TimingArgs {
+    /// Scenario file (TOML).
+    #[arg(long, default_value = "scenarios/square.toml")]
+    pub scenario: PathBuf,
+    /// Number of runs (seeds S..S+N-1).
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub runs: u32,
+    /// First seed S.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+fn load(path: &Path) -> Result<Scenario> {
+    Scenario::load(path).map_err(anyhow::Error::new)
+}
+
+/// Run the parsed command line.
+///
+/// # Errors
+/// Bad scenario files, failed runs and unwritable outputs.
+pub fn execute(cli: Cli) -> Result<ExitCode> {
+    match cli.command {
+        Command::Run(args) => run(&args),
+        Command::Bench(BenchCommand::Convergence(args)) => convergence(&args),
+        Command::Bench(BenchCommand::Timing(args)) => timing(&args),
+    }
+}
+
+fn run(args: &RunArgs) -> Result<ExitCode> {
+    let scenario = load(&args.scenario)?;
+    let episode = run_episode(&scenario, args.seed, RunOptions::default())
+        .with_context(|| format!("run of {} with seed {}", args.scenario.display(), args.seed))?;
+    ensure_dir(&args.out)?;
+    let csv = args.out.join("trajectory.csv");
+    write_trajectory_csv(&csv, &scenario, &episode)?;
+    let png = args.out.join("loss.png");
+    plot_loss_curves(
+        &png,
+        &format!("{}: seed {}", scenario.name, args.seed),
+        &[episode.normalised_curve()],
+    )?;
+
+    let last = episode.records.last().map_or(0, |r| r.step);
+    println!("scenario      {} ({} components, {} arms)", scenario.name, scenario.components.len(), scenario.arms.len());
+    println!("seed          {}", args.seed);
+    println!("steps         {last} of {}", scenario.steps);
+    println!(
+        "assembled     {}",
+        if episode.assembled { "yes" } else { "no" }
+    );
+    println!("final loss    {:.5} (normalised; converged below {CONVERGENCE_THRESHOLD})", episode.final_loss());
+    match episode.steps_to_converge() {
+        Some(s) => println!("converged at  step {s}"),
+        None => println!("converged at  never"),
+    }
+    for arm in arm_summaries(&scenario, &episode) {
+        println!("arm {:<9} placed {} handed over {}", arm.arm, arm.placed, arm.handed_over);
+    }
+    let shared = holders(&episode).iter().filter(|h| h.len() > 1).count();
+    println!("shared parts  {shared} (held by more than one arm)");
+    #[allow(clippy::cast_precision_loss)]
+    let per_component = episode.planner_time.as_secs_f64() * 1e6 / scenario.components.len() as f64;
+    println!(
+        "planner time  {:.1} us total, {per_component:.1} us per component",
+        episode.planner_time.as_secs_f64() * 1e6
+    );
+    println!("wrote         {} and {}", csv.display(), png.display());
+    Ok(if episode.assembled {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_NOT_ASSEMBLED)
+    })
+}
+
+fn progress(runs: u64) -> ProgressBar {
+    let bar = ProgressBar::new(runs);
+    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed_precise} eta {eta}") {
+        bar.set_style(style);
+    }
+    bar
+}
+
+fn threads(requested: Option<usize>) -> usize {
+    requested
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, std::num::NonZero::get))
+        .max(1)
+}
+
+fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
+    let scenario = load(&args.scenario)?;
+    let runs = args.runs as usize;
+    let bar = progress(u64::from(args.runs));
+    let episodes = run_many(&scenario, args.seed, runs, threads(args.threads), &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    ensure_dir(&args.out)?;
+    let summary = convergence_summary(&scenario, args.seed, &episodes);
+    write_json(&args.out.join("summary.json"), &summary)?;
+    let curves: Vec<Vec<f64>> = episodes.iter().map(crate::episode::Episode::normalised_curve).collect();
+    plot_loss_curves(
+        &args.out.join("loss_curves.png"),
+        &format!("{}: {} runs from seed {}", scenario.name, runs, args.seed),
+        &curves,
+    )?;
+    if let Some(m) = summary.steps_to_converge_median {
+        println!("steps to converge median={m:.0} max={}", summary.steps_to_converge_max.unwrap_or(0));
+    }
+    println!("assembled {}/{}", summary.assembled, summary.runs);
+    println!("wrote {}", args.out.join("summary.json").display());
+    println!("converged {}/{}", summary.converged, summary.runs);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn timing(args: &TimingArgs) -> Result<ExitCode> {
+    let scenario = load(&args.scenario)?;
+    let runs = args.runs as usize;
+    let bar = progress(u64::from(args.runs));
+    // One thread: the figures are per-core compute time, undisturbed.
+    let episodes = run_many(&scenario, args.seed, runs, 1, &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    let t = timing_summary(&episodes).context("no runs")?;
+    println!("runs={} components={} assembled={}", t.runs, t.components, t.assembled);
+    println!(
+        "ticks_per_run median={:.0} p90={:.0} max={:.0}",
+        t.ticks_per_run.median, t.ticks_per_run.p90, t.ticks_per_run.max
+    );
+    println!(
+        "per_tick_ns median={:.0} p90={:.0} max={:.0}",
+        t.per_tick_ns.median, t.per_tick_ns.p90, t.per_tick_ns.max
+    );
+    println!(
+        "sim_per_run_ms median={:.2} p90={:.2} max={:.2} (excluded)",
+        t.sim_per_run_ms.median, t.sim_per_run_ms.p90, t.sim_per_run_ms.max
+    );
+    println!(
+        "per_component_us median={:.2} p90={:.2} max={:.2}",
+        t.per_component_us.median, t.per_component_us.p90, t.per_component_us.max
+    );
+    Ok(ExitCode::SUCCESS)
+}
