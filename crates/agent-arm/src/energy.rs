@@ -73,7 +73,12 @@ pub fn barrier_gradient(workspace: &Workspace, p: &Vector3<f64>, mu: f64) -> Vec
 /// Linear slacks are handled exactly, the (concave) reach slack by
 /// backtracking, so the hand never leaves the set.
 #[must_use]
-pub fn fraction_to_boundary(workspace: &Workspace, p: &Vector3<f64>, delta: &Vector3<f64>, tau: f64) -> f64 {
+pub fn fraction_to_boundary(
+    workspace: &Workspace,
+    p: &Vector3<f64>,
+    delta: &Vector3<f64>,
+    tau: f64,
+) -> f64 {
     let mut alpha: f64 = 1.0;
     workspace.for_each_constraint(p, |s, ds| {
         let rate = ds.dot(delta);
@@ -157,7 +162,11 @@ mod tests {
             let fd = (contact_surrogate(&plus, &c, sigma2).ln()
                 - contact_surrogate(&minus, &c, sigma2).ln())
                 / (2.0 * step);
-            assert!((fd - analytic[k]).abs() < 1e-6, "{k}: {fd} vs {}", analytic[k]);
+            assert!(
+                (fd - analytic[k]).abs() < 1e-6,
+                "{k}: {fd} vs {}",
+                analytic[k]
+            );
         }
     }
 
@@ -175,7 +184,11 @@ mod tests {
             plus[k] += step;
             minus[k] -= step;
             let fd = (f(&plus) - f(&minus)) / (2.0 * step);
-            assert!((fd - analytic[k]).abs() < 1e-6, "{k}: {fd} vs {}", analytic[k]);
+            assert!(
+                (fd - analytic[k]).abs() < 1e-6,
+                "{k}: {fd} vs {}",
+                analytic[k]
+            );
         }
     }
 
@@ -191,7 +204,11 @@ mod tests {
             plus[k] += step;
             minus[k] -= step;
             let fd = (barrier(&w, &plus, mu) - barrier(&w, &minus, mu)) / (2.0 * step);
-            assert!((fd - analytic[k]).abs() < 1e-6, "{k}: {fd} vs {}", analytic[k]);
+            assert!(
+                (fd - analytic[k]).abs() < 1e-6,
+                "{k}: {fd} vs {}",
+                analytic[k]
+            );
         }
     }
 

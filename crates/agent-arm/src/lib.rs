@@ -7,6 +7,7 @@
 //! allocation per tick.
 
 pub mod energy;
+pub mod fixture;
 pub mod planner;
 
 pub use planner::{

@@ -8,13 +8,13 @@ use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, pose_is_finite, yaw_of, ArmId, ArmSpec, ComponentId, ComponentState, Feature, PlannerParams,
-    Workspace,
+    pose_feature, pose_is_finite, yaw_of, ArmId, ArmSpec, ComponentId, ComponentState, Feature,
+    PlannerParams, Workspace,
 };
 
 use crate::energy::{
-    achievable_goal_loss, reachable_goal, barrier_gradient, contact_log_gradient, energy, fraction_to_boundary,
-    in_contact,
+    achievable_goal_loss, barrier_gradient, contact_log_gradient, energy, fraction_to_boundary,
+    in_contact, reachable_goal,
 };
 
 /// Fraction-to-boundary parameter `τ`: a step may use up to 90 % of the
@@ -227,7 +227,8 @@ impl Planner {
             // Never derive a target from a non-finite measurement: park.
             return self.idle(self.home);
         }
-        if !(self.workspace.min_slack(&hand.pose.translation.vector) > 0.0) {
+        let slack = self.workspace.min_slack(&hand.pose.translation.vector);
+        if slack.is_nan() || slack <= 0.0 {
             return self.restore(hand);
         }
         let hand_f = pose_feature(&hand.pose);
@@ -270,7 +271,11 @@ impl Planner {
     /// (equation `eq:cost`), restricted to components this hand may work
     /// on: not carried by another arm, reachable, improvable inside `H_i`,
     /// and not claimed by a peer with priority (see [`peer_has_priority`]).
-    fn select<'a>(&self, hand_f: &Feature, input: &TickInput<'a>) -> Option<(&'a ComponentView, f64)> {
+    fn select<'a>(
+        &self,
+        hand_f: &Feature,
+        input: &TickInput<'a>,
+    ) -> Option<(&'a ComponentView, f64)> {
         let p = &self.params;
         let mut best: Option<(&ComponentView, f64)> = None;
         for c in input.components {
@@ -278,8 +283,8 @@ impl Planner {
                 continue;
             }
             let g = c.goal_loss();
-            if !(g > p.goal_threshold) {
-                // Placed (or NaN: never act on a non-finite pose).
+            if !needs_work(g, p.goal_threshold) {
+                // Placed (or non-finite: never act on a non-finite pose).
                 continue;
             }
             let grasp_p = Vector3::new(c.feature[0], c.feature[1], c.feature[2]);
@@ -287,7 +292,12 @@ impl Planner {
                 continue;
             }
             let d2 = feature_distance_sq(hand_f, &c.feature);
-            let f = energy(g, d2, in_contact(hand_f, &c.feature, p.contact_threshold), p.contact_scale);
+            let f = energy(
+                g,
+                d2,
+                in_contact(hand_f, &c.feature, p.contact_threshold),
+                p.contact_scale,
+            );
             if best.is_some_and(|(_, bf)| bf <= f) {
                 continue;
             }
@@ -297,7 +307,9 @@ impl Planner {
             // My claim on n is what the peers see of me: my published energy
             // if I already published n, else my current energy (a newcomer).
             let claim = match input.published {
-                Some(mine) if mine.component == Some(c.id) && mine.energy.is_finite() => mine.energy,
+                Some(mine) if mine.component == Some(c.id) && mine.energy.is_finite() => {
+                    mine.energy
+                }
                 _ => f,
             };
             if input
@@ -387,7 +399,7 @@ impl Planner {
         };
         // Done with it: placed, or within √ε_g (in distance) of the best this
         // set allows; with the goal inside `H_i` both read `g ≤ ε_g`.
-        if !(g > p.goal_threshold) || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt() {
+        if !needs_work(g, p.goal_threshold) || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt() {
             sub_goal.phase = Phase::Release;
             return TickOutput {
                 sub_goal,
@@ -427,7 +439,12 @@ impl Planner {
     /// `a` in features: `h̃ + t_s σ² ∇_h log P̃ = h̃ − 2 t_s (h̃ − a)`. The
     /// `σ²` preconditioner makes `t_s` alone set the rate, as in the
     /// authors' code. Then the barrier-constrained step.
-    fn step_toward(&self, hand: &HandView, hand_f: &Feature, attractor: &Feature) -> Isometry3<f64> {
+    fn step_toward(
+        &self,
+        hand: &HandView,
+        hand_f: &Feature,
+        attractor: &Feature,
+    ) -> Isometry3<f64> {
         let p = &self.params;
         let ascent = contact_log_gradient(hand_f, attractor, p.contact_scale) * p.contact_scale;
         let desired = feature_pose(&(hand_f + p.step_size * ascent), yaw_of(&hand.pose));
@@ -440,7 +457,8 @@ impl Planner {
     fn constrained_step(&self, hand: &HandView, desired: &Isometry3<f64>) -> Isometry3<f64> {
         let p = &self.params;
         let from = hand.pose.translation.vector;
-        let mut delta = desired.translation.vector - from
+        let mut delta = desired.translation.vector
+            - from
             - p.step_size * barrier_gradient(&self.workspace, &from, p.barrier_weight);
         let len = delta.norm();
         if len > p.max_translation {
@@ -490,7 +508,12 @@ impl Planner {
 /// incumbents compare the same pair of published numbers and agree), else
 /// my current energy (a newcomer must beat the incumbent's published value).
 #[must_use]
-pub fn peer_has_priority(peer: &PeerSubGoal, component: ComponentId, my_energy: f64, me: ArmId) -> bool {
+pub fn peer_has_priority(
+    peer: &PeerSubGoal,
+    component: ComponentId,
+    my_energy: f64,
+    me: ArmId,
+) -> bool {
     if peer.component != Some(component) {
         return false;
     }
@@ -501,6 +524,12 @@ pub fn peer_has_priority(peer: &PeerSubGoal, component: ComponentId, my_energy: 
         return false;
     }
     peer.energy < my_energy || (peer.energy == my_energy && peer.arm < me)
+}
+
+/// Whether a goal loss says "not placed yet": finite and above `ε_g`. A
+/// non-finite loss (from a non-finite pose) never asks for work.
+fn needs_work(goal_loss: f64, goal_threshold: f64) -> bool {
+    goal_loss.is_finite() && goal_loss > goal_threshold
 }
 
 /// Wrap an angle to `(-π, π]`.
@@ -514,4 +543,435 @@ pub fn wrap_angle(a: f64) -> f64 {
         w -= two_pi;
     }
     w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use world_state::{table_pose, ArmSpec};
+
+    fn arm(id: u16, min: [f64; 3], max: [f64; 3]) -> ArmSpec {
+        let ws = Workspace::boxed(Vector3::from(min), Vector3::from(max));
+        ArmSpec {
+            id: ArmId(id),
+            name: format!("arm{id}"),
+            home: table_pose(0.0, 0.0, 0.3, 0.0),
+            workspace: ws,
+            reachable: ws,
+        }
+    }
+
+    fn planner() -> Planner {
+        Planner::new(
+            &arm(0, [-1.0, -1.0, 0.0], [1.0, 1.0, 0.6]),
+            PlannerParams::default(),
+        )
+    }
+
+    fn view(
+        id: u16,
+        pose: Isometry3<f64>,
+        goal: Isometry3<f64>,
+        held_by: Option<ArmId>,
+    ) -> ComponentView {
+        ComponentView::new(&ComponentState {
+            id: ComponentId(id),
+            pose,
+            goal,
+            held_by,
+        })
+    }
+
+    fn hand(x: f64, y: f64, z: f64) -> HandView {
+        HandView {
+            pose: table_pose(x, y, z, 0.0),
+            gripper_closed: false,
+        }
+    }
+
+    fn tick(
+        p: &Planner,
+        hand: &HandView,
+        comps: &[ComponentView],
+        peers: &[PeerSubGoal],
+    ) -> TickOutput {
+        p.tick(&TickInput {
+            hand,
+            components: comps,
+            peers,
+            published: None,
+        })
+    }
+
+    #[test]
+    fn selection_ignores_placed_components_and_follows_the_smallest_energy() {
+        let p = planner();
+        let goal = table_pose(0.0, 0.0, 0.021, 0.0);
+        let placed = view(0, goal, goal, None);
+        let near_goal = view(
+            1,
+            table_pose(0.3, 0.0, 0.021, 0.0),
+            table_pose(0.2, 0.0, 0.021, 0.0),
+            None,
+        );
+        let far_from_goal = view(
+            2,
+            table_pose(0.3, 0.1, 0.021, 0.0),
+            table_pose(-0.5, 0.5, 0.021, 0.0),
+            None,
+        );
+        let h = hand(0.0, 0.0, 0.021);
+        let out = tick(&p, &h, &[placed, near_goal, far_from_goal], &[]);
+        assert_eq!(out.sub_goal.component, Some(ComponentId(1)));
+        // The hand sits on the placed component: it still ignores it.
+        assert!(!out.sub_goal.holding);
+        // Once component 1 is placed too, component 2 is next.
+        let now_placed = view(
+            1,
+            table_pose(0.2, 0.0, 0.021, 0.0),
+            table_pose(0.2, 0.0, 0.021, 0.0),
+            None,
+        );
+        let out = tick(&p, &h, &[placed, now_placed, far_from_goal], &[]);
+        assert_eq!(out.sub_goal.component, Some(ComponentId(2)));
+        // Nothing left: idle, heading home.
+        let out = tick(&p, &h, &[placed, now_placed], &[]);
+        assert_eq!(out.sub_goal.phase, Phase::Idle);
+        assert!(out.command.target.translation.vector.z > h.pose.translation.vector.z);
+    }
+
+    #[test]
+    fn selected_energy_is_the_minimum_over_candidates() {
+        let p = planner();
+        let h = hand(0.1, -0.2, 0.2);
+        let comps: Vec<ComponentView> = (0..6)
+            .map(|i| {
+                let t = f64::from(i);
+                view(
+                    i,
+                    table_pose(0.1 * t, 0.05 * t, 0.021, 0.3 * t),
+                    table_pose(-0.2, 0.1 * t, 0.021, 0.0),
+                    None,
+                )
+            })
+            .collect();
+        let out = tick(&p, &h, &comps, &[]);
+        let hand_f = pose_feature(&h.pose);
+        let best = comps
+            .iter()
+            .map(|c| {
+                energy(
+                    c.goal_loss(),
+                    feature_distance_sq(&hand_f, &c.feature),
+                    false,
+                    1.0,
+                )
+            })
+            .fold(f64::INFINITY, f64::min);
+        assert!((out.sub_goal.energy - best).abs() < 1e-12);
+    }
+
+    #[test]
+    fn never_picks_a_component_another_arm_holds() {
+        let p = planner();
+        let c = view(
+            0,
+            table_pose(0.2, 0.0, 0.021, 0.0),
+            table_pose(-0.2, 0.0, 0.021, 0.0),
+            Some(ArmId(1)),
+        );
+        let out = tick(&p, &hand(0.2, 0.0, 0.021), &[c], &[]);
+        assert_eq!(out.sub_goal.component, None);
+        assert_eq!(out.command.gripper, Gripper::Open);
+    }
+
+    #[test]
+    fn conflict_rule_is_decided_by_published_values() {
+        let p = planner();
+        let a = view(
+            0,
+            table_pose(0.2, 0.0, 0.021, 0.0),
+            table_pose(-0.2, 0.0, 0.021, 0.0),
+            None,
+        );
+        let b = view(
+            1,
+            table_pose(-0.6, 0.6, 0.021, 0.0),
+            table_pose(-0.2, 0.4, 0.021, 0.0),
+            None,
+        );
+        let h = hand(0.2, 0.0, 0.2);
+        let alone = tick(&p, &h, &[a, b], &[]);
+        assert_eq!(alone.sub_goal.component, Some(ComponentId(0)));
+        let mine = alone.sub_goal.energy;
+        let peer = |energy: f64, holding: bool, arm: u16| PeerSubGoal {
+            arm: ArmId(arm),
+            component: Some(ComponentId(0)),
+            energy,
+            holding,
+        };
+        // A peer with a lower energy keeps it; with a higher one it yields.
+        assert_eq!(
+            tick(&p, &h, &[a, b], &[peer(mine * 0.5, false, 1)])
+                .sub_goal
+                .component,
+            Some(ComponentId(1))
+        );
+        assert_eq!(
+            tick(&p, &h, &[a, b], &[peer(mine * 2.0, false, 1)])
+                .sub_goal
+                .component,
+            Some(ComponentId(0))
+        );
+        // A holding peer always keeps it.
+        assert_eq!(
+            tick(&p, &h, &[a, b], &[peer(mine * 2.0, true, 1)])
+                .sub_goal
+                .component,
+            Some(ComponentId(1))
+        );
+        // Exact tie: the lower arm id wins, on both sides.
+        assert!(peer_has_priority(
+            &peer(mine, false, 0),
+            ComponentId(0),
+            mine,
+            ArmId(1)
+        ));
+        assert!(!peer_has_priority(
+            &peer(mine, false, 1),
+            ComponentId(0),
+            mine,
+            ArmId(0)
+        ));
+        // Two incumbents compare their published values: my published claim counts.
+        let my_published = PeerSubGoal {
+            arm: ArmId(0),
+            component: Some(ComponentId(0)),
+            energy: mine * 3.0,
+            holding: false,
+        };
+        let out = p.tick(&TickInput {
+            hand: &h,
+            components: &[a, b],
+            peers: &[peer(mine * 2.0, false, 1)],
+            published: Some(&my_published),
+        });
+        assert_eq!(out.sub_goal.component, Some(ComponentId(1)));
+    }
+
+    #[test]
+    fn contact_closes_the_gripper_and_carry_descends_the_goal_loss() {
+        let p = planner();
+        let start = table_pose(0.3, 0.2, 0.021, 0.4);
+        let goal = table_pose(0.31, 0.2, 0.021, 0.4);
+        let c = view(0, start, goal, None);
+        let h = HandView {
+            pose: start,
+            gripper_closed: false,
+        };
+        let out = tick(&p, &h, &[c], &[]);
+        assert_eq!(out.sub_goal.phase, Phase::Grasp);
+        assert_eq!(out.command.gripper, Gripper::Closed);
+        // Held and aligned over the goal: one step is −t_s (∇_c g + ∇B).
+        let held = view(0, start, goal, Some(ArmId(0)));
+        let h = HandView {
+            pose: start,
+            gripper_closed: true,
+        };
+        let out = tick(&p, &h, &[held], &[]);
+        assert_eq!(out.sub_goal.phase, Phase::Carry);
+        assert!(out.sub_goal.holding);
+        let moved = out.command.target.translation.vector - start.translation.vector;
+        let from = start.translation.vector;
+        let expected = -0.2 * 2.0 * (from - goal.translation.vector)
+            - 0.2 * barrier_gradient(p.workspace(), &from, p.params().barrier_weight);
+        assert!(
+            (moved - expected).norm() < 1e-9,
+            "{moved:?} vs {expected:?}"
+        );
+        // At the goal: release.
+        let at_goal = view(0, goal, goal, Some(ArmId(0)));
+        let out = tick(
+            &p,
+            &HandView {
+                pose: goal,
+                gripper_closed: true,
+            },
+            &[at_goal],
+            &[],
+        );
+        assert_eq!(out.sub_goal.phase, Phase::Release);
+        assert_eq!(out.command.gripper, Gripper::Open);
+    }
+
+    #[test]
+    fn approach_goes_through_the_pregrasp_then_descends() {
+        let p = planner();
+        let c = view(
+            0,
+            table_pose(0.5, 0.0, 0.021, 0.0),
+            table_pose(0.0, 0.0, 0.021, 0.0),
+            None,
+        );
+        let far = tick(&p, &hand(-0.5, 0.0, 0.021), &[c], &[]);
+        assert_eq!(far.sub_goal.phase, Phase::Approach);
+        assert!(
+            far.command.target.translation.vector.z > 0.021,
+            "rises toward the pre-grasp"
+        );
+        let above = tick(&p, &hand(0.5, 0.0, 0.181), &[c], &[]);
+        assert_eq!(above.sub_goal.phase, Phase::Descend);
+        assert!(above.command.target.translation.vector.z < 0.181);
+    }
+
+    #[test]
+    fn a_part_whose_goal_is_outside_the_set_is_released_at_the_boundary() {
+        // Workspace x ≤ 0.15; goal at x = 0.8.
+        let p = Planner::new(
+            &arm(0, [-1.0, -1.0, 0.0], [0.15, 1.0, 0.6]),
+            PlannerParams::default(),
+        );
+        let goal = table_pose(0.8, 0.0, 0.021, 0.0);
+        let far = view(0, table_pose(-0.5, 0.0, 0.021, 0.0), goal, None);
+        assert_eq!(
+            tick(&p, &hand(-0.5, 0.0, 0.2), &[far], &[])
+                .sub_goal
+                .component,
+            Some(ComponentId(0))
+        );
+        // Carried to the shrunk boundary x = 0.13: done with it.
+        let edge = table_pose(0.13, 0.0, 0.021, 0.0);
+        let held = view(0, edge, goal, Some(ArmId(0)));
+        let out = tick(
+            &p,
+            &HandView {
+                pose: edge,
+                gripper_closed: true,
+            },
+            &[held],
+            &[],
+        );
+        assert_eq!(out.sub_goal.phase, Phase::Release);
+        // Left there, it is not picked up again for a marginal gain...
+        let left_there = view(0, table_pose(0.11, 0.0, 0.021, 0.0), goal, None);
+        assert_eq!(
+            tick(&p, &hand(0.0, 0.0, 0.2), &[left_there], &[])
+                .sub_goal
+                .component,
+            None
+        );
+        // ...and a hand carrying it never leaves the set.
+        let mut h = HandView {
+            pose: table_pose(0.0, 0.0, 0.121, 0.0),
+            gripper_closed: true,
+        };
+        for _ in 0..100 {
+            let c = view(
+                0,
+                h.pose * table_pose(0.0, 0.0, -0.1, 0.0),
+                goal,
+                Some(ArmId(0)),
+            );
+            let out = tick(&p, &h, &[c], &[]);
+            if out.sub_goal.phase == Phase::Release {
+                break;
+            }
+            h.pose = out.command.target;
+            assert!(p.workspace().min_slack(&h.pose.translation.vector) > 0.0);
+        }
+    }
+
+    #[test]
+    fn non_finite_inputs_never_produce_non_finite_targets() {
+        let p = planner();
+        let bad = HandView {
+            pose: table_pose(f64::NAN, 0.0, 0.2, 0.0),
+            gripper_closed: false,
+        };
+        let c = view(
+            0,
+            table_pose(0.2, 0.0, 0.021, 0.0),
+            table_pose(-0.2, 0.0, 0.021, 0.0),
+            None,
+        );
+        let out = tick(&p, &bad, &[c], &[]);
+        assert!(world_state::pose_is_finite(&out.command.target));
+        let nan_comp = view(
+            1,
+            table_pose(f64::NAN, 0.0, 0.021, 0.0),
+            table_pose(0.0, 0.0, 0.021, 0.0),
+            None,
+        );
+        let out = tick(&p, &hand(0.0, 0.0, 0.2), &[nan_comp], &[]);
+        assert_eq!(out.sub_goal.component, None);
+        assert!(world_state::pose_is_finite(&out.command.target));
+    }
+
+    #[test]
+    fn a_hand_outside_its_set_moves_back_in() {
+        let p = planner();
+        let out = tick(&p, &hand(1.5, 0.0, 0.2), &[], &[]);
+        assert_eq!(out.sub_goal.phase, Phase::Recover);
+        assert!(out.command.target.translation.vector.x < 1.5);
+    }
+
+    #[test]
+    fn wrap_angle_stays_in_range() {
+        for k in -20..20 {
+            let a = f64::from(k) * 0.7;
+            let w = wrap_angle(a);
+            assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI + 1e-12);
+            assert!(
+                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+        /// The log barrier with the fraction-to-boundary rule keeps a hand
+        /// inside its set whatever it is drawn toward.
+        #[test]
+        fn barrier_keeps_random_hands_inside_their_sets(
+            lo in prop::array::uniform3(-1.0..-0.05f64),
+            size in prop::array::uniform3(0.2..1.5f64),
+            start in prop::array::uniform3(0.05..0.95f64),
+            targets in prop::collection::vec((prop::array::uniform3(-3.0..3.0f64), -3.0..3.0f64, any::<bool>()), 1..6),
+            reach in prop::option::of(0.3..2.0f64),
+        ) {
+            let min = Vector3::from(lo);
+            let max = min + Vector3::from(size);
+            let mut ws = Workspace::boxed(min, max);
+            let centre = (min + max) / 2.0;
+            if let Some(r) = reach {
+                ws.reach = Some(world_state::Reach { base: centre, radius: r });
+            }
+            let spec = ArmSpec { id: ArmId(0), name: "a".into(), home: table_pose(centre.x, centre.y, centre.z, 0.0), workspace: ws, reachable: ws };
+            let p = Planner::new(&spec, PlannerParams::default());
+            let s = Vector3::from(start);
+            let mut pos = min + (max - min).component_mul(&s);
+            if !ws.contains(&pos, 1e-6) {
+                pos = ws.project(&pos, 0.01);
+            }
+            let mut h = HandView { pose: table_pose(pos.x, pos.y, pos.z, 0.0), gripper_closed: false };
+            for (k, (t, yaw, held)) in targets.iter().enumerate() {
+                let goal = table_pose(t[0], t[1], t[2].abs(), *yaw);
+                for _ in 0..40 {
+                    let comp = if *held {
+                        h.gripper_closed = true;
+                        view(0, h.pose, goal, Some(ArmId(0)))
+                    } else {
+                        h.gripper_closed = false;
+                        view(u16::try_from(k).unwrap_or(0), table_pose(t[0], t[1], t[2].abs(), *yaw), table_pose(0.0, 0.0, 0.02, 0.0), None)
+                    };
+                    let out = tick(&p, &h, &[comp], &[]);
+                    let next = out.command.target.translation.vector;
+                    prop_assert!(ws.min_slack(&next) > 0.0, "left the set: slack {}", ws.min_slack(&next));
+                    h.pose = out.command.target;
+                }
+            }
+        }
+    }
 }

@@ -36,7 +36,10 @@ pub fn run_many(
                         if i >= runs {
                             break mine;
                         }
-                        mine.push((i, run_episode(scenario, seed + i as u64, RunOptions::default())));
+                        mine.push((
+                            i,
+                            run_episode(scenario, seed + i as u64, RunOptions::default()),
+                        ));
                         on_done();
                     }
                 })
@@ -93,7 +96,11 @@ pub struct ConvergenceSummary {
 
 /// Summarise convergence runs.
 #[must_use]
-pub fn convergence_summary(scenario: &Scenario, seed: u64, episodes: &[Episode]) -> ConvergenceSummary {
+pub fn convergence_summary(
+    scenario: &Scenario,
+    seed: u64,
+    episodes: &[Episode],
+) -> ConvergenceSummary {
     let per_run: Vec<RunSummary> = episodes
         .iter()
         .map(|e| RunSummary {
@@ -203,7 +210,10 @@ pub fn timing_summary(episodes: &[Episode]) -> Option<TimingSummary> {
         .collect();
     #[allow(clippy::cast_precision_loss)]
     let ticks_per_run: Vec<f64> = episodes.iter().map(|e| e.tick_times.len() as f64).collect();
-    let sim: Vec<f64> = episodes.iter().map(|e| e.sim_time.as_secs_f64() * 1e3).collect();
+    let sim: Vec<f64> = episodes
+        .iter()
+        .map(|e| e.sim_time.as_secs_f64() * 1e3)
+        .collect();
     Some(TimingSummary {
         runs: episodes.len(),
         components: episodes.first()?.components,

@@ -10,11 +10,13 @@ use world_state::Scenario;
 
 use crate::bench::{convergence_summary, run_many, timing_summary};
 use crate::episode::{run_episode, RunOptions, CONVERGENCE_THRESHOLD};
-use crate::report::{arm_summaries, ensure_dir, holders, plot_loss_curves, write_json, write_trajectory_csv};
+use crate::report::{
+    arm_summaries, ensure_dir, holders, plot_loss_curves, write_json, write_trajectory_csv,
+};
 
 /// Exit status of `bgbg run` when the run finished but the assembly did not
 /// complete.
-pub const EXIT_NOT_ASSEMBLED: u8 = 2;
+pub const EXIT_NOT_ASSEMBLED: u8 = 3;
 
 /// BGBG: decentralised gradient-based planning for bimanual assembly.
 #[derive(Debug, Parser)]
@@ -123,20 +125,31 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     )?;
 
     let last = episode.records.last().map_or(0, |r| r.step);
-    println!("scenario      {} ({} components, {} arms)", scenario.name, scenario.components.len(), scenario.arms.len());
+    println!(
+        "scenario      {} ({} components, {} arms)",
+        scenario.name,
+        scenario.components.len(),
+        scenario.arms.len()
+    );
     println!("seed          {}", args.seed);
     println!("steps         {last} of {}", scenario.steps);
     println!(
         "assembled     {}",
         if episode.assembled { "yes" } else { "no" }
     );
-    println!("final loss    {:.5} (normalised; converged below {CONVERGENCE_THRESHOLD})", episode.final_loss());
+    println!(
+        "final loss    {:.5} (normalised; converged below {CONVERGENCE_THRESHOLD})",
+        episode.final_loss()
+    );
     match episode.steps_to_converge() {
         Some(s) => println!("converged at  step {s}"),
         None => println!("converged at  never"),
     }
     for arm in arm_summaries(&scenario, &episode) {
-        println!("arm {:<9} placed {} handed over {}", arm.arm, arm.placed, arm.handed_over);
+        println!(
+            "arm {:<9} placed {} handed over {}",
+            arm.arm, arm.placed, arm.handed_over
+        );
     }
     let shared = holders(&episode).iter().filter(|h| h.len() > 1).count();
     println!("shared parts  {shared} (held by more than one arm)");
@@ -156,7 +169,9 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
 
 fn progress(runs: u64) -> ProgressBar {
     let bar = ProgressBar::new(runs);
-    if let Ok(style) = ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed_precise} eta {eta}") {
+    if let Ok(style) =
+        ProgressStyle::with_template("{bar:40} {pos}/{len} runs {elapsed_precise} eta {eta}")
+    {
         bar.set_style(style);
     }
     bar
@@ -172,19 +187,27 @@ fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
     let scenario = load(&args.scenario)?;
     let runs = args.runs as usize;
     let bar = progress(u64::from(args.runs));
-    let episodes = run_many(&scenario, args.seed, runs, threads(args.threads), &|| bar.inc(1))?;
+    let episodes = run_many(&scenario, args.seed, runs, threads(args.threads), &|| {
+        bar.inc(1)
+    })?;
     bar.finish_and_clear();
     ensure_dir(&args.out)?;
     let summary = convergence_summary(&scenario, args.seed, &episodes);
     write_json(&args.out.join("summary.json"), &summary)?;
-    let curves: Vec<Vec<f64>> = episodes.iter().map(crate::episode::Episode::normalised_curve).collect();
+    let curves: Vec<Vec<f64>> = episodes
+        .iter()
+        .map(crate::episode::Episode::normalised_curve)
+        .collect();
     plot_loss_curves(
         &args.out.join("loss_curves.png"),
         &format!("{}: {} runs from seed {}", scenario.name, runs, args.seed),
         &curves,
     )?;
     if let Some(m) = summary.steps_to_converge_median {
-        println!("steps to converge median={m:.0} max={}", summary.steps_to_converge_max.unwrap_or(0));
+        println!(
+            "steps to converge median={m:.0} max={}",
+            summary.steps_to_converge_max.unwrap_or(0)
+        );
     }
     println!("assembled {}/{}", summary.assembled, summary.runs);
     println!("wrote {}", args.out.join("summary.json").display());
@@ -200,7 +223,10 @@ fn timing(args: &TimingArgs) -> Result<ExitCode> {
     let episodes = run_many(&scenario, args.seed, runs, 1, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let t = timing_summary(&episodes).context("no runs")?;
-    println!("runs={} components={} assembled={}", t.runs, t.components, t.assembled);
+    println!(
+        "runs={} components={} assembled={}",
+        t.runs, t.components, t.assembled
+    );
     println!(
         "ticks_per_run median={:.0} p90={:.0} max={:.0}",
         t.ticks_per_run.median, t.ticks_per_run.p90, t.ticks_per_run.max

@@ -5,7 +5,9 @@
 
 use std::time::{Duration, Instant};
 
-use agent_arm::{ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput, TickOutput};
+use agent_arm::{
+    ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput, TickOutput,
+};
 use world_state::{normalised_loss, ArmId, ComponentId, ComponentState, Scenario};
 
 use sim::{sample_initial_poses, SimError, Table};
@@ -132,7 +134,11 @@ impl Default for RunOptions {
 ///
 /// # Errors
 /// [`EpisodeError`] when no valid initial state exists.
-pub fn run_episode(scenario: &Scenario, seed: u64, options: RunOptions) -> Result<Episode, EpisodeError> {
+pub fn run_episode(
+    scenario: &Scenario,
+    seed: u64,
+    options: RunOptions,
+) -> Result<Episode, EpisodeError> {
     let initial = sample_initial_poses(scenario, seed)?;
     let mut table = Table::new(scenario, &initial)?;
     let planners: Vec<Planner> = scenario
@@ -238,9 +244,9 @@ pub fn run_episode(scenario: &Scenario, seed: u64, options: RunOptions) -> Resul
     }
 
     let max_total_loss = records.iter().map(|r| r.total_loss).fold(0.0, f64::max);
-    let assembled = records
-        .last()
-        .is_some_and(|r| r.placed == scenario.components.len() && r.held_by.iter().all(Option::is_none));
+    let assembled = records.last().is_some_and(|r| {
+        r.placed == scenario.components.len() && r.held_by.iter().all(Option::is_none)
+    });
     Ok(Episode {
         seed,
         records,
@@ -258,7 +264,9 @@ fn record(table: &Table, step: u32, eps_g: f64, arms: Vec<ArmStep>) -> StepRecor
         .specs()
         .iter()
         .zip(table.poses())
-        .filter(|(s, p)| world_state::goal_loss(&world_state::pose_feature(p), &s.goal_feature()) <= eps_g)
+        .filter(|(s, p)| {
+            world_state::goal_loss(&world_state::pose_feature(p), &s.goal_feature()) <= eps_g
+        })
         .count();
     StepRecord {
         step,

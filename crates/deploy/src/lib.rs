@@ -6,4 +6,6 @@ pub mod cli;
 pub mod episode;
 pub mod report;
 
-pub use episode::{run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD};
+pub use episode::{
+    run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD,
+};

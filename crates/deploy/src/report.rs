@@ -54,7 +54,11 @@ fn component_name(scenario: &Scenario, id: Option<ComponentId>) -> &str {
 ///
 /// # Errors
 /// [`ReportError`] on I/O failure.
-pub fn write_trajectory_csv(path: &Path, scenario: &Scenario, episode: &Episode) -> Result<(), ReportError> {
+pub fn write_trajectory_csv(
+    path: &Path,
+    scenario: &Scenario,
+    episode: &Episode,
+) -> Result<(), ReportError> {
     let name = path.display().to_string();
     let csv_err = |source| ReportError::Csv {
         path: name.clone(),
@@ -90,7 +94,8 @@ pub fn write_trajectory_csv(path: &Path, scenario: &Scenario, episode: &Episode)
         }
         w.write_record(&fields).map_err(csv_err)?;
     }
-    w.flush().map_err(|source| ReportError::Io { path: name, source })?;
+    w.flush()
+        .map_err(|source| ReportError::Io { path: name, source })?;
     Ok(())
 }
 
@@ -130,6 +135,7 @@ pub fn plot_loss_curves(path: &Path, title: &str, curves: &[Vec<f64>]) -> Result
     chart
         .configure_mesh()
         .x_desc("planner step")
+        .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc("normalised goal loss")
         .label_style(("sans-serif", 16))
         .draw()
@@ -190,7 +196,8 @@ pub fn arm_summaries(scenario: &Scenario, episode: &Episode) -> Vec<ArmSummary> 
         .collect();
     for pair in episode.records.windows(2) {
         let (before, after) = (&pair[0], &pair[1]);
-        for (c, (held_before, held_after)) in before.held_by.iter().zip(&after.held_by).enumerate() {
+        for (c, (held_before, held_after)) in before.held_by.iter().zip(&after.held_by).enumerate()
+        {
             let Some(arm) = held_before else { continue };
             if held_after.is_some() {
                 continue;

@@ -11,5 +11,5 @@
 pub mod sampling;
 pub mod table;
 
-pub use sampling::sample_initial_poses;
+pub use sampling::{check_goals, sample_initial_poses};
 pub use table::{MotionReport, SimError, SimHand, Table};

@@ -6,16 +6,18 @@ use nalgebra::{Isometry3, Vector3};
 use parry3d_f64::query;
 use parry3d_f64::shape::Cuboid;
 use world_state::{
-    feature_distance_sq, pose_feature, pose_is_finite, ArmId, ComponentId, ComponentSpec, ComponentState,
-    Scenario, SimParams,
+    feature_distance_sq, pose_feature, pose_is_finite, ArmId, ComponentId, ComponentSpec,
+    ComponentState, Scenario, SimParams,
 };
 
 /// Pushing iterations per sub-step before a motion counts as blocked.
 const MAX_PUSH_ROUNDS: usize = 16;
-/// Increments tried when a part slides off sideways (each `contact_slop`, at
-/// least 2 mm): a part that must slide farther than about 0.1 m to clear
-/// blocks the motion instead.
+/// Increments tried per direction when a part slides off sideways (each
+/// `contact_slop`, at least 2 mm, so up to 0.6 m by default); a part that
+/// cannot clear that way stays and the pushing motion is blocked.
 const SIDEWAYS_STEPS: usize = 200;
+/// Directions in the table plane tried for a sideways slide.
+const SIDEWAYS_DIRECTIONS: usize = 16;
 
 /// What the simulation refuses.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -40,6 +42,16 @@ pub enum SimError {
     /// Two components overlap more than the contact slop.
     #[error("components {a} and {b} interpenetrate by {depth:.4} m")]
     Interpenetration {
+        /// First component.
+        a: String,
+        /// Second component.
+        b: String,
+        /// Penetration depth, m.
+        depth: f64,
+    },
+    /// The assembly itself is impossible: two goal poses overlap.
+    #[error("the goal poses of `{a}` and `{b}` interpenetrate by {depth:.4} m (more than sim.contact_slop)")]
+    GoalsOverlap {
         /// First component.
         a: String,
         /// Second component.
@@ -174,7 +186,9 @@ impl Table {
     /// # Errors
     /// [`SimError::UnknownArm`].
     pub fn hand(&self, arm: ArmId) -> Result<&SimHand, SimError> {
-        self.hands.get(usize::from(arm.0)).ok_or(SimError::UnknownArm(arm))
+        self.hands
+            .get(usize::from(arm.0))
+            .ok_or(SimError::UnknownArm(arm))
     }
 
     /// Live state of every component, written into `out` (reused buffer).
@@ -263,7 +277,12 @@ impl Table {
     ///
     /// # Errors
     /// An unknown arm or a non-finite target (nothing is changed).
-    pub fn command(&mut self, arm: ArmId, target: &Isometry3<f64>, close: bool) -> Result<MotionReport, SimError> {
+    pub fn command(
+        &mut self,
+        arm: ArmId,
+        target: &Isometry3<f64>,
+        close: bool,
+    ) -> Result<MotionReport, SimError> {
         let h = usize::from(arm.0);
         if h >= self.hands.len() {
             return Err(SimError::UnknownArm(arm));
@@ -283,7 +302,12 @@ impl Table {
             let hand_f = pose_feature(&hand.pose);
             let nearest = (0..self.poses.len())
                 .filter(|&i| self.held_by[i].is_none())
-                .map(|i| (i, feature_distance_sq(&hand_f, &pose_feature(&self.poses[i]))))
+                .map(|i| {
+                    (
+                        i,
+                        feature_distance_sq(&hand_f, &pose_feature(&self.poses[i])),
+                    )
+                })
                 .filter(|&(_, d2)| d2 < self.params.grasp_threshold)
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             let hand = &mut self.hands[h];
@@ -317,7 +341,9 @@ impl Table {
         let dp = (target.translation.vector - start.translation.vector).norm();
         let dr = start.rotation.angle_to(&target.rotation);
         let sweep = dp + dr * lever;
-        let steps = (sweep / self.params.substep_length).ceil().clamp(1.0, 10_000.0);
+        let steps = (sweep / self.params.substep_length)
+            .ceil()
+            .clamp(1.0, 10_000.0);
         #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
         let steps = steps as usize;
         for k in 1..=steps {
@@ -395,7 +421,8 @@ impl Table {
             }
             active = next;
         }
-        let clear = (0..n).all(|a| ((a + 1)..n).all(|b| self.penetration(a, b).is_none_or(|(d, _)| d <= slop)));
+        let clear = (0..n)
+            .all(|a| ((a + 1)..n).all(|b| self.penetration(a, b).is_none_or(|(d, _)| d <= slop)));
         if clear {
             self.sync_held_hands(moved);
         }
@@ -405,7 +432,13 @@ impl Table {
     /// Where `b` goes when `a` pushes it by `distance` along `normal`. The
     /// table supports components: a part pressed from above (or into the
     /// table) slides off sideways instead, as far as it must to clear `a`.
-    fn pushed_pose(&self, a: usize, b: usize, normal: Vector3<f64>, distance: f64) -> Isometry3<f64> {
+    fn pushed_pose(
+        &self,
+        a: usize,
+        b: usize,
+        normal: Vector3<f64>,
+        distance: f64,
+    ) -> Isometry3<f64> {
         let mut pose = self.poses[b];
         let rest = self.rest_height(b, &pose);
         let z = pose.translation.vector.z;
@@ -414,27 +447,43 @@ impl Table {
             pose.translation.vector.z = pose.translation.vector.z.max(rest);
             return pose;
         }
+        // Slide along the horizontal direction that clears `a` soonest
+        // (ties: the first in a fixed fan starting at the contact normal),
+        // as a pressed part escapes the narrow way.
         let mut side = Vector3::new(normal.x, normal.y, 0.0);
         if side.norm() < 0.1 {
             let apart = pose.translation.vector - self.poses[a].translation.vector;
             side = Vector3::new(apart.x, apart.y, 0.0);
         }
-        let dir = if side.norm() > 1e-9 { side.normalize() } else { Vector3::x() };
+        let base_angle = if side.norm() > 1e-9 {
+            side.y.atan2(side.x)
+        } else {
+            0.0
+        };
         let step = self.params.contact_slop.max(0.002);
         let start = pose;
-        for k in 1..=SIDEWAYS_STEPS {
+        let mut best: Option<(usize, Isometry3<f64>)> = None;
+        for fan in 0..SIDEWAYS_DIRECTIONS {
             #[allow(clippy::cast_precision_loss)]
-            let offset = dir * (step * k as f64);
-            pose = start;
-            pose.translation.vector += offset;
-            let clear = self
-                .penetration_between(a, &self.poses[a], b, &pose)
-                .is_none_or(|(d, _)| d <= self.params.contact_slop);
-            if clear {
-                break;
+            let angle =
+                base_angle + std::f64::consts::TAU * fan as f64 / SIDEWAYS_DIRECTIONS as f64;
+            let dir = Vector3::new(angle.cos(), angle.sin(), 0.0);
+            let limit = best.map_or(SIDEWAYS_STEPS, |(k, _)| k - 1);
+            for k in 1..=limit {
+                #[allow(clippy::cast_precision_loss)]
+                let offset = dir * (step * k as f64);
+                let mut candidate = start;
+                candidate.translation.vector += offset;
+                let clear = self
+                    .penetration_between(a, &self.poses[a], b, &candidate)
+                    .is_none_or(|(d, _)| d <= self.params.contact_slop);
+                if clear {
+                    best = Some((k, candidate));
+                    break;
+                }
             }
         }
-        pose
+        best.map_or(start, |(_, p)| p)
     }
 
     /// A component held by another hand that was pushed moves that hand with
@@ -499,5 +548,165 @@ impl Table {
             self.poses[usize::from(id.0)] = *pose * grasp;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use world_state::{table_pose, Scenario};
+
+    const TWO_BEAMS: &str = r#"
+[scenario]
+name = "t"
+steps = 10
+[[component]]
+name = "a"
+kind = "beam"
+size = [0.3, 0.042, 0.042]
+goal = [0.0, 0.0, 0.021, 0.0]
+[[component]]
+name = "b"
+kind = "beam"
+size = [0.3, 0.042, 0.042]
+goal = [0.0, 0.5, 0.021, 0.0]
+[[arm]]
+name = "left"
+home = [0.0, 0.0, 0.3, 0.0]
+[arm.workspace]
+min = [-1.0, -1.0, 0.0]
+max = [1.0, 1.0, 0.6]
+[[arm]]
+name = "right"
+home = [0.5, 0.0, 0.3, 0.0]
+[arm.workspace]
+min = [-1.0, -1.0, 0.0]
+max = [1.0, 1.0, 0.6]
+"#;
+
+    fn scenario() -> Scenario {
+        Scenario::parse(TWO_BEAMS, "<test>").expect("valid")
+    }
+
+    fn table(a: Isometry3<f64>, b: Isometry3<f64>) -> Table {
+        Table::new(&scenario(), &[a, b]).expect("valid table")
+    }
+
+    #[test]
+    fn overlapping_initial_poses_are_rejected() {
+        let p = table_pose(0.0, 0.0, 0.021, 0.0);
+        let e =
+            Table::new(&scenario(), &[p, table_pose(0.05, 0.0, 0.021, 0.0)]).expect_err("overlap");
+        assert!(matches!(e, SimError::Interpenetration { .. }), "{e}");
+        let e = Table::new(&scenario(), &[p]).expect_err("count");
+        assert!(matches!(e, SimError::PoseCount { .. }));
+    }
+
+    #[test]
+    fn a_closed_gripper_in_contact_carries_its_component_rigidly() {
+        let a = table_pose(0.0, 0.0, 0.021, 0.0);
+        let mut t = table(a, table_pose(0.0, 0.6, 0.021, 0.0));
+        let arm = ArmId(0);
+        t.place_hand(arm, &a).expect("hand");
+        let r = t.command(arm, &a, true).expect("close");
+        assert_eq!(r.grasped, Some(ComponentId(0)));
+        assert_eq!(t.held_by()[0], Some(arm));
+        let target = table_pose(0.2, -0.1, 0.1, 0.5);
+        t.command(arm, &target, true).expect("move");
+        assert!((t.poses()[0].translation.vector - target.translation.vector).norm() < 1e-9);
+        let r = t.command(arm, &target, false).expect("open");
+        assert_eq!(r.released, Some(ComponentId(0)));
+        assert_eq!(t.held_by()[0], None);
+        // Open gripper: the hand leaves, the part stays.
+        t.command(arm, &table_pose(0.5, 0.5, 0.3, 0.0), false)
+            .expect("leave");
+        assert!((t.poses()[0].translation.vector - target.translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn closing_away_from_any_component_grasps_nothing() {
+        let mut t = table(
+            table_pose(0.0, 0.0, 0.021, 0.0),
+            table_pose(0.0, 0.6, 0.021, 0.0),
+        );
+        let r = t
+            .command(ArmId(0), &table_pose(0.0, 0.0, 0.3, 0.0), true)
+            .expect("close");
+        assert_eq!(r.grasped, None);
+        assert!(t.hands()[0].gripper_closed);
+    }
+
+    #[test]
+    fn a_carried_component_pushes_a_free_one_without_interpenetration() {
+        let a = table_pose(0.0, 0.0, 0.021, 0.0);
+        let b = table_pose(0.0, 0.3, 0.021, 0.0);
+        let mut t = table(a, b);
+        let arm = ArmId(0);
+        t.place_hand(arm, &a).expect("hand");
+        t.command(arm, &a, true).expect("grasp");
+        // Sweep through b's place in several commands.
+        let mut pushes = 0;
+        for k in 1..=6 {
+            let y = 0.1 * f64::from(k);
+            let r = t
+                .command(arm, &table_pose(0.0, y, 0.021, 0.0), true)
+                .expect("move");
+            pushes += r.pushes;
+            assert!(
+                t.max_penetration() <= t.params().contact_slop + 1e-9,
+                "penetration {}",
+                t.max_penetration()
+            );
+        }
+        assert!(pushes > 0);
+        assert!(
+            t.poses()[1].translation.vector.y > 0.6,
+            "b was pushed ahead"
+        );
+        assert!(
+            t.poses()[1].translation.vector.z >= 0.021 - 1e-9,
+            "never below the table"
+        );
+    }
+
+    #[test]
+    fn a_carried_component_shoves_one_held_by_the_other_hand() {
+        let a = table_pose(0.0, 0.0, 0.021, 0.0);
+        let b = table_pose(0.0, 0.3, 0.021, 0.0);
+        let mut t = table(a, b);
+        t.place_hand(ArmId(0), &a).expect("hand");
+        t.place_hand(ArmId(1), &b).expect("hand");
+        t.command(ArmId(0), &a, true).expect("grasp a");
+        t.command(ArmId(1), &b, true).expect("grasp b");
+        t.command(ArmId(0), &table_pose(0.0, 0.35, 0.021, 0.0), true)
+            .expect("shove");
+        assert!(t.max_penetration() <= t.params().contact_slop + 1e-9);
+        let hand_b = t.hands()[1].pose.translation.vector;
+        assert!(
+            hand_b.y > 0.3,
+            "the compliant hand was deflected with its part"
+        );
+        assert!((hand_b - t.poses()[1].translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_disturbance_moves_a_component_out_of_a_gripper() {
+        let a = table_pose(0.0, 0.0, 0.021, 0.0);
+        let mut t = table(a, table_pose(0.0, 0.6, 0.021, 0.0));
+        t.place_hand(ArmId(0), &a).expect("hand");
+        t.command(ArmId(0), &a, true).expect("grasp");
+        t.disturb(ComponentId(0), &table_pose(-0.5, -0.5, 0.021, 1.0))
+            .expect("disturb");
+        assert_eq!(t.held_by()[0], None);
+        assert_eq!(t.hands()[0].holding, None);
+        assert!((t.poses()[0].translation.vector.x + 0.5).abs() < 1e-12);
+        assert!(t.disturb(ComponentId(9), &a).is_err());
+        assert!(t
+            .disturb(ComponentId(0), &table_pose(f64::NAN, 0.0, 0.0, 0.0))
+            .is_err());
+        assert!(t
+            .command(ArmId(0), &table_pose(0.0, f64::INFINITY, 0.0, 0.0), false)
+            .is_err());
+        assert!(t.command(ArmId(7), &a, false).is_err());
     }
 }

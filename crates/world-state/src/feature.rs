@@ -111,7 +111,11 @@ mod tests {
             plus[k] += h;
             minus[k] -= h;
             let fd = (goal_loss(&plus, &g) - goal_loss(&minus, &g)) / (2.0 * h);
-            assert!((fd - analytic[k]).abs() < 1e-6, "component {k}: {fd} vs {}", analytic[k]);
+            assert!(
+                (fd - analytic[k]).abs() < 1e-6,
+                "component {k}: {fd} vs {}",
+                analytic[k]
+            );
         }
     }
 

@@ -297,7 +297,10 @@ impl Checker<'_> {
         if value.is_finite() && value >= 0.0 {
             Ok(())
         } else {
-            Err(self.fail(field, format!("must be a non-negative number (got {value})")))
+            Err(self.fail(
+                field,
+                format!("must be a non-negative number (got {value})"),
+            ))
         }
     }
 
@@ -313,12 +316,7 @@ impl Checker<'_> {
                 radius,
             }),
             (None, None) => None,
-            _ => {
-                return Err(self.fail(
-                    field,
-                    "needs both reach_base and reach_radius, or neither",
-                ))
-            }
+            _ => return Err(self.fail(field, "needs both reach_base and reach_radius, or neither")),
         };
         let ws = Workspace {
             min: Vector3::from(raw.min),
@@ -455,7 +453,10 @@ impl Scenario {
                     .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
             if !name_ok {
                 // Arm names become zenoh key segments: keep them plain.
-                return Err(ck.fail(field("name"), "must be non-empty ASCII letters, digits, '-' or '_'"));
+                return Err(ck.fail(
+                    field("name"),
+                    "must be non-empty ASCII letters, digits, '-' or '_'",
+                ));
             }
             if !arm_names.insert(a.name.clone()) {
                 return Err(ck.fail(field("name"), format!("`{}` is used twice", a.name)));
@@ -482,7 +483,10 @@ impl Scenario {
         for (i, d) in raw.disturbance.iter().enumerate() {
             let field = |f: &str| format!("disturbance[{i}].{f}");
             let Some(spec) = components.iter().find(|c| c.name == d.component) else {
-                return Err(ck.fail(field("component"), format!("names no component: `{}`", d.component)));
+                return Err(ck.fail(
+                    field("component"),
+                    format!("names no component: `{}`", d.component),
+                ));
             };
             if d.step >= raw.scenario.steps {
                 return Err(ck.fail(field("step"), "must be below scenario.steps"));
@@ -546,7 +550,10 @@ max = [1.0, 1.0, 0.6]
 
     fn field_of(text: &str) -> String {
         match Scenario::parse(text, "<test>") {
-            Err(e) => e.field().map(str::to_owned).unwrap_or_else(|| e.to_string()),
+            Err(e) => e
+                .field()
+                .map(str::to_owned)
+                .unwrap_or_else(|| e.to_string()),
             Ok(_) => panic!("accepted an invalid scenario"),
         }
     }
@@ -561,8 +568,14 @@ max = [1.0, 1.0, 0.6]
 
     #[test]
     fn bad_values_are_rejected_with_the_field_named() {
-        assert_eq!(field_of(&MINIMAL.replace("[0.5, 0.042", "[-0.5, 0.042")), "component[0].size");
-        assert_eq!(field_of(&MINIMAL.replace("steps = 10", "steps = 0")), "scenario.steps");
+        assert_eq!(
+            field_of(&MINIMAL.replace("[0.5, 0.042", "[-0.5, 0.042")),
+            "component[0].size"
+        );
+        assert_eq!(
+            field_of(&MINIMAL.replace("steps = 10", "steps = 0")),
+            "scenario.steps"
+        );
         assert_eq!(
             field_of(&MINIMAL.replace("max = [1.0, 1.0, 0.6]", "max = [1.0, -2.0, 0.6]")),
             "arm[0].workspace"
@@ -585,15 +598,24 @@ max = [1.0, 1.0, 0.6]
 
     #[test]
     fn unknown_keys_and_wrong_types_name_the_key() {
-        let e = Scenario::parse(&MINIMAL.replace("kind = \"beam\"", "kind = \"beam\"\nsise = 3"), "<test>")
-            .expect_err("unknown key");
+        let e = Scenario::parse(
+            &MINIMAL.replace("kind = \"beam\"", "kind = \"beam\"\nsise = 3"),
+            "<test>",
+        )
+        .expect_err("unknown key");
         assert!(e.to_string().contains("sise"), "{e}");
         let e = Scenario::parse(&MINIMAL.replace("steps = 10", "steps = \"ten\""), "<test>")
             .expect_err("wrong type");
         assert!(e.to_string().contains("steps"), "{e}");
-        let e = Scenario::parse(&MINIMAL.replace("kind = \"beam\"", "kind = \"gear\""), "<test>")
-            .expect_err("unknown kind");
-        assert!(e.to_string().contains("gear") || e.to_string().contains("kind"), "{e}");
+        let e = Scenario::parse(
+            &MINIMAL.replace("kind = \"beam\"", "kind = \"gear\""),
+            "<test>",
+        )
+        .expect_err("unknown kind");
+        assert!(
+            e.to_string().contains("gear") || e.to_string().contains("kind"),
+            "{e}"
+        );
     }
 
     #[test]

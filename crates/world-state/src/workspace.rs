@@ -90,7 +90,11 @@ impl Workspace {
     /// # Errors
     /// A [`WorkspaceError`] naming what is wrong.
     pub fn validate(&self) -> Result<(), WorkspaceError> {
-        let finite = self.min.iter().chain(self.max.iter()).all(|v| v.is_finite());
+        let finite = self
+            .min
+            .iter()
+            .chain(self.max.iter())
+            .all(|v| v.is_finite());
         if !finite {
             return Err(WorkspaceError::NotFinite);
         }

@@ -1,0 +1,163 @@
+//! The `bgbg` program as a user runs it.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bgbg(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_bgbg"))
+        .args(args)
+        .current_dir(workspace_root())
+        .output()
+        .expect("bgbg runs")
+}
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn run_writes_the_trajectory_and_the_loss_plot() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8 path");
+    let o = bgbg(&[
+        "run",
+        "--scenario",
+        "scenarios/handover.toml",
+        "--seed",
+        "4",
+        "--out",
+        out,
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    assert!(stdout.contains("assembled     yes"), "{stdout}");
+    let csv = std::fs::read_to_string(dir.path().join("trajectory.csv")).expect("csv");
+    let mut lines = csv.lines();
+    let header = lines.next().expect("header");
+    assert!(
+        header.starts_with("step,total_loss,normalised_loss,placed,left_subgoal,left_phase"),
+        "{header}"
+    );
+    assert!(lines.count() > 10);
+    let png = std::fs::read(dir.path().join("loss.png")).expect("png");
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+}
+
+#[test]
+fn a_broken_scenario_is_a_clear_error_naming_the_field() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let bad = dir.path().join("bad.toml");
+    let square =
+        std::fs::read_to_string(workspace_root().join("scenarios/square.toml")).expect("square");
+    std::fs::write(
+        &bad,
+        square.replacen(
+            "size = [0.66, 0.042, 0.042]",
+            "size = [0.66, -0.042, 0.042]",
+            1,
+        ),
+    )
+    .expect("write");
+    let o = bgbg(&[
+        "run",
+        "--scenario",
+        bad.to_str().expect("utf-8"),
+        "--out",
+        dir.path().to_str().expect("utf-8"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o.stderr);
+    assert!(err.contains("component[0].size"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+
+    std::fs::write(
+        &bad,
+        "[scenario]\nname = \"x\"\nsteps = 10\n[[component]]\nname = 3\n",
+    )
+    .expect("write");
+    let o = bgbg(&["run", "--scenario", bad.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o.stderr).contains("name"), "{}", text(&o.stderr));
+
+    let o = bgbg(&["run", "--scenario", "/nonexistent/file.toml"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(
+        text(&o.stderr).contains("cannot read scenario"),
+        "{}",
+        text(&o.stderr)
+    );
+}
+
+#[test]
+fn invalid_arguments_are_rejected() {
+    let o = bgbg(&["run", "--seed", "minus-one"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = bgbg(&["bench", "convergence", "--runs", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    let o = bgbg(&["fly"]);
+    assert_eq!(o.status.code(), Some(2));
+}
+
+#[test]
+fn bench_convergence_writes_the_summary_and_ends_with_the_count() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let out = dir.path().to_str().expect("utf-8 path");
+    let o = bgbg(&[
+        "bench",
+        "convergence",
+        "--scenario",
+        "scenarios/square.toml",
+        "--runs",
+        "3",
+        "--seed",
+        "10",
+        "--out",
+        out,
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    let last = stdout.lines().last().expect("output");
+    assert!(
+        last.starts_with("converged ") && last.ends_with("/3"),
+        "{last}"
+    );
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("summary.json")).expect("summary"),
+    )
+    .expect("json");
+    assert_eq!(summary["runs"], 3);
+    assert_eq!(summary["threshold"], 0.05);
+    let per_run = summary["per_run"].as_array().expect("per_run");
+    assert_eq!(per_run.len(), 3);
+    assert_eq!(per_run[0]["seed"], 10);
+    assert!(per_run[0]["final_loss"].is_number());
+    assert!(per_run[0].get("steps_to_converge").is_some());
+    let converged = per_run
+        .iter()
+        .filter(|r| r["final_loss"].as_f64().is_some_and(|l| l < 0.05))
+        .count();
+    assert_eq!(summary["converged"], converged);
+    assert!(last == format!("converged {converged}/3"));
+    assert!(dir.path().join("loss_curves.png").exists());
+}
+
+#[test]
+fn bench_timing_ends_with_the_per_component_median() {
+    let o = bgbg(&[
+        "bench",
+        "timing",
+        "--scenario",
+        "scenarios/handover.toml",
+        "--runs",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    let last = stdout.lines().last().expect("output");
+    assert!(last.starts_with("per_component_us median="), "{last}");
+    assert!(stdout.contains("per_tick_ns median="));
+}

@@ -1,0 +1,179 @@
+//! Whole simulated assemblies: the behaviours the paper reports, checked on
+//! the shipped scenarios with fixed seeds (runs are deterministic).
+
+use deploy::report::holders;
+use deploy::{run_episode, Episode, RunOptions};
+use tests::scenario;
+use world_state::{
+    goal_loss, pose_feature, table_pose, yaw_of, ComponentId, Disturbance, Scenario,
+};
+
+fn run(s: &Scenario, seed: u64) -> Episode {
+    run_episode(s, seed, RunOptions::default()).expect("run starts")
+}
+
+fn component_loss(s: &Scenario, e: &Episode, row: usize, c: usize) -> f64 {
+    goal_loss(
+        &pose_feature(&e.records[row].poses[c]),
+        &s.components[c].goal_feature(),
+    )
+}
+
+#[test]
+fn square_converges_on_every_seed_of_a_sample() {
+    let s = scenario("square");
+    let failed: Vec<u64> = (0..24).filter(|&seed| !run(&s, seed).converged()).collect();
+    assert!(failed.is_empty(), "seeds that did not converge: {failed:?}");
+}
+
+#[test]
+fn loss_curve_is_a_staircase() {
+    let s = scenario("square");
+    let e = run(&s, 1);
+    let mut plateaus = 0;
+    let mut drops = 0;
+    let mut flat_run = 0;
+    for pair in e.records.windows(2) {
+        let (a, b) = (&pair[0], &pair[1]);
+        let nobody_carries = a.held_by.iter().chain(&b.held_by).all(Option::is_none);
+        if nobody_carries {
+            // Hands moving between sub-goals change nothing: a plateau.
+            assert_eq!(
+                a.total_loss.to_bits(),
+                b.total_loss.to_bits(),
+                "loss moved at step {} with nothing carried",
+                b.step
+            );
+        }
+        if a.total_loss == b.total_loss {
+            flat_run += 1;
+        } else {
+            if flat_run >= 3 {
+                plateaus += 1;
+            }
+            flat_run = 0;
+            if b.total_loss < a.total_loss {
+                drops += 1;
+            }
+        }
+    }
+    assert!(plateaus >= 4, "only {plateaus} plateaus");
+    assert!(drops >= s.components.len(), "only {drops} dropping steps");
+    assert!(e.converged());
+}
+
+#[test]
+fn same_seed_gives_a_bit_identical_run() {
+    let s = scenario("square");
+    let (a, b) = (run(&s, 5), run(&s, 5));
+    assert_eq!(a.records, b.records);
+    assert_ne!(run(&s, 6).records, a.records);
+}
+
+#[test]
+fn two_arms_never_hold_the_same_component_and_parts_never_interpenetrate() {
+    for name in ["square", "two-arrows", "handover"] {
+        let s = scenario(name);
+        for seed in 0..6 {
+            let e = run(&s, seed);
+            for row in &e.records {
+                let held: Vec<ComponentId> = row.arms.iter().filter_map(|a| a.holding).collect();
+                let mut unique = held.clone();
+                unique.sort();
+                unique.dedup();
+                assert_eq!(
+                    held.len(),
+                    unique.len(),
+                    "{name} seed {seed} step {}: {held:?}",
+                    row.step
+                );
+                for (arm_index, arm) in row.arms.iter().enumerate() {
+                    if let Some(c) = arm.holding {
+                        assert_eq!(
+                            row.held_by[usize::from(c.0)].map(|a| usize::from(a.0)),
+                            Some(arm_index)
+                        );
+                    }
+                }
+                assert!(
+                    row.max_penetration <= s.sim.contact_slop + 1e-9,
+                    "{name} seed {seed} step {}: penetration {}",
+                    row.step,
+                    row.max_penetration
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn handover_scenario_completes_with_both_arms_having_held_each_part() {
+    let s = scenario("handover");
+    let e = run(&s, 0);
+    assert!(e.assembled, "final loss {}", e.final_loss());
+    for (c, arms) in holders(&e).iter().enumerate() {
+        assert_eq!(
+            arms.len(),
+            2,
+            "{} was held by {arms:?}",
+            s.components[c].name
+        );
+    }
+    // Nothing in the start or goal of the beam is reachable by both arms.
+    let beam = &s.components[0];
+    let start = beam.start.expect("fixed start").translation.vector;
+    let goal = beam.goal.translation.vector;
+    assert!(
+        s.arms[0].workspace.contains(&start, 0.0) && !s.arms[1].workspace.contains(&start, 0.0)
+    );
+    assert!(!s.arms[0].workspace.contains(&goal, 0.0) && s.arms[1].workspace.contains(&goal, 0.0));
+}
+
+#[test]
+fn a_placed_component_knocked_away_mid_run_is_placed_again() {
+    let mut s = scenario("square");
+    let seed = 1;
+    let undisturbed = run(&s, seed);
+    let eps_g = s.planner.goal_threshold;
+    // The first component that is placed and let go.
+    let (row, c) = (1..undisturbed.records.len())
+        .find_map(|r| {
+            (0..s.components.len()).find_map(|c| {
+                let free = undisturbed.records[r].held_by[c].is_none();
+                (free && component_loss(&s, &undisturbed, r, c) <= eps_g).then_some((r, c))
+            })
+        })
+        .expect("something is placed");
+    let placed_at = undisturbed.records[row].poses[c];
+    let p = placed_at.translation.vector;
+    let knock_step = undisturbed.records[row].step + 3;
+    s.disturbances.push(Disturbance {
+        step: knock_step,
+        component: ComponentId(u16::try_from(c).expect("small")),
+        pose: table_pose(p.x + 0.35, p.y - 0.25, p.z, yaw_of(&placed_at) + 0.8),
+    });
+    let e = run(&s, seed);
+    let knocked = e
+        .records
+        .iter()
+        .position(|r| r.step == knock_step + 1)
+        .expect("run reached the disturbance");
+    assert!(
+        component_loss(&s, &e, knocked, c) > 0.05,
+        "the disturbance moved it"
+    );
+    assert!(
+        e.assembled,
+        "rebuilt after the disturbance: final loss {}",
+        e.final_loss()
+    );
+    let regrasped = e.records[knocked..].iter().any(|r| r.held_by[c].is_some());
+    assert!(regrasped, "an arm picked the knocked component up again");
+}
+
+#[test]
+fn two_arrows_assembles_on_a_sample_of_seeds() {
+    let s = scenario("two-arrows");
+    let assembled = (0..10).filter(|&seed| run(&s, seed).assembled).count();
+    assert!(assembled >= 9, "assembled {assembled}/10");
+}
