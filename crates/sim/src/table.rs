@@ -447,43 +447,50 @@ impl Table {
             pose.translation.vector.z = pose.translation.vector.z.max(rest);
             return pose;
         }
-        // Slide along the horizontal direction that clears `a` soonest
-        // (ties: the first in a fixed fan starting at the contact normal),
-        // as a pressed part escapes the narrow way.
+        // Slide sideways, trying a fixed fan of directions starting at the
+        // contact normal (ties: the first), as a pressed part escapes the
+        // narrow way.
         let mut side = Vector3::new(normal.x, normal.y, 0.0);
         if side.norm() < 0.1 {
             let apart = pose.translation.vector - self.poses[a].translation.vector;
             side = Vector3::new(apart.x, apart.y, 0.0);
         }
-        let base_angle = if side.norm() > 1e-9 {
-            side.y.atan2(side.x)
-        } else {
-            0.0
-        };
+        let base_angle = if side.norm() > 1e-9 { side.y.atan2(side.x) } else { 0.0 };
         let step = self.params.contact_slop.max(0.002);
+        let slop = self.params.contact_slop;
         let start = pose;
-        let mut best: Option<(usize, Isometry3<f64>)> = None;
+        // Prefer the shortest slide into free space (clear of every part);
+        // failing that, the shortest slide that clears `a` (the pushed part
+        // then pushes whatever it meets).
+        let mut into_free: Option<(usize, Isometry3<f64>)> = None;
+        let mut clear_of_a: Option<(usize, Isometry3<f64>)> = None;
         for fan in 0..SIDEWAYS_DIRECTIONS {
             #[allow(clippy::cast_precision_loss)]
-            let angle =
-                base_angle + std::f64::consts::TAU * fan as f64 / SIDEWAYS_DIRECTIONS as f64;
+            let angle = base_angle + std::f64::consts::TAU * fan as f64 / SIDEWAYS_DIRECTIONS as f64;
             let dir = Vector3::new(angle.cos(), angle.sin(), 0.0);
-            let limit = best.map_or(SIDEWAYS_STEPS, |(k, _)| k - 1);
+            let limit = into_free.map_or(SIDEWAYS_STEPS, |(k, _)| k - 1);
             for k in 1..=limit {
                 #[allow(clippy::cast_precision_loss)]
                 let offset = dir * (step * k as f64);
                 let mut candidate = start;
                 candidate.translation.vector += offset;
-                let clear = self
-                    .penetration_between(a, &self.poses[a], b, &candidate)
-                    .is_none_or(|(d, _)| d <= self.params.contact_slop);
-                if clear {
-                    best = Some((k, candidate));
+                let overlaps = |other: usize| {
+                    self.penetration_between(other, &self.poses[other], b, &candidate)
+                        .is_some_and(|(d, _)| d > slop)
+                };
+                if overlaps(a) {
+                    continue;
+                }
+                if clear_of_a.is_none_or(|(best, _)| k < best) {
+                    clear_of_a = Some((k, candidate));
+                }
+                if (0..self.poses.len()).all(|o| o == b || o == a || !overlaps(o)) {
+                    into_free = Some((k, candidate));
                     break;
                 }
             }
         }
-        best.map_or(start, |(_, p)| p)
+        into_free.or(clear_of_a).map_or(start, |(_, p)| p)
     }
 
     /// A component held by another hand that was pushed moves that hand with
