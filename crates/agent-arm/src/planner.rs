@@ -399,7 +399,9 @@ impl Planner {
         };
         // Done with it: placed, or within √ε_g (in distance) of the best this
         // set allows; with the goal inside `H_i` both read `g ≤ ε_g`.
-        if !needs_work(g, p.goal_threshold) || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt() {
+        if !needs_work(g, p.goal_threshold)
+            || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt()
+        {
             sub_goal.phase = Phase::Release;
             return TickOutput {
                 sub_goal,

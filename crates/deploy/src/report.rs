@@ -143,8 +143,10 @@ pub fn plot_loss_curves(path: &Path, title: &str, curves: &[Vec<f64>]) -> Result
     let alpha = if curves.len() > 20 { 0.35 } else { 0.9 };
     for (i, curve) in curves.iter().enumerate() {
         let color = Palette99::pick(i).mix(alpha);
+        // A run that finished early stays at its final loss to the end.
+        let last = curve.last().copied().unwrap_or(0.0);
         #[allow(clippy::cast_precision_loss)]
-        let points = curve.iter().enumerate().map(|(x, y)| (x as f64, *y));
+        let points = (0..steps).map(|x| (x as f64, curve.get(x).copied().unwrap_or(last)));
         chart
             .draw_series(LineSeries::new(points, color.stroke_width(2)))
             .map_err(|e| fail(&e))?;

@@ -455,7 +455,11 @@ impl Table {
             let apart = pose.translation.vector - self.poses[a].translation.vector;
             side = Vector3::new(apart.x, apart.y, 0.0);
         }
-        let base_angle = if side.norm() > 1e-9 { side.y.atan2(side.x) } else { 0.0 };
+        let base_angle = if side.norm() > 1e-9 {
+            side.y.atan2(side.x)
+        } else {
+            0.0
+        };
         let step = self.params.contact_slop.max(0.002);
         let slop = self.params.contact_slop;
         let start = pose;
@@ -466,7 +470,8 @@ impl Table {
         let mut clear_of_a: Option<(usize, Isometry3<f64>)> = None;
         for fan in 0..SIDEWAYS_DIRECTIONS {
             #[allow(clippy::cast_precision_loss)]
-            let angle = base_angle + std::f64::consts::TAU * fan as f64 / SIDEWAYS_DIRECTIONS as f64;
+            let angle =
+                base_angle + std::f64::consts::TAU * fan as f64 / SIDEWAYS_DIRECTIONS as f64;
             let dir = Vector3::new(angle.cos(), angle.sin(), 0.0);
             let limit = into_free.map_or(SIDEWAYS_STEPS, |(k, _)| k - 1);
             for k in 1..=limit {
