@@ -177,3 +177,32 @@ fn two_arrows_assembles_on_a_sample_of_seeds() {
     let assembled = (0..10).filter(|&seed| run(&s, seed).assembled).count();
     assert!(assembled >= 9, "assembled {assembled}/10");
 }
+
+#[test]
+fn nothing_is_specific_to_two_arms_three_arms_share_a_row_of_parts() {
+    // Three hands side by side along x, overlapping sets; six parts.
+    let mut toml = String::from("[scenario]\nname = \"three\"\nsteps = 800\n[randomise]\noffset_x = 0.4\noffset_y = 0.4\nyaw_deg = 180.0\n");
+    for i in 0..6 {
+        let x = -1.0 + 0.4 * f64::from(i);
+        toml.push_str(&format!(
+            "[[component]]\nname = \"b{i}\"\nkind = \"beam\"\nsize = [0.3, 0.042, 0.042]\ngoal = [{x}, 0.0, 0.021, 90.0]\n"
+        ));
+    }
+    for (name, lo, hi) in [("a", -1.6, -0.3), ("b", -0.6, 0.6), ("c", 0.3, 1.6)] {
+        let home = (lo + hi) / 2.0;
+        toml.push_str(&format!(
+            "[[arm]]\nname = \"{name}\"\nhome = [{home}, 0.6, 0.3, 0.0]\n[arm.workspace]\nmin = [{lo}, -1.0, 0.0]\nmax = [{hi}, 1.0, 0.6]\n"
+        ));
+    }
+    let s = Scenario::parse(&toml, "<three arms>").expect("valid");
+    for seed in 0..4 {
+        let e = run(&s, seed);
+        assert!(e.assembled, "seed {seed}: final loss {}", e.final_loss());
+        let arms_used: std::collections::BTreeSet<usize> = holders(&e)
+            .iter()
+            .flatten()
+            .map(|a| usize::from(a.0))
+            .collect();
+        assert_eq!(arms_used.len(), 3, "seed {seed}: every arm worked");
+    }
+}
