@@ -1,0 +1,390 @@
+//! Message types on the bus. Every message carries a sequence number and a
+//! wall-clock stamp in microseconds since the Unix epoch, so processes on one
+//! host can compare ages. Each type validates itself after decoding:
+//! non-finite or out-of-range numbers are rejected, never acted on.
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+use world_state::{ArmId, ComponentId};
+
+/// Largest coordinate accepted on the bus, m. A cell is a few metres; a
+/// bigger number is a fault, not a pose.
+pub const MAX_COORDINATE: f64 = 100.0;
+
+/// Why a decoded message is rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Invalid {
+    /// NaN or infinite number.
+    #[error("{0} is not a finite number")]
+    NotFinite(&'static str),
+    /// Beyond [`MAX_COORDINATE`] or another documented range.
+    #[error("{0} is out of range")]
+    OutOfRange(&'static str),
+    /// A quaternion that is far from unit length.
+    #[error("{0} is not a rotation (quaternion norm far from 1)")]
+    NotARotation(&'static str),
+}
+
+/// A pose on the wire: position (m) and unit quaternion `(w, x, y, z)`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WirePose {
+    /// Position x, m.
+    pub x: f64,
+    /// Position y, m.
+    pub y: f64,
+    /// Position z, m.
+    pub z: f64,
+    /// Quaternion w.
+    pub qw: f64,
+    /// Quaternion x.
+    pub qx: f64,
+    /// Quaternion y.
+    pub qy: f64,
+    /// Quaternion z.
+    pub qz: f64,
+}
+
+impl WirePose {
+    /// From an isometry.
+    #[must_use]
+    pub fn from_isometry(pose: &Isometry3<f64>) -> Self {
+        let t = pose.translation.vector;
+        let q = pose.rotation.quaternion();
+        Self {
+            x: t.x,
+            y: t.y,
+            z: t.z,
+            qw: q.w,
+            qx: q.i,
+            qy: q.j,
+            qz: q.k,
+        }
+    }
+
+    /// Check and convert: finite, within range, quaternion within 1e-3 of
+    /// unit length (then re-normalised).
+    ///
+    /// # Errors
+    /// [`Invalid`] naming `what`.
+    pub fn to_isometry(&self, what: &'static str) -> Result<Isometry3<f64>, Invalid> {
+        let all = [self.x, self.y, self.z, self.qw, self.qx, self.qy, self.qz];
+        if !all.iter().all(|v| v.is_finite()) {
+            return Err(Invalid::NotFinite(what));
+        }
+        if [self.x, self.y, self.z]
+            .iter()
+            .any(|v| v.abs() > MAX_COORDINATE)
+        {
+            return Err(Invalid::OutOfRange(what));
+        }
+        let q = Quaternion::new(self.qw, self.qx, self.qy, self.qz);
+        if (q.norm() - 1.0).abs() > 1e-3 {
+            return Err(Invalid::NotARotation(what));
+        }
+        Ok(Isometry3::from_parts(
+            Translation3::new(self.x, self.y, self.z),
+            UnitQuaternion::from_quaternion(q),
+        ))
+    }
+}
+
+fn finite(what: &'static str, v: f64) -> Result<(), Invalid> {
+    if v.is_finite() {
+        Ok(())
+    } else {
+        Err(Invalid::NotFinite(what))
+    }
+}
+
+/// A message type of the bus.
+pub trait Message: Serialize + for<'de> Deserialize<'de> {
+    /// Stable type tag, written in every payload header.
+    const KIND: u16;
+    /// Type name used in the zenoh encoding schema, e.g. `bgbg.SubGoal`.
+    const NAME: &'static str;
+    /// Semantic checks after decoding.
+    ///
+    /// # Errors
+    /// [`Invalid`] when a field is not acceptable.
+    fn validate(&self) -> Result<(), Invalid>;
+}
+
+/// One component in a world snapshot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SnapshotComponent {
+    /// Component id (scenario index).
+    pub id: ComponentId,
+    /// Measured pose.
+    pub pose: WirePose,
+    /// Goal pose.
+    pub goal: WirePose,
+    /// Goal loss `g` of equation `eq:goal`.
+    pub goal_loss: f64,
+    /// `g ≤ ε_g`.
+    pub placed: bool,
+    /// Arm whose gripper holds it.
+    pub held_by: Option<ArmId>,
+    /// Not seen by perception for longer than the staleness limit.
+    pub stale: bool,
+}
+
+/// `<prefix>/world/snapshot`: one consistent picture of all components.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorldSnapshot {
+    /// Increases by one per snapshot of this world-state process run.
+    pub seq: u64,
+    /// Wall-clock stamp, µs since the Unix epoch.
+    pub stamp_us: u64,
+    /// Every component, by id.
+    pub components: Vec<SnapshotComponent>,
+}
+
+impl Message for WorldSnapshot {
+    const KIND: u16 = 1;
+    const NAME: &'static str = "bgbg.WorldSnapshot";
+    fn validate(&self) -> Result<(), Invalid> {
+        for c in &self.components {
+            c.pose.to_isometry("component pose")?;
+            c.goal.to_isometry("component goal")?;
+            finite("goal loss", c.goal_loss)?;
+        }
+        Ok(())
+    }
+}
+
+/// `<prefix>/world/progress`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    /// Snapshot sequence number this refers to.
+    pub seq: u64,
+    /// Wall-clock stamp, µs.
+    pub stamp_us: u64,
+    /// Components placed.
+    pub placed: u32,
+    /// Components in the cell.
+    pub total: u32,
+    /// Normalised total goal loss (1.0 = the largest seen this run).
+    pub normalised_loss: f64,
+    /// Every component placed and none held.
+    pub assembled: bool,
+}
+
+impl Message for Progress {
+    const KIND: u16 = 2;
+    const NAME: &'static str = "bgbg.Progress";
+    fn validate(&self) -> Result<(), Invalid> {
+        finite("normalised loss", self.normalised_loss)?;
+        if self.placed > self.total {
+            return Err(Invalid::OutOfRange("placed"));
+        }
+        Ok(())
+    }
+}
+
+/// Planner phase on the wire (mirrors `agent_arm::Phase`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum WirePhase {
+    /// Idle.
+    Idle,
+    /// Approach.
+    Approach,
+    /// Descend.
+    Descend,
+    /// Grasp.
+    Grasp,
+    /// Carry.
+    Carry,
+    /// Release.
+    Release,
+    /// Recover.
+    Recover,
+    /// Holding still: inputs stale or missing.
+    Hold,
+}
+
+/// `<prefix>/arm/<arm>/subgoal`: what an arm works on, for its peers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SubGoalMsg {
+    /// The arm.
+    pub arm: ArmId,
+    /// Per-process sequence number.
+    pub seq: u64,
+    /// Wall-clock stamp, µs: peers drop sub-goals older than their limit.
+    pub stamp_us: u64,
+    /// Selected component.
+    pub component: Option<ComponentId>,
+    /// Its energy.
+    pub energy: f64,
+    /// Holding it.
+    pub holding: bool,
+    /// Phase.
+    pub phase: WirePhase,
+    /// The world snapshot this decision was made on.
+    pub snapshot_seq: u64,
+}
+
+impl Message for SubGoalMsg {
+    const KIND: u16 = 3;
+    const NAME: &'static str = "bgbg.SubGoal";
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.energy.is_nan() || self.energy < 0.0 {
+            return Err(Invalid::OutOfRange("energy"));
+        }
+        Ok(())
+    }
+}
+
+/// Gripper command or state on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum WireGripper {
+    /// Open.
+    Open,
+    /// Closed.
+    Closed,
+}
+
+/// `<prefix>/arm/<arm>/target`: the hand target for the bridge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandTarget {
+    /// The arm.
+    pub arm: ArmId,
+    /// Per-process sequence number.
+    pub seq: u64,
+    /// Wall-clock stamp, µs.
+    pub stamp_us: u64,
+    /// Target hand pose `h_{t+1}`.
+    pub pose: WirePose,
+    /// Gripper command.
+    pub gripper: WireGripper,
+}
+
+impl Message for HandTarget {
+    const KIND: u16 = 4;
+    const NAME: &'static str = "bgbg.HandTarget";
+    fn validate(&self) -> Result<(), Invalid> {
+        self.pose.to_isometry("hand target").map(|_| ())
+    }
+}
+
+/// `<prefix>/arm/<arm>/state`: measured hand state from the bridge.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HandStateMsg {
+    /// The arm.
+    pub arm: ArmId,
+    /// Per-process sequence number.
+    pub seq: u64,
+    /// Wall-clock stamp, µs.
+    pub stamp_us: u64,
+    /// Measured hand pose.
+    pub pose: WirePose,
+    /// Gripper closed.
+    pub gripper_closed: bool,
+    /// The bridge is holding still (watchdog or limits), not tracking.
+    pub halted: bool,
+}
+
+impl Message for HandStateMsg {
+    const KIND: u16 = 5;
+    const NAME: &'static str = "bgbg.HandState";
+    fn validate(&self) -> Result<(), Invalid> {
+        self.pose.to_isometry("hand state").map(|_| ())
+    }
+}
+
+/// One AprilTag detection in the camera frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TagDetection {
+    /// Tag id (AprilTag family id).
+    pub tag_id: u32,
+    /// Tag pose in the camera frame.
+    pub pose: WirePose,
+    /// Detector decision margin or equivalent confidence, ≥ 0.
+    pub quality: f64,
+}
+
+/// `<prefix>/camera/<camera>/detections`: one frame's detections.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Detections {
+    /// Per-camera frame sequence number.
+    pub seq: u64,
+    /// Capture stamp, µs since the Unix epoch.
+    pub stamp_us: u64,
+    /// Detections of this frame.
+    pub tags: Vec<TagDetection>,
+}
+
+impl Message for Detections {
+    const KIND: u16 = 6;
+    const NAME: &'static str = "bgbg.Detections";
+    fn validate(&self) -> Result<(), Invalid> {
+        for t in &self.tags {
+            t.pose.to_isometry("tag pose")?;
+            if t.quality.is_nan() || t.quality < 0.0 {
+                return Err(Invalid::OutOfRange("tag quality"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One filtered component pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComponentPose {
+    /// Component id.
+    pub id: ComponentId,
+    /// Filtered pose in the table frame.
+    pub pose: WirePose,
+    /// Stamp of the last detection used, µs.
+    pub last_seen_us: u64,
+    /// Not seen for longer than the staleness limit.
+    pub stale: bool,
+}
+
+/// `<prefix>/tags/components`: filtered poses of the components.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ComponentPoses {
+    /// Per-process sequence number.
+    pub seq: u64,
+    /// Wall-clock stamp, µs.
+    pub stamp_us: u64,
+    /// Known components.
+    pub components: Vec<ComponentPose>,
+}
+
+impl Message for ComponentPoses {
+    const KIND: u16 = 7;
+    const NAME: &'static str = "bgbg.ComponentPoses";
+    fn validate(&self) -> Result<(), Invalid> {
+        for c in &self.components {
+            c.pose.to_isometry("component pose")?;
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use world_state::table_pose;
+
+    #[test]
+    fn wire_pose_round_trips_and_rejects_bad_numbers() {
+        let p = table_pose(0.3, -0.2, 0.1, 1.2);
+        let w = WirePose::from_isometry(&p);
+        let back = w.to_isometry("p").expect("valid");
+        assert!((back.translation.vector - p.translation.vector).norm() < 1e-12);
+        assert!(back.rotation.angle_to(&p.rotation) < 1e-12);
+        assert_eq!(
+            WirePose { x: f64::NAN, ..w }.to_isometry("p"),
+            Err(Invalid::NotFinite("p"))
+        );
+        assert_eq!(
+            WirePose { y: 1e6, ..w }.to_isometry("p"),
+            Err(Invalid::OutOfRange("p"))
+        );
+        assert_eq!(
+            WirePose { qw: 3.0, ..w }.to_isometry("p"),
+            Err(Invalid::NotARotation("p"))
+        );
+    }
+}

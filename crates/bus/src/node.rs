@@ -1,0 +1,296 @@
+//! What every bgbg process does on the bus: open its session, hold a
+//! liveliness token `<prefix>/alive/<role>/<name>`, answer JSON status queries
+//! on `<prefix>/status/<role>/<name>`, count what it received and dropped,
+//! and decode bus input without ever panicking.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use zenoh::bytes::Encoding;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Publisher;
+use zenoh::sample::Sample;
+use zenoh::Session;
+
+use crate::codec::{decode, encode, DecodeError};
+use crate::keys::{Keys, Role};
+use crate::messages::Message;
+use crate::session::{encoding_of, qos_for, BusConfig, Stream};
+
+/// How often a process logs about bad samples at most (the count is exact).
+const BAD_SAMPLE_LOG_INTERVAL: Duration = Duration::from_secs(5);
+
+/// Why a node could not join the bus.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// The configuration was rejected.
+    #[error("bus configuration: {0}")]
+    Config(String),
+    /// zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> NodeError {
+    NodeError::Zenoh(e.to_string())
+}
+
+#[derive(Debug, Default)]
+struct StatusState {
+    counters: BTreeMap<String, u64>,
+    fields: BTreeMap<String, serde_json::Value>,
+    last_error: Option<String>,
+    last_bad_log: Option<Instant>,
+}
+
+/// The JSON a status query returns.
+#[derive(Debug, Clone, Serialize)]
+pub struct StatusReport {
+    /// Process role.
+    pub role: String,
+    /// Process name.
+    pub name: String,
+    /// bgbg version.
+    pub version: String,
+    /// Seconds since the process joined the bus.
+    pub uptime_s: f64,
+    /// Event counters (received, published, dropped_bad_sample, ...).
+    pub counters: BTreeMap<String, u64>,
+    /// Last error, if any.
+    pub last_error: Option<String>,
+    /// Role-specific fields (an arm's current sub-goal, ...).
+    #[serde(flatten)]
+    pub fields: BTreeMap<String, serde_json::Value>,
+}
+
+/// One process on the bus.
+pub struct Node {
+    session: Session,
+    keys: Keys,
+    role: Role,
+    name: String,
+    started: Instant,
+    status: Arc<Mutex<StatusState>>,
+    _token: LivelinessToken,
+}
+
+impl std::fmt::Debug for Node {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Node")
+            .field("role", &self.role)
+            .field("name", &self.name)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Node {
+    /// Join the cell: open the session, declare the liveliness token and the
+    /// status queryable.
+    ///
+    /// # Errors
+    /// [`NodeError`] when the configuration is rejected or zenoh fails.
+    pub async fn open(
+        bus: &BusConfig,
+        keys: Keys,
+        role: Role,
+        name: &str,
+    ) -> Result<Self, NodeError> {
+        Keys::check_name(name).map_err(|e| NodeError::Config(e.to_string()))?;
+        let config = bus.to_zenoh().map_err(NodeError::Config)?;
+        let session = zenoh::open(config).await.map_err(zerr)?;
+        let token = session
+            .liveliness()
+            .declare_token(keys.alive(role, name))
+            .await
+            .map_err(zerr)?;
+        let status = Arc::new(Mutex::new(StatusState::default()));
+        let started = Instant::now();
+        let queryable = session
+            .declare_queryable(keys.status(role, name))
+            .await
+            .map_err(zerr)?;
+        let report_status = Arc::clone(&status);
+        let (role_s, name_s) = (role.as_str().to_owned(), name.to_owned());
+        tokio::spawn(async move {
+            while let Ok(query) = queryable.recv_async().await {
+                let report = {
+                    let st = report_status
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner);
+                    StatusReport {
+                        role: role_s.clone(),
+                        name: name_s.clone(),
+                        version: env!("CARGO_PKG_VERSION").to_owned(),
+                        uptime_s: started.elapsed().as_secs_f64(),
+                        counters: st.counters.clone(),
+                        last_error: st.last_error.clone(),
+                        fields: st.fields.clone(),
+                    }
+                };
+                let json = serde_json::to_string(&report).unwrap_or_else(|_| "{}".to_owned());
+                let key = query.key_expr().clone();
+                if let Err(e) = query
+                    .reply(key, json)
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .await
+                {
+                    tracing::debug!("status reply failed: {e}");
+                }
+            }
+        });
+        Ok(Self {
+            session,
+            keys,
+            role,
+            name: name.to_owned(),
+            started,
+            status,
+            _token: token,
+        })
+    }
+
+    /// The zenoh session.
+    #[must_use]
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    /// The cell's keys.
+    #[must_use]
+    pub fn keys(&self) -> &Keys {
+        &self.keys
+    }
+
+    /// This process's name.
+    #[must_use]
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Time since the node joined the bus.
+    #[must_use]
+    pub fn uptime(&self) -> Duration {
+        self.started.elapsed()
+    }
+
+    fn with_status<R>(&self, f: impl FnOnce(&mut StatusState) -> R) -> R {
+        let mut st = self
+            .status
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f(&mut st)
+    }
+
+    /// Add one to a status counter.
+    pub fn count(&self, counter: &str) {
+        self.with_status(|st| *st.counters.entry(counter.to_owned()).or_default() += 1);
+    }
+
+    /// A status counter's value.
+    #[must_use]
+    pub fn counter(&self, counter: &str) -> u64 {
+        self.with_status(|st| st.counters.get(counter).copied().unwrap_or(0))
+    }
+
+    /// Set a role-specific status field.
+    pub fn set_field(&self, key: &str, value: serde_json::Value) {
+        self.with_status(|st| {
+            st.fields.insert(key.to_owned(), value);
+        });
+    }
+
+    /// Record an error for the status report and the log.
+    pub fn set_error(&self, message: impl Into<String>) {
+        let message = message.into();
+        tracing::warn!("{message}");
+        self.with_status(|st| st.last_error = Some(message));
+    }
+
+    /// Decode a sample as `M`. A bad sample is dropped: counted under
+    /// `dropped_bad_sample`, remembered as the last error, and logged at most
+    /// once per interval.
+    pub fn decode_sample<M: Message>(&self, sample: &Sample) -> Option<M> {
+        let bytes = sample.payload().to_bytes();
+        match decode::<M>(&bytes) {
+            Ok(m) => {
+                self.count("received");
+                Some(m)
+            }
+            Err(e) => {
+                self.bad_sample(sample.key_expr().as_str(), &e);
+                None
+            }
+        }
+    }
+
+    fn bad_sample(&self, key: &str, error: &DecodeError) {
+        let message = format!("dropped a bad sample on {key}: {error}");
+        let log = self.with_status(|st| {
+            *st.counters
+                .entry("dropped_bad_sample".to_owned())
+                .or_default() += 1;
+            st.last_error = Some(message.clone());
+            let due = st
+                .last_bad_log
+                .is_none_or(|t| t.elapsed() >= BAD_SAMPLE_LOG_INTERVAL);
+            if due {
+                st.last_bad_log = Some(Instant::now());
+            }
+            due
+        });
+        if log {
+            tracing::warn!("{message} (further ones counted in status)");
+        }
+    }
+
+    /// Declare a publisher for `M` on `key` with the stream's QoS and the
+    /// message type's encoding.
+    ///
+    /// # Errors
+    /// [`NodeError::Zenoh`].
+    pub async fn publisher<M: Message>(
+        &self,
+        key: String,
+        stream: Stream,
+    ) -> Result<TypedPublisher<M>, NodeError> {
+        let qos = qos_for(stream);
+        let publisher = self
+            .session
+            .declare_publisher(key)
+            .encoding(encoding_of::<M>())
+            .priority(qos.priority)
+            .congestion_control(qos.congestion_control)
+            .express(qos.express)
+            .await
+            .map_err(zerr)?;
+        Ok(TypedPublisher {
+            publisher,
+            _type: std::marker::PhantomData,
+        })
+    }
+
+    /// The node's role.
+    #[must_use]
+    pub fn role(&self) -> Role {
+        self.role
+    }
+}
+
+/// A publisher of one message type.
+pub struct TypedPublisher<M> {
+    publisher: Publisher<'static>,
+    _type: std::marker::PhantomData<fn(&M)>,
+}
+
+impl<M: Message> TypedPublisher<M> {
+    /// Encode and publish.
+    ///
+    /// # Errors
+    /// A message when encoding or sending fails.
+    pub async fn put(&self, message: &M) -> Result<(), String> {
+        let bytes = encode(message).map_err(|e| e.to_string())?;
+        self.publisher.put(bytes).await.map_err(|e| e.to_string())
+    }
+}

@@ -1,0 +1,284 @@
+//! The bridge of one arm: hand targets in, smooth and safe set points out,
+//! through an [`ArmBackend`] (the simulated arm here; the Kortex backend later
+//! implements the same trait). Pure state machine: time is an argument.
+
+use nalgebra::{Isometry3, Vector3, Vector4};
+use world_state::pose_is_finite;
+
+use crate::tracking::{clamp_to_workspace, plan, Limits, Quintic, SetPoint};
+
+/// A robot arm as the bridge drives it.
+pub trait ArmBackend {
+    /// Send one set point and the gripper command; `dt` is the time since the
+    /// previous call, s.
+    ///
+    /// # Errors
+    /// A message when the arm refuses or is unreachable.
+    fn command(&mut self, set_point: &SetPoint, close_gripper: bool, dt: f64)
+        -> Result<(), String>;
+    /// Measured hand pose and gripper state.
+    fn measured(&self) -> (Isometry3<f64>, bool);
+}
+
+/// First-order tracking of the set point with speed and acceleration limits:
+/// a stand-in for an arm under an impedance controller.
+#[derive(Debug, Clone)]
+pub struct SimArm {
+    q: Vector4<f64>,
+    v: Vector4<f64>,
+    gripper_closed: bool,
+    limits: Limits,
+    /// Tracking time constant, s.
+    pub time_constant: f64,
+}
+
+impl SimArm {
+    /// At rest at `pose`, gripper open.
+    #[must_use]
+    pub fn new(pose: &Isometry3<f64>, limits: Limits) -> Self {
+        Self {
+            q: SetPoint::at_rest(pose).q,
+            v: Vector4::zeros(),
+            gripper_closed: false,
+            limits,
+            time_constant: 0.05,
+        }
+    }
+}
+
+impl ArmBackend for SimArm {
+    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), String> {
+        if dt <= 0.0 {
+            return Ok(());
+        }
+        let mut want = sp.dq + (sp.q - self.q) / self.time_constant;
+        let lin = Vector3::new(want[0], want[1], want[2]);
+        if lin.norm() > self.limits.max_speed {
+            let s = self.limits.max_speed / lin.norm();
+            for axis in 0..3 {
+                want[axis] *= s;
+            }
+        }
+        want[3] = want[3].clamp(-self.limits.max_yaw_rate, self.limits.max_yaw_rate);
+        let mut dv = want - self.v;
+        let dv_lin = Vector3::new(dv[0], dv[1], dv[2]);
+        let max_dv = self.limits.max_accel * dt;
+        if dv_lin.norm() > max_dv {
+            let s = max_dv / dv_lin.norm();
+            for axis in 0..3 {
+                dv[axis] *= s;
+            }
+        }
+        self.v += dv;
+        self.q += self.v * dt;
+        self.gripper_closed = close_gripper;
+        Ok(())
+    }
+
+    fn measured(&self) -> (Isometry3<f64>, bool) {
+        (
+            SetPoint {
+                q: self.q,
+                dq: self.v,
+                ddq: Vector4::zeros(),
+            }
+            .pose(),
+            self.gripper_closed,
+        )
+    }
+}
+
+/// Why a target was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TargetError {
+    /// NaN, infinite or non-unit pose.
+    #[error("target pose is not finite")]
+    NotFinite,
+}
+
+/// The bridge state machine.
+#[derive(Debug, Clone)]
+pub struct Bridge {
+    limits: Limits,
+    watchdog_s: f64,
+    min_segment_s: f64,
+    segment: Quintic,
+    segment_start: f64,
+    last_target_at: Option<f64>,
+    halted: bool,
+    close_gripper: bool,
+    last_set_point: SetPoint,
+}
+
+impl Bridge {
+    /// A bridge holding `pose`. `watchdog_s`: hold when no target arrived
+    /// for this long; `min_segment_s`: shortest quintic (about one planner
+    /// period).
+    #[must_use]
+    pub fn new(pose: &Isometry3<f64>, limits: Limits, watchdog_s: f64, min_segment_s: f64) -> Self {
+        let rest = SetPoint::at_rest(pose);
+        Self {
+            limits,
+            watchdog_s,
+            min_segment_s,
+            segment: Quintic::new(&rest, &rest.q, min_segment_s),
+            segment_start: 0.0,
+            last_target_at: None,
+            halted: true,
+            close_gripper: false,
+            last_set_point: rest,
+        }
+    }
+
+    /// Whether the bridge is holding still (no target yet, or watchdog).
+    #[must_use]
+    pub fn halted(&self) -> bool {
+        self.halted
+    }
+
+    /// A new hand target at time `now` (s).
+    ///
+    /// # Errors
+    /// [`TargetError`] for a non-finite target (the bridge keeps its motion).
+    pub fn on_target(
+        &mut self,
+        now: f64,
+        target: &Isometry3<f64>,
+        close_gripper: bool,
+    ) -> Result<(), TargetError> {
+        if !pose_is_finite(target) {
+            return Err(TargetError::NotFinite);
+        }
+        let p = target.translation.vector;
+        let inside = self.limits.workspace.project(&p, 0.0);
+        let target = Isometry3::from_parts(inside.into(), target.rotation);
+        let start = self.set_point(now);
+        self.segment = plan(&start, &target, self.min_segment_s, &self.limits);
+        self.segment_start = now;
+        self.last_target_at = Some(now);
+        self.halted = false;
+        self.close_gripper = close_gripper;
+        Ok(())
+    }
+
+    /// The set point at `now`; trips the watchdog when targets stopped.
+    pub fn set_point(&mut self, now: f64) -> SetPoint {
+        let expired = self
+            .last_target_at
+            .is_none_or(|t| now - t > self.watchdog_s);
+        if expired && !self.halted {
+            // Stop: decelerate from the current set point to rest where it
+            // would stop under the acceleration limit.
+            let here = self.segment.sample(now - self.segment_start);
+            let speed = Vector3::new(here.dq[0], here.dq[1], here.dq[2]).norm();
+            let stop_time = (2.0 * speed / self.limits.max_accel).max(self.min_segment_s);
+            let mut stop_at = here.q + here.dq * (stop_time / 2.0);
+            stop_at[3] = here.q[3];
+            self.segment = Quintic::new(&here, &stop_at, stop_time);
+            self.segment_start = now;
+            self.halted = true;
+        }
+        let sp = clamp_to_workspace(
+            &self.segment.sample(now - self.segment_start),
+            &self.limits.workspace,
+        );
+        self.last_set_point = sp;
+        sp
+    }
+
+    /// The gripper command in force.
+    #[must_use]
+    pub fn close_gripper(&self) -> bool {
+        self.close_gripper
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use world_state::{table_pose, Workspace};
+
+    fn limits() -> Limits {
+        Limits {
+            max_speed: 0.5,
+            max_accel: 2.0,
+            max_yaw_rate: 2.0,
+            workspace: Workspace::boxed(Vector3::new(-1.0, -1.0, 0.0), Vector3::new(1.0, 1.0, 0.8)),
+        }
+    }
+
+    fn drive(bridge: &mut Bridge, arm: &mut SimArm, from: f64, to: f64, dt: f64) -> (f64, f64) {
+        let (mut peak_v, mut t) = (0.0f64, from);
+        let mut last = arm.measured().0.translation.vector;
+        while t < to {
+            t += dt;
+            let sp = bridge.set_point(t);
+            arm.command(&sp, bridge.close_gripper(), dt)
+                .expect("sim arm");
+            let now = arm.measured().0.translation.vector;
+            peak_v = peak_v.max((now - last).norm() / dt);
+            last = now;
+        }
+        (peak_v, t)
+    }
+
+    #[test]
+    fn tracks_a_target_within_the_speed_limit() {
+        let start = table_pose(0.0, 0.0, 0.3, 0.0);
+        let mut bridge = Bridge::new(&start, limits(), 0.5, 0.05);
+        let mut arm = SimArm::new(&start, limits());
+        let target = table_pose(0.6, -0.4, 0.2, 1.0);
+        bridge.on_target(0.0, &target, true).expect("target");
+        // Keep re-sending the target so the watchdog stays quiet.
+        let mut t = 0.0;
+        let mut peak = 0.0f64;
+        while t < 4.0 {
+            bridge.on_target(t, &target, true).expect("target");
+            let (p, nt) = drive(&mut bridge, &mut arm, t, t + 0.1, 0.005);
+            peak = peak.max(p);
+            t = nt;
+        }
+        let (pose, closed) = arm.measured();
+        assert!((pose.translation.vector - target.translation.vector).norm() < 1e-3);
+        assert!(closed);
+        assert!(peak <= 0.5 * 1.01, "peak speed {peak}");
+    }
+
+    #[test]
+    fn the_watchdog_stops_the_hand_when_targets_stop() {
+        let start = table_pose(0.0, 0.0, 0.3, 0.0);
+        let mut bridge = Bridge::new(&start, limits(), 0.2, 0.05);
+        let mut arm = SimArm::new(&start, limits());
+        bridge
+            .on_target(0.0, &table_pose(0.9, 0.0, 0.3, 0.0), false)
+            .expect("target");
+        drive(&mut bridge, &mut arm, 0.0, 0.15, 0.005);
+        assert!(!bridge.halted());
+        // No more targets: after the watchdog the hand comes to rest short of
+        // the far target.
+        drive(&mut bridge, &mut arm, 0.15, 3.0, 0.005);
+        assert!(bridge.halted());
+        let x1 = arm.measured().0.translation.vector.x;
+        drive(&mut bridge, &mut arm, 3.0, 4.0, 0.005);
+        let x2 = arm.measured().0.translation.vector.x;
+        assert!((x2 - x1).abs() < 1e-4, "still moving: {x1} -> {x2}");
+        assert!(x2 < 0.6, "stopped early, at {x2}");
+    }
+
+    #[test]
+    fn targets_outside_the_workspace_are_clamped_and_nan_refused() {
+        let start = table_pose(0.0, 0.0, 0.3, 0.0);
+        let mut bridge = Bridge::new(&start, limits(), 10.0, 0.05);
+        let mut arm = SimArm::new(&start, limits());
+        assert_eq!(
+            bridge.on_target(0.0, &table_pose(f64::NAN, 0.0, 0.3, 0.0), false),
+            Err(TargetError::NotFinite)
+        );
+        bridge
+            .on_target(0.0, &table_pose(5.0, 0.0, -1.0, 0.0), false)
+            .expect("clamped");
+        drive(&mut bridge, &mut arm, 0.0, 6.0, 0.01);
+        let p = arm.measured().0.translation.vector;
+        assert!(p.x <= 1.0 + 1e-6 && p.z >= -1e-6, "{p:?}");
+    }
+}
