@@ -9,6 +9,7 @@
 pub mod energy;
 pub mod fixture;
 pub mod planner;
+pub mod service;
 
 pub use planner::{
     peer_has_priority, wrap_angle, ComponentView, Gripper, HandCommand, HandView, PeerSubGoal,

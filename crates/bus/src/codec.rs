@@ -128,15 +128,19 @@ mod tests {
     use crate::messages::{
         Detections, HandTarget, SubGoalMsg, TagDetection, WireGripper, WirePhase, WirePose,
     };
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use proptest::prelude::*;
-    use world_state::{table_pose, ArmId, ComponentId};
+
+    fn table_pose(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw))
+    }
 
     fn subgoal() -> SubGoalMsg {
         SubGoalMsg {
-            arm: ArmId(1),
+            arm: 1,
             seq: 42,
             stamp_us: 1_700_000_000_000_000,
-            component: Some(ComponentId(3)),
+            component: Some(3),
             energy: 0.25,
             holding: false,
             phase: WirePhase::Approach,
@@ -192,7 +196,7 @@ mod tests {
             Err(DecodeError::Invalid(_))
         ));
         let target = HandTarget {
-            arm: ArmId(0),
+            arm: 0,
             seq: 1,
             stamp_us: 1,
             pose: WirePose {

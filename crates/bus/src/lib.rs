@@ -2,6 +2,7 @@
 //! codec, and the zenoh session settings of a cell. The public interface of
 //! a running cell is documented in `docs/bus.md`.
 
+pub mod cli;
 pub mod codec;
 pub mod keys;
 pub mod messages;

@@ -5,7 +5,6 @@
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
-use world_state::{ArmId, ComponentId};
 
 /// Largest coordinate accepted on the bus, m. A cell is a few metres; a
 /// bigger number is a fault, not a pose.
@@ -112,8 +111,8 @@ pub trait Message: Serialize + for<'de> Deserialize<'de> {
 /// One component in a world snapshot.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SnapshotComponent {
-    /// Component id (scenario index).
-    pub id: ComponentId,
+    /// Component id (index in the scenario file).
+    pub id: u16,
     /// Measured pose.
     pub pose: WirePose,
     /// Goal pose.
@@ -123,7 +122,7 @@ pub struct SnapshotComponent {
     /// `g ≤ ε_g`.
     pub placed: bool,
     /// Arm whose gripper holds it.
-    pub held_by: Option<ArmId>,
+    pub held_by: Option<u16>,
     /// Not seen by perception for longer than the staleness limit.
     pub stale: bool,
 }
@@ -206,13 +205,13 @@ pub enum WirePhase {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SubGoalMsg {
     /// The arm.
-    pub arm: ArmId,
+    pub arm: u16,
     /// Per-process sequence number.
     pub seq: u64,
     /// Wall-clock stamp, µs: peers drop sub-goals older than their limit.
     pub stamp_us: u64,
     /// Selected component.
-    pub component: Option<ComponentId>,
+    pub component: Option<u16>,
     /// Its energy.
     pub energy: f64,
     /// Holding it.
@@ -247,7 +246,7 @@ pub enum WireGripper {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HandTarget {
     /// The arm.
-    pub arm: ArmId,
+    pub arm: u16,
     /// Per-process sequence number.
     pub seq: u64,
     /// Wall-clock stamp, µs.
@@ -270,7 +269,7 @@ impl Message for HandTarget {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct HandStateMsg {
     /// The arm.
-    pub arm: ArmId,
+    pub arm: u16,
     /// Per-process sequence number.
     pub seq: u64,
     /// Wall-clock stamp, µs.
@@ -331,7 +330,7 @@ impl Message for Detections {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ComponentPose {
     /// Component id.
-    pub id: ComponentId,
+    pub id: u16,
     /// Filtered pose in the table frame.
     pub pose: WirePose,
     /// Stamp of the last detection used, µs.
@@ -365,7 +364,9 @@ impl Message for ComponentPoses {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use world_state::table_pose;
+    fn table_pose(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw))
+    }
 
     #[test]
     fn wire_pose_round_trips_and_rejects_bad_numbers() {

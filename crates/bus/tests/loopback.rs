@@ -4,7 +4,6 @@
 use std::time::Duration;
 
 use bus::{decode, encode, encoding_of, BusConfig, Keys, SubGoalMsg, WirePhase};
-use world_state::{ArmId, ComponentId};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -33,10 +32,10 @@ async fn a_sub_goal_crosses_the_bus() {
         .await
         .expect("publisher");
     let msg = SubGoalMsg {
-        arm: ArmId(0),
+        arm: 0,
         seq: 1,
         stamp_us: bus::now_us(),
-        component: Some(ComponentId(2)),
+        component: Some(2),
         energy: 0.5,
         holding: false,
         phase: WirePhase::Approach,

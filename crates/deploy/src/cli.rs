@@ -35,6 +35,8 @@ pub enum Command {
     /// The paper's experiments.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Start a whole simulated cell, one process per role and arm, and supervise it.
+    Launch(crate::launch::LaunchArgs),
 }
 
 /// `bgbg run`.
@@ -107,6 +109,10 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         Command::Run(args) => run(&args),
         Command::Bench(BenchCommand::Convergence(args)) => convergence(&args),
         Command::Bench(BenchCommand::Timing(args)) => timing(&args),
+        Command::Launch(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::launch::launch(&args))
+        }
     }
 }
 

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod cli;
 pub mod episode;
+pub mod launch;
 pub mod report;
 
 pub use episode::{

@@ -5,3 +5,4 @@
 
 pub mod bridge;
 pub mod tracking;
+pub mod service;

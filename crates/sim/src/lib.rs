@@ -10,6 +10,7 @@
 
 pub mod sampling;
 pub mod table;
+pub mod world;
 
 pub use sampling::{check_goals, sample_initial_poses};
 pub use table::{MotionReport, SimError, SimHand, Table};

@@ -4,3 +4,4 @@
 
 pub mod filter;
 pub mod fusion;
+pub mod service;

@@ -3,8 +3,10 @@
 //! with their workspace sets, and scenario files. No planner logic lives here.
 
 pub mod feature;
+pub mod goals;
 pub mod model;
 pub mod scenario;
+pub mod service;
 pub mod workspace;
 
 pub use feature::{
@@ -14,7 +16,10 @@ pub use feature::{
 pub use model::{
     pose_is_finite, ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec, ComponentState,
 };
-pub use scenario::{Disturbance, PlannerParams, Randomise, Scenario, ScenarioError, SimParams};
+pub use scenario::{
+    CameraSpec, DetectionNoise, Disturbance, Perception, PlannerParams, Randomise, RuntimeParams, Scenario,
+    ScenarioError, SimParams, TagSpec,
+};
 pub use workspace::{Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};
 
 /// Normalised total goal loss: `Σ_n g_n / max_total`, the quantity of the

@@ -142,6 +142,110 @@ impl Default for SimParams {
     }
 }
 
+/// Rates, limits and timeouts of a running cell (multi-process runtime).
+/// Rates and speeds are in simulated time and scale with `--speed`;
+/// timeouts are wall-clock, since they protect real hardware.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuntimeParams {
+    /// Planner ticks per second of each agent-arm.
+    pub tick_hz: f64,
+    /// World snapshots per second.
+    pub snapshot_hz: f64,
+    /// Bridge control cycles per second.
+    pub control_hz: f64,
+    /// Camera frames per second (simulated camera).
+    pub camera_hz: f64,
+    /// A peer's sub-goal older than this counts as gone, ms.
+    pub peer_stale_ms: u64,
+    /// An agent holds still when its inputs are older than this, ms.
+    pub input_stale_ms: u64,
+    /// A component not seen for this long is marked stale, ms.
+    pub perception_stale_ms: u64,
+    /// The bridge stops the hand when no target arrived for this long, ms.
+    pub watchdog_ms: u64,
+    /// Largest hand speed, m/s.
+    pub max_speed: f64,
+    /// Largest hand acceleration, m/s².
+    pub max_accel: f64,
+    /// Largest hand yaw rate, rad/s.
+    pub max_yaw_rate: f64,
+}
+
+impl Default for RuntimeParams {
+    fn default() -> Self {
+        Self {
+            tick_hz: 10.0,
+            snapshot_hz: 30.0,
+            control_hz: 100.0,
+            camera_hz: 30.0,
+            peer_stale_ms: 500,
+            input_stale_ms: 500,
+            perception_stale_ms: 1000,
+            watchdog_ms: 300,
+            max_speed: 0.5,
+            max_accel: 2.0,
+            max_yaw_rate: 2.0,
+        }
+    }
+}
+
+/// A camera of the cell.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraSpec {
+    /// Name (a bus key segment).
+    pub name: String,
+    /// Camera pose in the table frame (extrinsics).
+    pub pose: Isometry3<f64>,
+}
+
+/// An AprilTag fixed to a component.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TagSpec {
+    /// Tag id.
+    pub id: u32,
+    /// The component carrying it.
+    pub component: ComponentId,
+    /// Tag pose in the component frame.
+    pub offset: Isometry3<f64>,
+}
+
+/// Simulated detection noise of the camera.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectionNoise {
+    /// Standard deviation of the position noise, m.
+    pub position_m: f64,
+    /// Standard deviation of the yaw noise, degrees.
+    pub yaw_deg: f64,
+    /// Probability that a tag is missed in a frame.
+    pub dropout: f64,
+    /// Delay between capture and publication, ms.
+    pub latency_ms: u64,
+}
+
+impl Default for DetectionNoise {
+    fn default() -> Self {
+        Self {
+            position_m: 0.0005,
+            yaw_deg: 0.2,
+            dropout: 0.05,
+            latency_ms: 20,
+        }
+    }
+}
+
+/// Perception of the cell: cameras, tags, simulated noise.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Perception {
+    /// Cameras.
+    pub cameras: Vec<CameraSpec>,
+    /// Tags.
+    pub tags: Vec<TagSpec>,
+    /// Simulated detection noise.
+    pub noise: DetectionNoise,
+}
+
 /// Randomisation of initial poses around the goals.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -199,6 +303,37 @@ pub struct Scenario {
     pub arms: Vec<ArmSpec>,
     /// Scheduled disturbances, sorted by step.
     pub disturbances: Vec<Disturbance>,
+    /// Rates, limits and timeouts of a running cell.
+    pub runtime: RuntimeParams,
+    /// Cameras and tags.
+    pub perception: Perception,
+}
+
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawPerception {
+    #[serde(default)]
+    camera: Vec<RawCamera>,
+    #[serde(default)]
+    tag: Vec<RawTag>,
+    #[serde(default)]
+    noise: DetectionNoise,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawCamera {
+    name: String,
+    /// `[x, y, z, roll_deg, pitch_deg, yaw_deg]`.
+    pose: [f64; 6],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawTag {
+    id: u32,
+    component: String,
+    offset: [f64; 4],
 }
 
 #[derive(Debug, Deserialize)]
@@ -217,6 +352,10 @@ struct RawFile {
     arm: Vec<RawArm>,
     #[serde(default)]
     disturbance: Vec<RawDisturbance>,
+    #[serde(default)]
+    runtime: RuntimeParams,
+    #[serde(default)]
+    perception: RawPerception,
 }
 
 #[derive(Debug, Deserialize)]
@@ -351,6 +490,104 @@ impl Checker<'_> {
         self.non_negative("sim.contact_slop", s.contact_slop)?;
         self.positive("sim.substep_length", s.substep_length)?;
         self.positive("sim.grasp_threshold", s.grasp_threshold)
+    }
+
+    fn runtime(&self, r: &RuntimeParams) -> Result<(), ScenarioError> {
+        self.positive("runtime.tick_hz", r.tick_hz)?;
+        self.positive("runtime.snapshot_hz", r.snapshot_hz)?;
+        self.positive("runtime.control_hz", r.control_hz)?;
+        self.positive("runtime.camera_hz", r.camera_hz)?;
+        self.positive("runtime.max_speed", r.max_speed)?;
+        self.positive("runtime.max_accel", r.max_accel)?;
+        self.positive("runtime.max_yaw_rate", r.max_yaw_rate)?;
+        for (field, v) in [
+            ("runtime.peer_stale_ms", r.peer_stale_ms),
+            ("runtime.input_stale_ms", r.input_stale_ms),
+            ("runtime.perception_stale_ms", r.perception_stale_ms),
+            ("runtime.watchdog_ms", r.watchdog_ms),
+        ] {
+            if v == 0 {
+                return Err(self.fail(field, "must be at least 1"));
+            }
+        }
+        Ok(())
+    }
+
+    fn perception(&self, raw: &RawPerception, components: &[ComponentSpec]) -> Result<Perception, ScenarioError> {
+        let n = &raw.noise;
+        self.non_negative("perception.noise.position_m", n.position_m)?;
+        self.non_negative("perception.noise.yaw_deg", n.yaw_deg)?;
+        if !(0.0..1.0).contains(&n.dropout) {
+            return Err(self.fail("perception.noise.dropout", "must be in [0, 1)"));
+        }
+        let mut cameras = Vec::new();
+        for (i, c) in raw.camera.iter().enumerate() {
+            let field = format!("perception.camera[{i}]");
+            let ok = !c.name.is_empty() && c.name.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+            if !ok {
+                return Err(self.fail(format!("{field}.name"), "must be non-empty ASCII letters, digits, '-' or '_'"));
+            }
+            self.finite(&format!("{field}.pose"), &c.pose)?;
+            let [x, y, z, roll, pitch, yaw] = c.pose;
+            cameras.push(CameraSpec {
+                name: c.name.clone(),
+                pose: Isometry3::from_parts(
+                    nalgebra::Translation3::new(x, y, z),
+                    nalgebra::UnitQuaternion::from_euler_angles(roll.to_radians(), pitch.to_radians(), yaw.to_radians()),
+                ),
+            });
+        }
+        if cameras.is_empty() {
+            // Default: one camera 1.5 m above the table origin, looking down.
+            cameras.push(CameraSpec {
+                name: "top".into(),
+                pose: Isometry3::from_parts(
+                    nalgebra::Translation3::new(0.0, 0.0, 1.5),
+                    nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+                ),
+            });
+        }
+        let mut tags = Vec::new();
+        let mut ids = HashSet::new();
+        for (i, t) in raw.tag.iter().enumerate() {
+            let field = format!("perception.tag[{i}]");
+            let Some(c) = components.iter().find(|c| c.name == t.component) else {
+                return Err(self.fail(format!("{field}.component"), format!("names no component: `{}`", t.component)));
+            };
+            if !ids.insert(t.id) {
+                return Err(self.fail(format!("{field}.id"), format!("tag id {} is used twice", t.id)));
+            }
+            tags.push(TagSpec {
+                id: t.id,
+                component: c.id,
+                offset: self.pose(&format!("{field}.offset"), t.offset)?,
+            });
+        }
+        if tags.is_empty() {
+            // Default: tags on the top face; beams carry two (at ±¼ length),
+            // pins one. Ids count up in component order.
+            let mut id = 0u32;
+            for c in components {
+                let top = c.size.z / 2.0;
+                let offsets: Vec<f64> = match c.kind {
+                    ComponentKind::Beam => vec![-c.size.x / 4.0, c.size.x / 4.0],
+                    ComponentKind::Pin => vec![0.0],
+                };
+                for dx in offsets {
+                    tags.push(TagSpec {
+                        id,
+                        component: c.id,
+                        offset: table_pose(dx, 0.0, top, 0.0),
+                    });
+                    id += 1;
+                }
+            }
+        }
+        Ok(Perception {
+            cameras,
+            tags,
+            noise: raw.noise,
+        })
     }
 
     fn randomise(&self, r: &Randomise) -> Result<(), ScenarioError> {
@@ -498,6 +735,8 @@ impl Scenario {
             });
         }
         disturbances.sort_by_key(|d| d.step);
+        ck.runtime(&raw.runtime)?;
+        let perception = ck.perception(&raw.perception, &components)?;
 
         Ok(Self {
             name: raw.scenario.name,
@@ -509,6 +748,8 @@ impl Scenario {
             components,
             arms,
             disturbances,
+            runtime: raw.runtime,
+            perception,
         })
     }
 

@@ -1,0 +1,326 @@
+//! `bgbg launch`: start a whole simulated cell, one OS process per role and
+//! per arm, and supervise it.
+//!
+//! The launcher is the cell's hub: it listens on the hub endpoint (default
+//! `tcp/127.0.0.1:7447`) that every process and every tool connects to. It
+//! writes `logs/<process>.log`, `pids/<process>.pid` and, at the end,
+//! `result.json` into the run directory, and exits 0 only when the assembly
+//! completed.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use bus::{BusConfig, Keys, Node, Progress, Role};
+use serde::Serialize;
+use tokio::process::{Child, Command};
+use world_state::Scenario;
+use zenoh::handlers::RingChannel;
+
+/// Options of `bgbg launch`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LaunchArgs {
+    /// Scenario file (TOML).
+    #[arg(long, default_value = "scenarios/square.toml")]
+    pub scenario: PathBuf,
+    /// Seed of the simulated initial poses and camera noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Run the simulation this many times faster than real time.
+    #[arg(long, default_value_t = 10.0)]
+    pub speed: f64,
+    /// Give up after this many seconds (wall clock).
+    #[arg(long, default_value_t = 300.0)]
+    pub timeout: f64,
+    /// Run directory for logs, pid files and result.json.
+    #[arg(long, default_value = "runs/cell")]
+    pub run_dir: PathBuf,
+    /// Restart a process that dies (off by default: fault tests rely on a
+    /// dead arm staying dead).
+    #[arg(long)]
+    pub restart: bool,
+    /// Key prefix of the cell.
+    #[arg(long, default_value = bus::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Hub endpoint the launcher listens on and every process connects to.
+    #[arg(long, default_value = bus::DEFAULT_HUB)]
+    pub hub: String,
+    /// Keep running after the assembly completed, until the timeout or a
+    /// signal (to inspect or disturb a finished cell).
+    #[arg(long)]
+    pub linger: bool,
+}
+
+/// `result.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct LaunchResult {
+    /// Every component placed and none held, as world-state reported.
+    pub assembled: bool,
+    /// Wall-clock seconds from start to the end of the run.
+    pub elapsed_s: f64,
+    /// Last normalised loss world-state reported.
+    pub final_normalised_loss: Option<f64>,
+    /// Components placed at the end.
+    pub placed: Option<u32>,
+    /// Components in the cell.
+    pub components: usize,
+    /// Components each arm released at their goal (from world-state's status).
+    pub placed_by_arm: serde_json::Value,
+    /// Processes that exited during the run, with their exit status.
+    pub died: Vec<DeadProcess>,
+    /// Why the run ended: `assembled`, `timeout`, `signal`.
+    pub ended_by: String,
+}
+
+/// A process that exited.
+#[derive(Debug, Clone, Serialize)]
+pub struct DeadProcess {
+    /// Process name, e.g. `agent-arm-left`.
+    pub name: String,
+    /// Exit status as text.
+    pub status: String,
+    /// Seconds after start.
+    pub at_s: f64,
+}
+
+struct Spec {
+    name: String,
+    program: PathBuf,
+    args: Vec<String>,
+}
+
+fn binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating bgbg")?;
+    let dir = exe.parent().context("bgbg has no directory")?;
+    for candidate in [dir.join(name), dir.join("..").join(name)] {
+        if candidate.exists() {
+            return Ok(candidate);
+        }
+    }
+    bail!(
+        "cannot find the `{name}` program next to {}: build the workspace first (`cargo build --workspace`)",
+        exe.display()
+    )
+}
+
+fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
+    let scenario_path = args.scenario.display().to_string();
+    let common = |extra: &[&str]| {
+        let mut v: Vec<String> = vec![
+            "--scenario".into(),
+            scenario_path.clone(),
+            "--prefix".into(),
+            args.prefix.clone(),
+            "--hub".into(),
+            args.hub.clone(),
+            "--speed".into(),
+            args.speed.to_string(),
+            "--exit-with-launcher".into(),
+        ];
+        v.extend(extra.iter().map(|s| (*s).to_owned()));
+        v
+    };
+    let seed = args.seed.to_string();
+    let mut out = vec![
+        Spec {
+            name: "sim-world".into(),
+            program: binary("sim-world")?,
+            args: common(&["--seed", &seed]),
+        },
+        Spec {
+            name: "tag-filter".into(),
+            program: binary("tag-filter")?,
+            args: common(&[]),
+        },
+        Spec {
+            name: "world-state".into(),
+            program: binary("world-state")?,
+            args: common(&[]),
+        },
+    ];
+    for arm in &scenario.arms {
+        out.push(Spec {
+            name: format!("kinova-bridge-{}", arm.name),
+            program: binary("kinova-bridge")?,
+            args: common(&["--arm", &arm.name, "--backend", "sim"]),
+        });
+        out.push(Spec {
+            name: format!("agent-arm-{}", arm.name),
+            program: binary("agent-arm")?,
+            args: common(&["--arm", &arm.name]),
+        });
+    }
+    Ok(out)
+}
+
+fn spawn(spec: &Spec, run_dir: &Path) -> Result<Child> {
+    let log_path = run_dir.join("logs").join(format!("{}.log", spec.name));
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    let err = log.try_clone().context("log handle")?;
+    let child = Command::new(&spec.program)
+        .args(&spec.args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::from(log))
+        .stderr(Stdio::from(err))
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting {}", spec.program.display()))?;
+    if let Some(pid) = child.id() {
+        std::fs::write(run_dir.join("pids").join(format!("{}.pid", spec.name)), format!("{pid}\n"))
+            .context("writing pid file")?;
+    }
+    Ok(child)
+}
+
+async fn status_json(node: &Node, key: &str) -> Option<serde_json::Value> {
+    let replies = node.session().get(key).timeout(Duration::from_millis(500)).await.ok()?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            let bytes = sample.payload().to_bytes();
+            return serde_json::from_slice(&bytes).ok();
+        }
+    }
+    None
+}
+
+fn terminate(children: &mut BTreeMap<String, Child>) {
+    for child in children.values_mut() {
+        if let Some(pid) = child.id() {
+            // SIGTERM first: each process exits cleanly on its own.
+            let _ = std::process::Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
+        }
+    }
+}
+
+/// Run a cell to completion.
+///
+/// # Errors
+/// Bad scenario, missing programs, or a bus failure at start.
+#[allow(clippy::too_many_lines)]
+pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
+    let scenario = Scenario::load(&args.scenario)?;
+    // Fail fast on a scenario the simulation cannot start.
+    sim::sample_initial_poses(&scenario, args.seed).context("initial poses")?;
+    for sub in ["logs", "pids"] {
+        std::fs::create_dir_all(args.run_dir.join(sub))
+            .with_context(|| format!("creating {}", args.run_dir.join(sub).display()))?;
+    }
+    let keys = Keys::new(&args.prefix)?;
+    let node = Node::open(&BusConfig::hub(&args.hub), keys.clone(), Role::Launch, "main")
+        .await
+        .with_context(|| format!("listening on {}", args.hub))?;
+    let progress = node
+        .session()
+        .declare_subscriber(keys.world_progress())
+        .with(RingChannel::new(1))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let specs = specs(args, &scenario)?;
+    let mut children = BTreeMap::new();
+    for spec in &specs {
+        children.insert(spec.name.clone(), spawn(spec, &args.run_dir)?);
+    }
+    tracing::info!(processes = children.len(), hub = %args.hub, "cell started");
+    eprintln!(
+        "bgbg: cell `{}` started: {} processes, hub {}, run dir {}",
+        args.prefix,
+        children.len(),
+        args.hub,
+        args.run_dir.display()
+    );
+
+    let started = Instant::now();
+    let mut died = Vec::new();
+    let mut last: Option<Progress> = None;
+    let mut sigterm = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("installing the SIGTERM handler")?;
+    let mut poll = tokio::time::interval(Duration::from_millis(50));
+    let ended_by = loop {
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => break "signal",
+            _ = sigterm.recv() => break "signal",
+            _ = poll.tick() => {}
+        }
+        if let Ok(Some(sample)) = progress.try_recv() {
+            if let Some(p) = node.decode_sample::<Progress>(&sample) {
+                last = Some(p);
+            }
+        }
+        if last.as_ref().is_some_and(|p| p.assembled) && !args.linger {
+            break "assembled";
+        }
+        if started.elapsed().as_secs_f64() > args.timeout {
+            break "timeout";
+        }
+        let mut restart = Vec::new();
+        for (name, child) in &mut children {
+            if let Ok(Some(status)) = child.try_wait() {
+                let at_s = started.elapsed().as_secs_f64();
+                eprintln!("bgbg: process {name} exited ({status}) after {at_s:.1} s");
+                died.push(DeadProcess {
+                    name: name.clone(),
+                    status: status.to_string(),
+                    at_s,
+                });
+                restart.push(name.clone());
+            }
+        }
+        for name in restart {
+            children.remove(&name);
+            if args.restart {
+                if let Some(spec) = specs.iter().find(|s| s.name == name) {
+                    eprintln!("bgbg: restarting {name}");
+                    children.insert(name.clone(), spawn(spec, &args.run_dir)?);
+                }
+            }
+        }
+    };
+
+    let world = status_json(&node, &keys.status(Role::WorldState, "main")).await;
+    let result = LaunchResult {
+        assembled: ended_by == "assembled" || (ended_by != "assembled" && last.as_ref().is_some_and(|p| p.assembled)),
+        elapsed_s: started.elapsed().as_secs_f64(),
+        final_normalised_loss: last.as_ref().map(|p| p.normalised_loss),
+        placed: last.as_ref().map(|p| p.placed),
+        components: scenario.components.len(),
+        placed_by_arm: world
+            .as_ref()
+            .and_then(|w| w.get("placed_by_arm").cloned())
+            .unwrap_or(serde_json::Value::Null),
+        died,
+        ended_by: ended_by.to_owned(),
+    };
+    // Shut the cell down: SIGTERM, then SIGKILL after 2 s; no orphans.
+    terminate(&mut children);
+    let deadline = Instant::now() + Duration::from_secs(2);
+    for child in children.values_mut() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        if tokio::time::timeout(left, child.wait()).await.is_err() {
+            let _ = child.kill().await;
+        }
+    }
+    let text = serde_json::to_string_pretty(&result)? + "\n";
+    std::fs::write(args.run_dir.join("result.json"), &text).context("writing result.json")?;
+    println!(
+        "{} after {:.1} s: placed {}/{}, normalised loss {}",
+        if result.assembled { "assembled" } else { "not assembled" },
+        result.elapsed_s,
+        result.placed.map_or("?".into(), |p| p.to_string()),
+        result.components,
+        result.final_normalised_loss.map_or("?".into(), |l| format!("{l:.4}")),
+    );
+    for d in &result.died {
+        println!("died: {} ({}) at {:.1} s", d.name, d.status, d.at_s);
+    }
+    Ok(if result.assembled {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::FAILURE
+    })
+}

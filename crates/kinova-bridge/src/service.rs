@@ -1,0 +1,131 @@
+//! The `kinova-bridge` process: hand targets from the bus in, set points to
+//! the arm backend out, measured hand state back onto the bus.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use bus::cli::{launcher_gone, BusArgs};
+use bus::{HandStateMsg, HandTarget, Node, Role, Stream, WireGripper, WirePose};
+use clap::{Parser, ValueEnum};
+use world_state::Scenario;
+use zenoh::handlers::RingChannel;
+
+use crate::bridge::{ArmBackend, Bridge, SimArm};
+use crate::tracking::Limits;
+
+/// Which arm backend drives the hand.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Backend {
+    /// A simulated arm: first-order tracking with speed and acceleration limits.
+    Sim,
+}
+
+/// kinova-bridge: turns an arm's hand targets into smooth, limited set points.
+#[derive(Debug, Parser)]
+#[command(name = "kinova-bridge", version, about)]
+pub struct Args {
+    /// Arm name (from the scenario).
+    #[arg(long)]
+    pub arm: String,
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Arm backend.
+    #[arg(long, value_enum, default_value = "sim")]
+    pub backend: Backend,
+    /// Bus options.
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Run the bridge until the launcher goes or the process is stopped.
+///
+/// # Errors
+/// Bad scenario, unknown arm, or a bus failure at start.
+pub async fn run(args: Args) -> Result<()> {
+    let scenario = Scenario::load(&args.scenario)?;
+    let Some(arm) = scenario.arm_by_name(&args.arm).cloned() else {
+        bail!("scenario {} has no arm `{}`", args.scenario.display(), args.arm);
+    };
+    let rt = scenario.runtime;
+    let k = args.bus.speed;
+    // Motion in simulated time: speeds scale with --speed; timeouts do not.
+    let limits = Limits {
+        max_speed: rt.max_speed,
+        max_accel: rt.max_accel,
+        max_yaw_rate: rt.max_yaw_rate,
+        workspace: arm.reachable,
+    };
+    let keys = args.bus.keys()?;
+    let node = Node::open(&args.bus.member(), keys.clone(), Role::Bridge, &arm.name)
+        .await
+        .context("joining the bus")?;
+    let targets = node
+        .session()
+        .declare_subscriber(keys.arm_target(&arm.name))
+        .with(RingChannel::new(1))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let state_pub = node.publisher::<HandStateMsg>(keys.arm_state(&arm.name), Stream::HandState).await?;
+
+    let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
+    let min_segment_s = 1.0 / rt.tick_hz;
+    let mut bridge = Bridge::new(&arm.home, limits, watchdog_s, min_segment_s);
+    let mut backend: Box<dyn ArmBackend + Send> = match args.backend {
+        Backend::Sim => Box::new(SimArm::new(&arm.home, limits)),
+    };
+    let start = Instant::now();
+    let mut last = 0.0;
+    let mut seq = 0u64;
+    let mut interval = tokio::time::interval(args.bus.period(rt.control_hz));
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let gone = launcher_gone(&node, args.bus.exit_with_launcher);
+    tokio::pin!(gone);
+    node.set_field("backend", serde_json::json!("sim"));
+    tracing::info!(arm = %arm.name, "bridge running");
+    loop {
+        tokio::select! {
+            () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
+            _ = interval.tick() => {}
+        }
+        let now = start.elapsed().as_secs_f64() * k;
+        while let Ok(Some(sample)) = targets.try_recv() {
+            let Some(target) = node.decode_sample::<HandTarget>(&sample) else { continue };
+            if target.arm != arm.id.0 {
+                node.set_error(format!("target for arm {} on {}'s key", target.arm, arm.name));
+                continue;
+            }
+            let age_ms = bus::now_us().saturating_sub(target.stamp_us) / 1000;
+            if age_ms > rt.input_stale_ms {
+                node.count("stale_target");
+                continue;
+            }
+            let Ok(pose) = target.pose.to_isometry("target") else { continue };
+            if bridge.on_target(now, &pose, target.gripper == WireGripper::Closed).is_err() {
+                node.count("refused_target");
+            } else {
+                node.count("target");
+            }
+        }
+        let sp = bridge.set_point(now);
+        if let Err(e) = backend.command(&sp, bridge.close_gripper(), now - last) {
+            node.set_error(format!("backend: {e}"));
+        }
+        last = now;
+        let (pose, closed) = backend.measured();
+        seq += 1;
+        let msg = HandStateMsg {
+            arm: arm.id.0,
+            seq,
+            stamp_us: bus::now_us(),
+            pose: WirePose::from_isometry(&pose),
+            gripper_closed: closed,
+            halted: bridge.halted(),
+        };
+        if let Err(e) = state_pub.put(&msg).await {
+            node.set_error(format!("publish state: {e}"));
+        }
+        node.set_field("halted", serde_json::json!(bridge.halted()));
+    }
+}

@@ -1,0 +1,272 @@
+//! The `world-state` process: the shared picture of the components (poses
+//! from tag-filter, goals, goal loss, placed flags, who holds what),
+//! published as one consistent snapshot with a sequence number, plus
+//! assembly progress.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use bus::cli::{launcher_gone, BusArgs};
+use bus::{
+    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, Stream, WirePose, WorldSnapshot,
+};
+use clap::Parser;
+use nalgebra::Isometry3;
+use zenoh::handlers::{FifoChannel, RingChannel};
+
+use crate::feature::{feature_distance_sq, goal_loss, pose_feature};
+use crate::model::ArmId;
+use crate::scenario::Scenario;
+
+/// world-state: the shared picture of the components.
+#[derive(Debug, Parser)]
+#[command(name = "world-state", version, about)]
+pub struct Args {
+    /// Scenario file (TOML).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// A recorded goal set (`bgbg goals record`) replacing the scenario's goals.
+    #[arg(long)]
+    pub goals: Option<PathBuf>,
+    /// Bus options.
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// The world picture, free of I/O.
+#[derive(Debug, Clone)]
+pub struct WorldModel {
+    scenario: Scenario,
+    poses: Vec<Option<(Isometry3<f64>, bool)>>,
+    hands: Vec<Option<(Isometry3<f64>, bool)>>,
+    held_by: Vec<Option<ArmId>>,
+    placed_by: Vec<u32>,
+    max_total: f64,
+    grasp_threshold: f64,
+}
+
+impl WorldModel {
+    /// An empty picture of `scenario` (nothing seen yet).
+    #[must_use]
+    pub fn new(scenario: Scenario) -> Self {
+        let n = scenario.components.len();
+        let arms = scenario.arms.len();
+        // Perceived poses are noisy: accept a grasp a little farther out
+        // than the simulated gripper does.
+        let grasp_threshold = scenario.sim.grasp_threshold * 4.0;
+        Self {
+            scenario,
+            poses: vec![None; n],
+            hands: vec![None; arms],
+            held_by: vec![None; n],
+            placed_by: vec![0; arms],
+            max_total: 0.0,
+            grasp_threshold,
+        }
+    }
+
+    /// Filtered poses from tag-filter. Unknown ids are ignored and counted
+    /// by the caller.
+    pub fn on_components(&mut self, msg: &ComponentPoses) -> usize {
+        let mut unknown = 0;
+        for c in &msg.components {
+            let Some(slot) = self.poses.get_mut(usize::from(c.id)) else {
+                unknown += 1;
+                continue;
+            };
+            if let Ok(pose) = c.pose.to_isometry("component") {
+                *slot = Some((pose, c.stale));
+            }
+        }
+        unknown
+    }
+
+    fn goal_loss_of(&self, i: usize) -> Option<f64> {
+        let (pose, _) = self.poses[i]?;
+        Some(goal_loss(&pose_feature(&pose), &self.scenario.components[i].goal_feature()))
+    }
+
+    /// A hand state from a bridge: infers grasps (gripper closing next to a
+    /// free component) and releases (gripper opening).
+    pub fn on_hand(&mut self, arm: ArmId, pose: Isometry3<f64>, closed: bool) {
+        let a = usize::from(arm.0);
+        if a >= self.hands.len() {
+            return;
+        }
+        let was_closed = self.hands[a].is_some_and(|(_, c)| c);
+        self.hands[a] = Some((pose, closed));
+        if closed && !was_closed {
+            let hand_f = pose_feature(&pose);
+            let nearest = (0..self.poses.len())
+                .filter(|&i| self.held_by[i].is_none())
+                .filter_map(|i| self.poses[i].map(|(p, _)| (i, feature_distance_sq(&hand_f, &pose_feature(&p)))))
+                .filter(|&(_, d2)| d2 < self.grasp_threshold)
+                .min_by(|x, y| x.1.total_cmp(&y.1));
+            if let Some((i, _)) = nearest {
+                self.held_by[i] = Some(arm);
+            }
+        } else if !closed {
+            for i in 0..self.held_by.len() {
+                if self.held_by[i] == Some(arm) {
+                    self.held_by[i] = None;
+                    if self.goal_loss_of(i).is_some_and(|g| g <= self.scenario.planner.goal_threshold) {
+                        self.placed_by[a] += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The consistent snapshot. Components never seen are reported at their
+    /// goal pose but stale, so agents hold still until perception reports.
+    pub fn snapshot(&mut self, seq: u64, stamp_us: u64) -> WorldSnapshot {
+        let eps_g = self.scenario.planner.goal_threshold;
+        let components: Vec<SnapshotComponent> = self
+            .scenario
+            .components
+            .iter()
+            .enumerate()
+            .map(|(i, spec)| {
+                let (pose, stale) = self.poses[i].unwrap_or((spec.goal, true));
+                let g = goal_loss(&pose_feature(&pose), &spec.goal_feature());
+                SnapshotComponent {
+                    id: spec.id.0,
+                    pose: WirePose::from_isometry(&pose),
+                    goal: WirePose::from_isometry(&spec.goal),
+                    goal_loss: g,
+                    placed: g <= eps_g,
+                    held_by: self.held_by[i].map(|a| a.0),
+                    stale,
+                }
+            })
+            .collect();
+        let total: f64 = components.iter().filter(|c| !c.stale).map(|c| c.goal_loss).sum();
+        self.max_total = self.max_total.max(total);
+        WorldSnapshot {
+            seq,
+            stamp_us,
+            components,
+        }
+    }
+
+    /// Progress of the last snapshot.
+    #[must_use]
+    pub fn progress(&self, snapshot: &WorldSnapshot) -> Progress {
+        let total: f64 = snapshot.components.iter().map(|c| c.goal_loss).sum();
+        let placed = snapshot.components.iter().filter(|c| c.placed && !c.stale).count();
+        let all = snapshot.components.len();
+        Progress {
+            seq: snapshot.seq,
+            stamp_us: snapshot.stamp_us,
+            placed: u32::try_from(placed).unwrap_or(u32::MAX),
+            total: u32::try_from(all).unwrap_or(u32::MAX),
+            normalised_loss: crate::normalised_loss(total, self.max_total),
+            assembled: placed == all && snapshot.components.iter().all(|c| c.held_by.is_none()),
+        }
+    }
+
+    /// Components each arm released at their goal.
+    #[must_use]
+    pub fn placed_by(&self) -> &[u32] {
+        &self.placed_by
+    }
+
+    /// Current pose estimates (for recording goal sets).
+    #[must_use]
+    pub fn poses(&self) -> Vec<(usize, Isometry3<f64>)> {
+        self.poses
+            .iter()
+            .enumerate()
+            .filter_map(|(i, p)| p.map(|(pose, _)| (i, pose)))
+            .collect()
+    }
+}
+
+/// Run the world-state process.
+///
+/// # Errors
+/// Bad scenario or goal set, or a bus failure at start.
+pub async fn run(args: Args) -> Result<()> {
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(goals) = &args.goals {
+        let n = crate::goals::apply(goals, &mut scenario)?;
+        tracing::info!("loaded {n} goals from {}", goals.display());
+    }
+    let arm_names: Vec<String> = scenario.arms.iter().map(|a| a.name.clone()).collect();
+    let mut model = WorldModel::new(scenario.clone());
+    let keys = args.bus.keys()?;
+    let node = Node::open(&args.bus.member(), keys.clone(), Role::WorldState, "main")
+        .await
+        .context("joining the bus")?;
+    let poses_sub = node
+        .session()
+        .declare_subscriber(keys.tags_components())
+        .with(RingChannel::new(1))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let hands_sub = node
+        .session()
+        .declare_subscriber(keys.all_arm_states())
+        .with(FifoChannel::new(1024))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let snapshot_pub = node.publisher::<WorldSnapshot>(keys.world_snapshot(), Stream::WorldState).await?;
+    let progress_pub = node.publisher::<Progress>(keys.world_progress(), Stream::Progress).await?;
+    let mut interval = tokio::time::interval(args.bus.period(scenario.runtime.snapshot_hz));
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let gone = launcher_gone(&node, args.bus.exit_with_launcher);
+    tokio::pin!(gone);
+    let input_stale_us = scenario.runtime.input_stale_ms * 1000;
+    let mut last_poses_us = 0u64;
+    let mut seq = 0u64;
+    tracing::info!(components = scenario.components.len(), "world state running");
+    loop {
+        tokio::select! {
+            () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
+            _ = interval.tick() => {}
+        }
+        while let Ok(Some(sample)) = hands_sub.try_recv() {
+            let Some(state) = node.decode_sample::<HandStateMsg>(&sample) else { continue };
+            let Ok(pose) = state.pose.to_isometry("hand") else { continue };
+            if usize::from(state.arm) >= arm_names.len() {
+                node.count("unknown_arm");
+                continue;
+            }
+            model.on_hand(ArmId(state.arm), pose, state.gripper_closed);
+        }
+        if let Ok(Some(sample)) = poses_sub.try_recv() {
+            if let Some(msg) = node.decode_sample::<ComponentPoses>(&sample) {
+                last_poses_us = msg.stamp_us;
+                for _ in 0..model.on_components(&msg) {
+                    node.count("unknown_component");
+                }
+            }
+        }
+        seq += 1;
+        let now = bus::now_us();
+        let mut snapshot = model.snapshot(seq, now);
+        if now.saturating_sub(last_poses_us) > input_stale_us {
+            // Perception is silent: everything is stale, agents hold.
+            for c in &mut snapshot.components {
+                c.stale = true;
+            }
+        }
+        let progress = model.progress(&snapshot);
+        if let Err(e) = snapshot_pub.put(&snapshot).await {
+            node.set_error(format!("publish snapshot: {e}"));
+        }
+        if let Err(e) = progress_pub.put(&progress).await {
+            node.set_error(format!("publish progress: {e}"));
+        }
+        node.set_field("seq", serde_json::json!(seq));
+        node.set_field("placed", serde_json::json!(progress.placed));
+        node.set_field("normalised_loss", serde_json::json!(progress.normalised_loss));
+        node.set_field("assembled", serde_json::json!(progress.assembled));
+        let per_arm: serde_json::Map<String, serde_json::Value> = arm_names
+            .iter()
+            .zip(model.placed_by())
+            .map(|(n, c)| (n.clone(), serde_json::json!(c)))
+            .collect();
+        node.set_field("placed_by_arm", serde_json::Value::Object(per_arm));
+    }
+}
