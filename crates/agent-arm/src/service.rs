@@ -14,7 +14,10 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, WireGripper, WirePhase, WirePose, WorldSnapshot};
+use bus::{
+    HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, WireGripper, WirePhase,
+    WirePose, WorldSnapshot,
+};
 use clap::Parser;
 use world_state::{ArmId, ComponentId, ComponentState, Scenario};
 use zenoh::handlers::{FifoChannel, RingChannel};
@@ -54,7 +57,10 @@ pub fn wire_phase(p: Phase) -> WirePhase {
 /// Component views from a snapshot, or `None` when it is unusable for
 /// planning (a component stale, or ids that do not match the scenario).
 #[must_use]
-pub fn views_from_snapshot(snapshot: &WorldSnapshot, components: usize) -> Option<Vec<ComponentView>> {
+pub fn views_from_snapshot(
+    snapshot: &WorldSnapshot,
+    components: usize,
+) -> Option<Vec<ComponentView>> {
     if snapshot.components.len() != components {
         return None;
     }
@@ -83,7 +89,11 @@ pub fn views_from_snapshot(snapshot: &WorldSnapshot, components: usize) -> Optio
 pub async fn run(args: Args) -> Result<()> {
     let scenario = Scenario::load(&args.scenario)?;
     let Some(arm) = scenario.arm_by_name(&args.arm).cloned() else {
-        bail!("scenario {} has no arm `{}`", args.scenario.display(), args.arm);
+        bail!(
+            "scenario {} has no arm `{}`",
+            args.scenario.display(),
+            args.arm
+        );
     };
     let rt = scenario.runtime;
     let mut planner = Planner::new(&arm, scenario.planner);
@@ -115,10 +125,18 @@ pub async fn run(args: Args) -> Result<()> {
         .with(FifoChannel::new(64))
         .await
         .map_err(err)?;
-    let subgoal_pub = node.publisher::<SubGoalMsg>(keys.arm_subgoal(&arm.name), Stream::SubGoal).await?;
-    let target_pub = node.publisher::<HandTarget>(keys.arm_target(&arm.name), Stream::HandTarget).await?;
+    let subgoal_pub = node
+        .publisher::<SubGoalMsg>(keys.arm_subgoal(&arm.name), Stream::SubGoal)
+        .await?;
+    let target_pub = node
+        .publisher::<HandTarget>(keys.arm_target(&arm.name), Stream::HandTarget)
+        .await?;
 
-    let names: BTreeMap<String, ArmId> = scenario.arms.iter().map(|a| (a.name.clone(), a.id)).collect();
+    let names: BTreeMap<String, ArmId> = scenario
+        .arms
+        .iter()
+        .map(|a| (a.name.clone(), a.id))
+        .collect();
     let mut live: BTreeSet<ArmId> = BTreeSet::new();
     let mut peer_msgs: BTreeMap<ArmId, SubGoalMsg> = BTreeMap::new();
     let mut snapshot: Option<WorldSnapshot> = None;
@@ -146,8 +164,11 @@ pub async fn run(args: Args) -> Result<()> {
             }
         }
         while let Ok(Some(sample)) = subgoals.try_recv() {
-            let Some(msg) = node.decode_sample::<SubGoalMsg>(&sample) else { continue };
-            let key_arm = Keys::segment_from_end(sample.key_expr().as_str(), 1).and_then(|n| names.get(n));
+            let Some(msg) = node.decode_sample::<SubGoalMsg>(&sample) else {
+                continue;
+            };
+            let key_arm =
+                Keys::segment_from_end(sample.key_expr().as_str(), 1).and_then(|n| names.get(n));
             if key_arm.map(|a| a.0) != Some(msg.arm) {
                 node.count("mislabelled_subgoal");
                 continue;
@@ -184,10 +205,15 @@ pub async fn run(args: Args) -> Result<()> {
                 });
             }
         }
-        let alone = !scenario.arms.iter().any(|a| a.id != arm.id && live.contains(&a.id) && peers.iter().any(|p| p.arm == a.id));
+        let alone = !scenario
+            .arms
+            .iter()
+            .any(|a| a.id != arm.id && live.contains(&a.id) && peers.iter().any(|p| p.arm == a.id));
         planner.set_workspace(if alone { arm.reachable } else { arm.workspace });
 
-        let hand_fresh = hand.as_ref().filter(|h| fresh(h.stamp_us, rt.input_stale_ms));
+        let hand_fresh = hand
+            .as_ref()
+            .filter(|h| fresh(h.stamp_us, rt.input_stale_ms));
         let hand_pose = hand_fresh.and_then(|h| h.pose.to_isometry("hand").ok());
         let views = snapshot
             .as_ref()
@@ -242,7 +268,14 @@ pub async fn run(args: Args) -> Result<()> {
                     snapshot_seq: snapshot.as_ref().map_or(0, |s| s.seq),
                 };
                 let hold = pose.zip(h).map(|(p, h)| {
-                    (p, if h.gripper_closed { WireGripper::Closed } else { WireGripper::Open })
+                    (
+                        p,
+                        if h.gripper_closed {
+                            WireGripper::Closed
+                        } else {
+                            WireGripper::Open
+                        },
+                    )
                 });
                 (sub, hold)
             }
@@ -272,6 +305,9 @@ pub async fn run(args: Args) -> Result<()> {
             }),
         );
         node.set_field("peers", serde_json::json!(peers.len()));
-        node.set_field("workspace", serde_json::json!(if alone { "reachable" } else { "assigned" }));
+        node.set_field(
+            "workspace",
+            serde_json::json!(if alone { "reachable" } else { "assigned" }),
+        );
     }
 }

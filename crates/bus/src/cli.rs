@@ -81,7 +81,13 @@ pub async fn launcher_gone(node: &crate::node::Node, enabled: bool) {
         return std::future::pending().await;
     }
     let key = node.keys().alive(crate::keys::Role::Launch, "main");
-    let Ok(sub) = node.session().liveliness().declare_subscriber(&key).history(true).await else {
+    let Ok(sub) = node
+        .session()
+        .liveliness()
+        .declare_subscriber(&key)
+        .history(true)
+        .await
+    else {
         return std::future::pending().await;
     };
     let mut seen = false;

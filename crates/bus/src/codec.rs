@@ -132,7 +132,10 @@ mod tests {
     use proptest::prelude::*;
 
     fn table_pose(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
-        Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_euler_angles(0.0, 0.0, yaw))
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        )
     }
 
     fn subgoal() -> SubGoalMsg {

@@ -113,6 +113,7 @@ impl Node {
             .map_err(zerr)?;
         let report_status = Arc::clone(&status);
         let (role_s, name_s) = (role.as_str().to_owned(), name.to_owned());
+        let own_key = keys.status(role, name);
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
                 let report = {
@@ -130,9 +131,10 @@ impl Node {
                     }
                 };
                 let json = serde_json::to_string(&report).unwrap_or_else(|_| "{}".to_owned());
-                let key = query.key_expr().clone();
+                // Reply on our own key, not the query's (it may be a
+                // wildcard), so replies of different processes stay apart.
                 if let Err(e) = query
-                    .reply(key, json)
+                    .reply(own_key.clone(), json)
                     .encoding(Encoding::APPLICATION_JSON)
                     .await
                 {

@@ -37,6 +37,10 @@ pub enum Command {
     Bench(BenchCommand),
     /// Start a whole simulated cell, one process per role and arm, and supervise it.
     Launch(crate::launch::LaunchArgs),
+    /// Print decoded samples of a running cell.
+    Spy(crate::spy::SpyArgs),
+    /// Print every process's JSON status.
+    Status(crate::spy::StatusArgs),
 }
 
 /// `bgbg run`.
@@ -112,6 +116,16 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         Command::Launch(args) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::launch::launch(&args))
+        }
+        Command::Spy(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::spy::spy(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Status(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::spy::status(&args))?;
+            Ok(ExitCode::SUCCESS)
         }
     }
 }

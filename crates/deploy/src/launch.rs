@@ -172,14 +172,22 @@ fn spawn(spec: &Spec, run_dir: &Path) -> Result<Child> {
         .spawn()
         .with_context(|| format!("starting {}", spec.program.display()))?;
     if let Some(pid) = child.id() {
-        std::fs::write(run_dir.join("pids").join(format!("{}.pid", spec.name)), format!("{pid}\n"))
-            .context("writing pid file")?;
+        std::fs::write(
+            run_dir.join("pids").join(format!("{}.pid", spec.name)),
+            format!("{pid}\n"),
+        )
+        .context("writing pid file")?;
     }
     Ok(child)
 }
 
 async fn status_json(node: &Node, key: &str) -> Option<serde_json::Value> {
-    let replies = node.session().get(key).timeout(Duration::from_millis(500)).await.ok()?;
+    let replies = node
+        .session()
+        .get(key)
+        .timeout(Duration::from_millis(500))
+        .await
+        .ok()?;
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result() {
             let bytes = sample.payload().to_bytes();
@@ -193,7 +201,10 @@ fn terminate(children: &mut BTreeMap<String, Child>) {
     for child in children.values_mut() {
         if let Some(pid) = child.id() {
             // SIGTERM first: each process exits cleanly on its own.
-            let _ = std::process::Command::new("kill").arg("-TERM").arg(pid.to_string()).status();
+            let _ = std::process::Command::new("kill")
+                .arg("-TERM")
+                .arg(pid.to_string())
+                .status();
         }
     }
 }
@@ -212,9 +223,14 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             .with_context(|| format!("creating {}", args.run_dir.join(sub).display()))?;
     }
     let keys = Keys::new(&args.prefix)?;
-    let node = Node::open(&BusConfig::hub(&args.hub), keys.clone(), Role::Launch, "main")
-        .await
-        .with_context(|| format!("listening on {}", args.hub))?;
+    let node = Node::open(
+        &BusConfig::hub(&args.hub),
+        keys.clone(),
+        Role::Launch,
+        "main",
+    )
+    .await
+    .with_context(|| format!("listening on {}", args.hub))?;
     let progress = node
         .session()
         .declare_subscriber(keys.world_progress())
@@ -284,7 +300,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
 
     let world = status_json(&node, &keys.status(Role::WorldState, "main")).await;
     let result = LaunchResult {
-        assembled: ended_by == "assembled" || (ended_by != "assembled" && last.as_ref().is_some_and(|p| p.assembled)),
+        assembled: ended_by == "assembled"
+            || (ended_by != "assembled" && last.as_ref().is_some_and(|p| p.assembled)),
         elapsed_s: started.elapsed().as_secs_f64(),
         final_normalised_loss: last.as_ref().map(|p| p.normalised_loss),
         placed: last.as_ref().map(|p| p.placed),
@@ -309,11 +326,17 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     std::fs::write(args.run_dir.join("result.json"), &text).context("writing result.json")?;
     println!(
         "{} after {:.1} s: placed {}/{}, normalised loss {}",
-        if result.assembled { "assembled" } else { "not assembled" },
+        if result.assembled {
+            "assembled"
+        } else {
+            "not assembled"
+        },
         result.elapsed_s,
         result.placed.map_or("?".into(), |p| p.to_string()),
         result.components,
-        result.final_normalised_loss.map_or("?".into(), |l| format!("{l:.4}")),
+        result
+            .final_normalised_loss
+            .map_or("?".into(), |l| format!("{l:.4}")),
     );
     for d in &result.died {
         println!("died: {} ({}) at {:.1} s", d.name, d.status, d.at_s);

@@ -6,6 +6,7 @@ pub mod cli;
 pub mod episode;
 pub mod launch;
 pub mod report;
+pub mod spy;
 
 pub use episode::{
     run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD,

@@ -4,5 +4,5 @@
 //! Kortex backend will implement [`bridge::ArmBackend`].
 
 pub mod bridge;
-pub mod tracking;
 pub mod service;
+pub mod tracking;

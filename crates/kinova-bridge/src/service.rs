@@ -46,7 +46,11 @@ pub struct Args {
 pub async fn run(args: Args) -> Result<()> {
     let scenario = Scenario::load(&args.scenario)?;
     let Some(arm) = scenario.arm_by_name(&args.arm).cloned() else {
-        bail!("scenario {} has no arm `{}`", args.scenario.display(), args.arm);
+        bail!(
+            "scenario {} has no arm `{}`",
+            args.scenario.display(),
+            args.arm
+        );
     };
     let rt = scenario.runtime;
     let k = args.bus.speed;
@@ -67,7 +71,9 @@ pub async fn run(args: Args) -> Result<()> {
         .with(RingChannel::new(1))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
-    let state_pub = node.publisher::<HandStateMsg>(keys.arm_state(&arm.name), Stream::HandState).await?;
+    let state_pub = node
+        .publisher::<HandStateMsg>(keys.arm_state(&arm.name), Stream::HandState)
+        .await?;
 
     let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
     let min_segment_s = 1.0 / rt.tick_hz;
@@ -91,9 +97,14 @@ pub async fn run(args: Args) -> Result<()> {
         }
         let now = start.elapsed().as_secs_f64() * k;
         while let Ok(Some(sample)) = targets.try_recv() {
-            let Some(target) = node.decode_sample::<HandTarget>(&sample) else { continue };
+            let Some(target) = node.decode_sample::<HandTarget>(&sample) else {
+                continue;
+            };
             if target.arm != arm.id.0 {
-                node.set_error(format!("target for arm {} on {}'s key", target.arm, arm.name));
+                node.set_error(format!(
+                    "target for arm {} on {}'s key",
+                    target.arm, arm.name
+                ));
                 continue;
             }
             let age_ms = bus::now_us().saturating_sub(target.stamp_us) / 1000;
@@ -101,8 +112,13 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("stale_target");
                 continue;
             }
-            let Ok(pose) = target.pose.to_isometry("target") else { continue };
-            if bridge.on_target(now, &pose, target.gripper == WireGripper::Closed).is_err() {
+            let Ok(pose) = target.pose.to_isometry("target") else {
+                continue;
+            };
+            if bridge
+                .on_target(now, &pose, target.gripper == WireGripper::Closed)
+                .is_err()
+            {
                 node.count("refused_target");
             } else {
                 node.count("target");

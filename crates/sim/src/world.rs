@@ -61,13 +61,18 @@ pub async fn run(args: Args) -> Result<()> {
         let publisher = node
             .publisher::<Detections>(keys.camera_detections(&spec.name), Stream::Detections)
             .await?;
-        cameras.push(Camera { spec, publisher, seq: 0 });
+        cameras.push(Camera {
+            spec,
+            publisher,
+            seq: 0,
+        });
     }
     let noise = scenario.perception.noise;
     let position_noise = Normal::new(0.0, noise.position_m.max(0.0)).context("noise")?;
     let yaw_noise = Normal::new(0.0, noise.yaw_deg.max(0.0).to_radians()).context("noise")?;
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed ^ NOISE_SALT);
-    let latency = Duration::from_millis(noise.latency_ms);
+    // Latency is simulated time: it shrinks with --speed like everything else.
+    let latency = Duration::from_secs_f64(noise.latency_ms as f64 / 1000.0 / args.bus.speed);
     let mut outbox: VecDeque<(Instant, usize, Detections)> = VecDeque::new();
 
     let start = Instant::now();
@@ -78,7 +83,11 @@ pub async fn run(args: Args) -> Result<()> {
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
     tokio::pin!(gone);
-    tracing::info!(components = scenario.components.len(), seed = args.seed, "sim world running");
+    tracing::info!(
+        components = scenario.components.len(),
+        seed = args.seed,
+        "sim world running"
+    );
     loop {
         tokio::select! {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
@@ -86,8 +95,12 @@ pub async fn run(args: Args) -> Result<()> {
         }
         // Hands move to what the bridges measure, carrying and pushing.
         while let Ok(Some(sample)) = states.try_recv() {
-            let Some(state) = node.decode_sample::<HandStateMsg>(&sample) else { continue };
-            let Ok(pose) = state.pose.to_isometry("hand") else { continue };
+            let Some(state) = node.decode_sample::<HandStateMsg>(&sample) else {
+                continue;
+            };
+            let Ok(pose) = state.pose.to_isometry("hand") else {
+                continue;
+            };
             if usize::from(state.arm) >= scenario.arms.len() {
                 node.set_error(format!("state of unknown arm {}", state.arm));
                 continue;
@@ -121,7 +134,8 @@ pub async fn run(args: Args) -> Result<()> {
                 );
                 in_table = Isometry3::from_parts(
                     Translation3::from(in_table.translation.vector + jitter),
-                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_noise.sample(&mut rng)) * in_table.rotation,
+                    UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw_noise.sample(&mut rng))
+                        * in_table.rotation,
                 );
                 tags.push(TagDetection {
                     tag_id: tag.id,
@@ -130,9 +144,20 @@ pub async fn run(args: Args) -> Result<()> {
                 });
             }
             cam.seq += 1;
-            outbox.push_back((Instant::now() + latency, c, Detections { seq: cam.seq, stamp_us, tags }));
+            outbox.push_back((
+                Instant::now() + latency,
+                c,
+                Detections {
+                    seq: cam.seq,
+                    stamp_us,
+                    tags,
+                },
+            ));
         }
-        while outbox.front().is_some_and(|(due, _, _)| *due <= Instant::now()) {
+        while outbox
+            .front()
+            .is_some_and(|(due, _, _)| *due <= Instant::now())
+        {
             if let Some((_, c, frame)) = outbox.pop_front() {
                 if let Err(e) = cameras[c].publisher.put(&frame).await {
                     node.set_error(format!("publish detections: {e}"));
@@ -140,7 +165,10 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("frames");
             }
         }
-        node.set_field("total_goal_loss", serde_json::json!(table.total_goal_loss()));
+        node.set_field(
+            "total_goal_loss",
+            serde_json::json!(table.total_goal_loss()),
+        );
     }
 }
 

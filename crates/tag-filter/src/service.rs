@@ -49,11 +49,21 @@ pub async fn run(args: Args) -> Result<()> {
         .with(FifoChannel::new(256))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
-    let publisher = node.publisher::<ComponentPoses>(keys.tags_components(), Stream::WorldState).await?;
-    let tags: HashMap<u32, (ComponentId, Isometry3<f64>)> =
-        scenario.perception.tags.iter().map(|t| (t.id, (t.component, t.offset))).collect();
-    let cameras: HashMap<&str, Isometry3<f64>> =
-        scenario.perception.cameras.iter().map(|c| (c.name.as_str(), c.pose)).collect();
+    let publisher = node
+        .publisher::<ComponentPoses>(keys.tags_components(), Stream::WorldState)
+        .await?;
+    let tags: HashMap<u32, (ComponentId, Isometry3<f64>)> = scenario
+        .perception
+        .tags
+        .iter()
+        .map(|t| (t.id, (t.component, t.offset)))
+        .collect();
+    let cameras: HashMap<&str, Isometry3<f64>> = scenario
+        .perception
+        .cameras
+        .iter()
+        .map(|c| (c.name.as_str(), c.pose))
+        .collect();
     let limits = Consistency {
         max_position_error: args.max_position_error,
         max_angle_error: args.max_angle_error_deg.to_radians(),
@@ -66,36 +76,47 @@ pub async fn run(args: Args) -> Result<()> {
     tokio::pin!(gone);
     let mut publish_every = tokio::time::interval(args.bus.period(scenario.runtime.camera_hz));
     publish_every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    tracing::info!(tags = tags.len(), cameras = cameras.len(), "tag filter running");
+    tracing::info!(
+        tags = tags.len(),
+        cameras = cameras.len(),
+        "tag filter running"
+    );
     loop {
         tokio::select! {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
             _ = publish_every.tick() => {}
         }
         while let Ok(Some(sample)) = detections.try_recv() {
-            let Some(frame) = node.decode_sample::<Detections>(&sample) else { continue };
+            let Some(frame) = node.decode_sample::<Detections>(&sample) else {
+                continue;
+            };
             let camera_name = Keys::segment_from_end(sample.key_expr().as_str(), 1).unwrap_or("");
             let Some(camera) = cameras.get(camera_name) else {
                 node.count("unknown_camera");
                 continue;
             };
-            let mut per_component: HashMap<ComponentId, Vec<(Isometry3<f64>, f64)>> = HashMap::new();
+            let mut per_component: HashMap<ComponentId, Vec<(Isometry3<f64>, f64)>> =
+                HashMap::new();
             for tag in &frame.tags {
                 let Some((component, offset)) = tags.get(&tag.tag_id) else {
                     node.count("unknown_tag");
                     continue;
                 };
-                let Ok(in_camera) = tag.pose.to_isometry("tag") else { continue };
-                per_component
-                    .entry(*component)
-                    .or_default()
-                    .push((component_from_tag(camera, &in_camera, offset), tag.quality.max(1e-3)));
+                let Ok(in_camera) = tag.pose.to_isometry("tag") else {
+                    continue;
+                };
+                per_component.entry(*component).or_default().push((
+                    component_from_tag(camera, &in_camera, offset),
+                    tag.quality.max(1e-3),
+                ));
             }
             // Fixed order: the filter state must not depend on hash order.
             let mut ids: Vec<ComponentId> = per_component.keys().copied().collect();
             ids.sort();
             for id in ids {
-                let Some((pose, used)) = fuse(&per_component[&id], &limits) else { continue };
+                let Some((pose, used)) = fuse(&per_component[&id], &limits) else {
+                    continue;
+                };
                 let rejected = per_component[&id].len() - used;
                 for _ in 0..rejected {
                     node.count("rejected_tag");
@@ -130,7 +151,14 @@ pub async fn run(args: Args) -> Result<()> {
         }
         seq += 1;
         let stale = components.iter().filter(|c| c.stale).count();
-        if let Err(e) = publisher.put(&ComponentPoses { seq, stamp_us: now, components }).await {
+        if let Err(e) = publisher
+            .put(&ComponentPoses {
+                seq,
+                stamp_us: now,
+                components,
+            })
+            .await
+        {
             node.set_error(format!("publish: {e}"));
         }
         node.set_field("stale_components", serde_json::json!(stale));

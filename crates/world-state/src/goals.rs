@@ -54,7 +54,11 @@ struct GoalEntry {
 ///
 /// # Errors
 /// [`GoalsError::Io`].
-pub fn save(path: &Path, scenario: &Scenario, poses: &[(usize, Isometry3<f64>)]) -> Result<(), GoalsError> {
+pub fn save(
+    path: &Path,
+    scenario: &Scenario,
+    poses: &[(usize, Isometry3<f64>)],
+) -> Result<(), GoalsError> {
     let file = GoalFile {
         goal: poses
             .iter()
@@ -99,7 +103,11 @@ pub fn apply(path: &Path, scenario: &mut Scenario) -> Result<usize, GoalsError> 
                 message: format!("goal[{i}].pose must contain only finite numbers"),
             });
         }
-        let Some(c) = scenario.components.iter_mut().find(|c| c.name == g.component) else {
+        let Some(c) = scenario
+            .components
+            .iter_mut()
+            .find(|c| c.name == g.component)
+        else {
             return Err(GoalsError::Parse {
                 path: name,
                 message: format!("goal[{i}].component names no component: `{}`", g.component),

@@ -17,8 +17,8 @@ pub use model::{
     pose_is_finite, ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec, ComponentState,
 };
 pub use scenario::{
-    CameraSpec, DetectionNoise, Disturbance, Perception, PlannerParams, Randomise, RuntimeParams, Scenario,
-    ScenarioError, SimParams, TagSpec,
+    CameraSpec, DetectionNoise, Disturbance, Perception, PlannerParams, Randomise, RuntimeParams,
+    Scenario, ScenarioError, SimParams, TagSpec,
 };
 pub use workspace::{Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};
 

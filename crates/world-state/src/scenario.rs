@@ -513,7 +513,11 @@ impl Checker<'_> {
         Ok(())
     }
 
-    fn perception(&self, raw: &RawPerception, components: &[ComponentSpec]) -> Result<Perception, ScenarioError> {
+    fn perception(
+        &self,
+        raw: &RawPerception,
+        components: &[ComponentSpec],
+    ) -> Result<Perception, ScenarioError> {
         let n = &raw.noise;
         self.non_negative("perception.noise.position_m", n.position_m)?;
         self.non_negative("perception.noise.yaw_deg", n.yaw_deg)?;
@@ -523,9 +527,15 @@ impl Checker<'_> {
         let mut cameras = Vec::new();
         for (i, c) in raw.camera.iter().enumerate() {
             let field = format!("perception.camera[{i}]");
-            let ok = !c.name.is_empty() && c.name.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
+            let ok = !c.name.is_empty()
+                && c.name
+                    .chars()
+                    .all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_');
             if !ok {
-                return Err(self.fail(format!("{field}.name"), "must be non-empty ASCII letters, digits, '-' or '_'"));
+                return Err(self.fail(
+                    format!("{field}.name"),
+                    "must be non-empty ASCII letters, digits, '-' or '_'",
+                ));
             }
             self.finite(&format!("{field}.pose"), &c.pose)?;
             let [x, y, z, roll, pitch, yaw] = c.pose;
@@ -533,7 +543,11 @@ impl Checker<'_> {
                 name: c.name.clone(),
                 pose: Isometry3::from_parts(
                     nalgebra::Translation3::new(x, y, z),
-                    nalgebra::UnitQuaternion::from_euler_angles(roll.to_radians(), pitch.to_radians(), yaw.to_radians()),
+                    nalgebra::UnitQuaternion::from_euler_angles(
+                        roll.to_radians(),
+                        pitch.to_radians(),
+                        yaw.to_radians(),
+                    ),
                 ),
             });
         }
@@ -552,10 +566,16 @@ impl Checker<'_> {
         for (i, t) in raw.tag.iter().enumerate() {
             let field = format!("perception.tag[{i}]");
             let Some(c) = components.iter().find(|c| c.name == t.component) else {
-                return Err(self.fail(format!("{field}.component"), format!("names no component: `{}`", t.component)));
+                return Err(self.fail(
+                    format!("{field}.component"),
+                    format!("names no component: `{}`", t.component),
+                ));
             };
             if !ids.insert(t.id) {
-                return Err(self.fail(format!("{field}.id"), format!("tag id {} is used twice", t.id)));
+                return Err(self.fail(
+                    format!("{field}.id"),
+                    format!("tag id {} is used twice", t.id),
+                ));
             }
             tags.push(TagSpec {
                 id: t.id,

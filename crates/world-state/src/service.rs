@@ -8,7 +8,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, Stream, WirePose, WorldSnapshot,
+    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, Stream, WirePose,
+    WorldSnapshot,
 };
 use clap::Parser;
 use nalgebra::Isometry3;
@@ -83,7 +84,10 @@ impl WorldModel {
 
     fn goal_loss_of(&self, i: usize) -> Option<f64> {
         let (pose, _) = self.poses[i]?;
-        Some(goal_loss(&pose_feature(&pose), &self.scenario.components[i].goal_feature()))
+        Some(goal_loss(
+            &pose_feature(&pose),
+            &self.scenario.components[i].goal_feature(),
+        ))
     }
 
     /// A hand state from a bridge: infers grasps (gripper closing next to a
@@ -99,7 +103,9 @@ impl WorldModel {
             let hand_f = pose_feature(&pose);
             let nearest = (0..self.poses.len())
                 .filter(|&i| self.held_by[i].is_none())
-                .filter_map(|i| self.poses[i].map(|(p, _)| (i, feature_distance_sq(&hand_f, &pose_feature(&p)))))
+                .filter_map(|i| {
+                    self.poses[i].map(|(p, _)| (i, feature_distance_sq(&hand_f, &pose_feature(&p))))
+                })
                 .filter(|&(_, d2)| d2 < self.grasp_threshold)
                 .min_by(|x, y| x.1.total_cmp(&y.1));
             if let Some((i, _)) = nearest {
@@ -109,7 +115,10 @@ impl WorldModel {
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
                     self.held_by[i] = None;
-                    if self.goal_loss_of(i).is_some_and(|g| g <= self.scenario.planner.goal_threshold) {
+                    if self
+                        .goal_loss_of(i)
+                        .is_some_and(|g| g <= self.scenario.planner.goal_threshold)
+                    {
                         self.placed_by[a] += 1;
                     }
                 }
@@ -140,7 +149,11 @@ impl WorldModel {
                 }
             })
             .collect();
-        let total: f64 = components.iter().filter(|c| !c.stale).map(|c| c.goal_loss).sum();
+        let total: f64 = components
+            .iter()
+            .filter(|c| !c.stale)
+            .map(|c| c.goal_loss)
+            .sum();
         self.max_total = self.max_total.max(total);
         WorldSnapshot {
             seq,
@@ -153,7 +166,11 @@ impl WorldModel {
     #[must_use]
     pub fn progress(&self, snapshot: &WorldSnapshot) -> Progress {
         let total: f64 = snapshot.components.iter().map(|c| c.goal_loss).sum();
-        let placed = snapshot.components.iter().filter(|c| c.placed && !c.stale).count();
+        let placed = snapshot
+            .components
+            .iter()
+            .filter(|c| c.placed && !c.stale)
+            .count();
         let all = snapshot.components.len();
         Progress {
             seq: snapshot.seq,
@@ -210,8 +227,12 @@ pub async fn run(args: Args) -> Result<()> {
         .with(FifoChannel::new(1024))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
-    let snapshot_pub = node.publisher::<WorldSnapshot>(keys.world_snapshot(), Stream::WorldState).await?;
-    let progress_pub = node.publisher::<Progress>(keys.world_progress(), Stream::Progress).await?;
+    let snapshot_pub = node
+        .publisher::<WorldSnapshot>(keys.world_snapshot(), Stream::WorldState)
+        .await?;
+    let progress_pub = node
+        .publisher::<Progress>(keys.world_progress(), Stream::Progress)
+        .await?;
     let mut interval = tokio::time::interval(args.bus.period(scenario.runtime.snapshot_hz));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
@@ -219,15 +240,22 @@ pub async fn run(args: Args) -> Result<()> {
     let input_stale_us = scenario.runtime.input_stale_ms * 1000;
     let mut last_poses_us = 0u64;
     let mut seq = 0u64;
-    tracing::info!(components = scenario.components.len(), "world state running");
+    tracing::info!(
+        components = scenario.components.len(),
+        "world state running"
+    );
     loop {
         tokio::select! {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
             _ = interval.tick() => {}
         }
         while let Ok(Some(sample)) = hands_sub.try_recv() {
-            let Some(state) = node.decode_sample::<HandStateMsg>(&sample) else { continue };
-            let Ok(pose) = state.pose.to_isometry("hand") else { continue };
+            let Some(state) = node.decode_sample::<HandStateMsg>(&sample) else {
+                continue;
+            };
+            let Ok(pose) = state.pose.to_isometry("hand") else {
+                continue;
+            };
             if usize::from(state.arm) >= arm_names.len() {
                 node.count("unknown_arm");
                 continue;
@@ -260,7 +288,10 @@ pub async fn run(args: Args) -> Result<()> {
         }
         node.set_field("seq", serde_json::json!(seq));
         node.set_field("placed", serde_json::json!(progress.placed));
-        node.set_field("normalised_loss", serde_json::json!(progress.normalised_loss));
+        node.set_field(
+            "normalised_loss",
+            serde_json::json!(progress.normalised_loss),
+        );
         node.set_field("assembled", serde_json::json!(progress.assembled));
         let per_arm: serde_json::Map<String, serde_json::Value> = arm_names
             .iter()

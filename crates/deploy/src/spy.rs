@@ -1,0 +1,174 @@
+//! `bgbg spy`: print decoded samples of a cell as readable lines or JSON.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use bus::codec::peek_kind;
+use bus::{
+    decode, BusConfig, ComponentPoses, Detections, HandStateMsg, HandTarget, Keys, Message, Node,
+    Progress, Role, SubGoalMsg, WorldSnapshot,
+};
+use serde::Serialize;
+
+/// Options of `bgbg spy`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SpyArgs {
+    /// Key expression to watch (default: everything of the cell, `<prefix>/**`).
+    pub keyexpr: Option<String>,
+    /// Key prefix of the cell.
+    #[arg(long, default_value = bus::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Endpoint of the cell's hub.
+    #[arg(long, default_value = bus::DEFAULT_HUB)]
+    pub hub: String,
+    /// One JSON object per line instead of readable lines.
+    #[arg(long)]
+    pub json: bool,
+    /// Stop after this many samples.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+fn render<M: Message + Serialize + std::fmt::Debug>(bytes: &[u8], json: bool) -> String {
+    match decode::<M>(bytes) {
+        Ok(m) if json => serde_json::json!({ "type": M::NAME, "message": m }).to_string(),
+        Ok(m) => format!("{m:?}"),
+        Err(e) => format!("<undecodable {}: {e}>", M::NAME),
+    }
+}
+
+/// Decode any bgbg payload by the kind in its header.
+#[must_use]
+pub fn describe(bytes: &[u8], json: bool) -> String {
+    match peek_kind(bytes) {
+        Some(WorldSnapshot::KIND) => render::<WorldSnapshot>(bytes, json),
+        Some(Progress::KIND) => render::<Progress>(bytes, json),
+        Some(SubGoalMsg::KIND) => render::<SubGoalMsg>(bytes, json),
+        Some(HandTarget::KIND) => render::<HandTarget>(bytes, json),
+        Some(HandStateMsg::KIND) => render::<HandStateMsg>(bytes, json),
+        Some(Detections::KIND) => render::<Detections>(bytes, json),
+        Some(ComponentPoses::KIND) => render::<ComponentPoses>(bytes, json),
+        _ => match std::str::from_utf8(bytes) {
+            Ok(text) => text.to_owned(),
+            Err(_) => format!("<{} bytes, not a bgbg payload>", bytes.len()),
+        },
+    }
+}
+
+/// Run the spy.
+///
+/// # Errors
+/// Bad prefix or a bus failure.
+pub async fn spy(args: &SpyArgs) -> Result<()> {
+    let keys = Keys::new(&args.prefix)?;
+    let mut config = BusConfig::member(&args.hub);
+    config.mode = "client".into();
+    config.listen.clear();
+    let name = format!("spy-{}", std::process::id());
+    let node = Node::open(&config, keys.clone(), Role::Tool, &name)
+        .await
+        .context("joining the bus")?;
+    let key = args.keyexpr.clone().unwrap_or_else(|| keys.all());
+    let sub = node
+        .session()
+        .declare_subscriber(&key)
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe {key}: {e}"))?;
+    let liveliness = node
+        .session()
+        .liveliness()
+        .declare_subscriber(keys.all())
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("liveliness: {e}"))?;
+    let deadline = args
+        .duration
+        .map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d));
+    let mut seen = 0u64;
+    loop {
+        let sleep = async {
+            match deadline {
+                Some(d) => tokio::time::sleep_until(d).await,
+                None => std::future::pending().await,
+            }
+        };
+        tokio::select! {
+            () = sleep => return Ok(()),
+            _ = tokio::signal::ctrl_c() => return Ok(()),
+            token = liveliness.recv_async() => {
+                let Ok(token) = token else { return Ok(()) };
+                let line = if args.json {
+                    serde_json::json!({ "liveliness": token.key_expr().as_str(), "kind": token.kind().to_string() }).to_string()
+                } else {
+                    format!("{} {}", token.kind(), token.key_expr())
+                };
+                println!("{line}");
+            }
+            sample = sub.recv_async() => {
+                let Ok(sample) = sample else { return Ok(()) };
+                let bytes = sample.payload().to_bytes();
+                let body = describe(&bytes, args.json);
+                if args.json {
+                    println!("{{\"key\":{},\"encoding\":{},\"sample\":{}}}",
+                        serde_json::Value::from(sample.key_expr().as_str()),
+                        serde_json::Value::from(sample.encoding().to_string()),
+                        if body.starts_with('{') { body } else { serde_json::Value::from(body).to_string() });
+                } else {
+                    println!("{} [{}] {body}", sample.key_expr(), sample.encoding());
+                }
+                seen += 1;
+                if args.count.is_some_and(|c| seen >= c) {
+                    return Ok(());
+                }
+            }
+        }
+    }
+}
+
+/// Options of `bgbg status`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct StatusArgs {
+    /// Key prefix of the cell.
+    #[arg(long, default_value = bus::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Endpoint of the cell's hub.
+    #[arg(long, default_value = bus::DEFAULT_HUB)]
+    pub hub: String,
+}
+
+/// Query every process's JSON status (`<prefix>/status/**`) and print one
+/// line per process.
+///
+/// # Errors
+/// Bad prefix or a bus failure.
+pub async fn status(args: &StatusArgs) -> Result<()> {
+    let keys = Keys::new(&args.prefix)?;
+    let mut config = BusConfig::member(&args.hub);
+    config.mode = "client".into();
+    config.listen.clear();
+    let session = zenoh::open(config.to_zenoh().map_err(anyhow::Error::msg)?)
+        .await
+        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+    let replies = session
+        .get(format!("{}/status/**", keys.prefix()))
+        .target(zenoh::query::QueryTarget::All)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(Duration::from_secs(2))
+        .await
+        .map_err(|e| anyhow::anyhow!("query: {e}"))?;
+    let mut lines = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            let text = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
+            lines.push(format!("{} {text}", sample.key_expr()));
+        }
+    }
+    lines.sort();
+    for l in lines {
+        println!("{l}");
+    }
+    Ok(())
+}
