@@ -55,10 +55,12 @@ impl BusArgs {
         c
     }
 
-    /// The period of something that runs `hz` times per simulated second.
+    /// The wall-clock period of something that runs `hz` times per
+    /// simulated second, never below 1 ms (loops faster than that only burn
+    /// CPU; they then cover more simulated time per cycle).
     #[must_use]
     pub fn period(&self, hz: f64) -> Duration {
-        Duration::from_secs_f64(1.0 / (hz * self.speed))
+        Duration::from_secs_f64((1.0 / (hz * self.speed)).max(0.001))
     }
 }
 

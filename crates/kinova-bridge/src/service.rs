@@ -84,6 +84,7 @@ pub async fn run(args: Args) -> Result<()> {
     let start = Instant::now();
     let mut last = 0.0;
     let mut seq = 0u64;
+    let nominal_dt = args.bus.period(rt.control_hz).as_secs_f64() * k;
     let mut interval = tokio::time::interval(args.bus.period(rt.control_hz));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
@@ -124,7 +125,11 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("target");
             }
         }
-        let sp = bridge.set_point(now);
+        // Command where the hand should be at the next cycle: a segment that
+        // was just (re)planned at `now` still advances, however often new
+        // targets arrive.
+        let dt = (now - last).max(nominal_dt);
+        let sp = bridge.set_point(now + dt);
         if let Err(e) = backend.command(&sp, bridge.close_gripper(), now - last) {
             node.set_error(format!("backend: {e}"));
         }

@@ -94,6 +94,9 @@ pub struct MotionReport {
     pub pushes: u32,
     /// The motion stopped early against something that could not be pushed.
     pub blocked: bool,
+    /// The carried part was held back more than `sim.slip_distance` and
+    /// slipped out of the gripper.
+    pub slipped: Option<ComponentId>,
 }
 
 /// The simulated world.
@@ -293,6 +296,19 @@ impl Table {
         let mut report = MotionReport::default();
         self.apply_gripper(h, arm, close, &mut report);
         self.move_hand(h, target, &mut report);
+        if report.blocked {
+            // The arm went on (it is compliant, the part is not): beyond the
+            // slip distance the part slips out of the gripper, which stays
+            // closed on nothing, and the hand is where the arm put it.
+            let lag = (self.hands[h].pose.translation.vector - target.translation.vector).norm();
+            if lag > self.params.slip_distance {
+                if let Some((id, _)) = self.hands[h].holding.take() {
+                    self.held_by[usize::from(id.0)] = None;
+                    report.slipped = Some(id);
+                }
+                self.hands[h].pose = *target;
+            }
+        }
         Ok(report)
     }
 

@@ -129,6 +129,10 @@ pub struct SimParams {
     /// A closing gripper grasps the nearest free component whose squared
     /// feature distance to the hand is below this.
     pub grasp_threshold: f64,
+    /// A carried part that is held back this far from where the arm moved
+    /// the hand (blocked against something that cannot be pushed) slips out
+    /// of the gripper, m.
+    pub slip_distance: f64,
 }
 
 impl Default for SimParams {
@@ -138,6 +142,7 @@ impl Default for SimParams {
             contact_slop: 0.003,
             substep_length: 0.01,
             grasp_threshold: 1e-4,
+            slip_distance: 0.05,
         }
     }
 }
@@ -489,7 +494,8 @@ impl Checker<'_> {
         self.finite("sim.table_height", &[s.table_height])?;
         self.non_negative("sim.contact_slop", s.contact_slop)?;
         self.positive("sim.substep_length", s.substep_length)?;
-        self.positive("sim.grasp_threshold", s.grasp_threshold)
+        self.positive("sim.grasp_threshold", s.grasp_threshold)?;
+        self.positive("sim.slip_distance", s.slip_distance)
     }
 
     fn runtime(&self, r: &RuntimeParams) -> Result<(), ScenarioError> {

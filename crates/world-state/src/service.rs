@@ -111,7 +111,19 @@ impl WorldModel {
             if let Some((i, _)) = nearest {
                 self.held_by[i] = Some(arm);
             }
-        } else if !closed {
+        } else if closed {
+            // A part that no longer moves with the closed gripper slipped out.
+            let slip = self.scenario.sim.slip_distance;
+            for i in 0..self.held_by.len() {
+                if self.held_by[i] == Some(arm) {
+                    let far = self.poses[i]
+                        .is_some_and(|(p, _)| (p.translation.vector - pose.translation.vector).norm() > 2.0 * slip);
+                    if far {
+                        self.held_by[i] = None;
+                    }
+                }
+            }
+        } else {
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
                     self.held_by[i] = None;
