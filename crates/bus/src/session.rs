@@ -50,6 +50,17 @@ impl BusConfig {
         }
     }
 
+    /// A tool (spy, status, tests): client mode, no listener, gives up
+    /// after 5 s when the hub is not there.
+    #[must_use]
+    pub fn tool(hub: &str) -> Self {
+        Self {
+            mode: "client".into(),
+            listen: Vec::new(),
+            connect: vec![hub.to_owned()],
+        }
+    }
+
     /// The zenoh configuration.
     ///
     /// # Errors
@@ -67,9 +78,15 @@ impl BusConfig {
         set(&mut c, "connect/endpoints", json(&self.connect)?)?;
         set(&mut c, "scouting/multicast/enabled", "false".into())?;
         set(&mut c, "scouting/gossip/enabled", "true".into())?;
-        // Keep retrying the hub: processes may start before it.
-        set(&mut c, "connect/timeout_ms", "-1".into())?;
-        set(&mut c, "connect/exit_on_failure", "false".into())?;
+        if self.mode == "client" {
+            // A tool: fail fast when the cell is not there.
+            set(&mut c, "connect/timeout_ms", "5000".into())?;
+            set(&mut c, "connect/exit_on_failure", "true".into())?;
+        } else {
+            // Keep retrying the hub: processes may start before it.
+            set(&mut c, "connect/timeout_ms", "-1".into())?;
+            set(&mut c, "connect/exit_on_failure", "false".into())?;
+        }
         set(&mut c, "listen/exit_on_failure", "true".into())?;
         Ok(c)
     }

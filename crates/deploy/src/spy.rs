@@ -64,9 +64,7 @@ pub fn describe(bytes: &[u8], json: bool) -> String {
 /// Bad prefix or a bus failure.
 pub async fn spy(args: &SpyArgs) -> Result<()> {
     let keys = Keys::new(&args.prefix)?;
-    let mut config = BusConfig::member(&args.hub);
-    config.mode = "client".into();
-    config.listen.clear();
+    let config = BusConfig::tool(&args.hub);
     let name = format!("spy-{}", std::process::id());
     let node = Node::open(&config, keys.clone(), Role::Tool, &name)
         .await
@@ -146,12 +144,10 @@ pub struct StatusArgs {
 /// Bad prefix or a bus failure.
 pub async fn status(args: &StatusArgs) -> Result<()> {
     let keys = Keys::new(&args.prefix)?;
-    let mut config = BusConfig::member(&args.hub);
-    config.mode = "client".into();
-    config.listen.clear();
+    let config = BusConfig::tool(&args.hub);
     let session = zenoh::open(config.to_zenoh().map_err(anyhow::Error::msg)?)
         .await
-        .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        .map_err(|e| anyhow::anyhow!("cannot reach the cell at {}: {e}", args.hub))?;
     let replies = session
         .get(format!("{}/status/**", keys.prefix()))
         .target(zenoh::query::QueryTarget::All)

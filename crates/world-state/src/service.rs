@@ -116,8 +116,9 @@ impl WorldModel {
             let slip = self.scenario.sim.slip_distance;
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
-                    let far = self.poses[i]
-                        .is_some_and(|(p, _)| (p.translation.vector - pose.translation.vector).norm() > 2.0 * slip);
+                    let far = self.poses[i].is_some_and(|(p, _)| {
+                        (p.translation.vector - pose.translation.vector).norm() > 2.0 * slip
+                    });
                     if far {
                         self.held_by[i] = None;
                     }

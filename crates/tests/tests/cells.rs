@@ -1,0 +1,468 @@
+//! Whole simulated cells: real processes on a real bus (zenoh on loopback,
+//! ephemeral ports, multicast off), with faults injected from outside.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bus::{BusConfig, Keys};
+
+fn target_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable");
+    // target/<profile>/deps/<test> -> target/<profile>
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .to_path_buf()
+}
+
+fn bgbg() -> PathBuf {
+    target_dir().join("bgbg")
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+struct Cell {
+    child: Child,
+    dir: Option<tempfile::TempDir>,
+    hub: String,
+    prefix: String,
+}
+
+impl Cell {
+    fn start(scenario: &str, seed: u64, extra: &[&str]) -> Self {
+        Self::start_for(scenario, seed, 120, extra)
+    }
+
+    fn start_for(scenario: &str, seed: u64, timeout_s: u32, extra: &[&str]) -> Self {
+        let dir = tempfile::tempdir().expect("run dir");
+        let port = free_port();
+        let hub = format!("tcp/127.0.0.1:{port}");
+        let prefix = format!("test-{port}");
+        let child = Command::new(bgbg())
+            .args(["launch", "--scenario"])
+            .arg(tests::scenario_path(scenario))
+            .args([
+                "--seed",
+                &seed.to_string(),
+                "--speed",
+                "10",
+                "--timeout",
+                &timeout_s.to_string(),
+            ])
+            .args(["--hub", &hub, "--prefix", &prefix])
+            .arg("--run-dir")
+            .arg(dir.path())
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("bgbg launch starts");
+        Self {
+            child,
+            dir: Some(dir),
+            hub,
+            prefix,
+        }
+    }
+
+    fn pid(&self, process: &str) -> u32 {
+        let path = self.path().join("pids").join(format!("{process}.pid"));
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Ok(text) = std::fs::read_to_string(&path) {
+                if let Ok(pid) = text.trim().parse() {
+                    return pid;
+                }
+            }
+            assert!(Instant::now() < deadline, "no pid file {}", path.display());
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    fn signal(&self, process: &str, signal: &str) {
+        let pid = self.pid(process);
+        let ok = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(pid.to_string())
+            .status()
+            .expect("kill");
+        assert!(ok.success(), "kill -{signal} {process}");
+    }
+
+    /// Wait for the launcher; returns (exit success, result.json).
+    fn finish(mut self) -> (bool, serde_json::Value, tempfile::TempDir) {
+        let deadline = Instant::now() + Duration::from_secs(150);
+        let status = loop {
+            if let Some(s) = self.child.try_wait().expect("wait") {
+                break s;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                panic!("launcher did not finish");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        let text = std::fs::read_to_string(self.path().join("result.json")).expect("result.json");
+        let result: serde_json::Value = serde_json::from_str(&text).expect("result json");
+        let dir = self.dir.take().expect("run dir");
+        (status.success(), result, dir)
+    }
+
+    fn path(&self) -> &Path {
+        self.dir.as_ref().expect("run dir").path()
+    }
+
+    fn keys(&self) -> Keys {
+        Keys::new(&self.prefix).expect("prefix")
+    }
+}
+
+impl Drop for Cell {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+    }
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime")
+}
+
+async fn client(hub: &str) -> zenoh::Session {
+    // The launcher may still be starting: retry for a while.
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        match zenoh::open(BusConfig::tool(hub).to_zenoh().expect("config")).await {
+            Ok(s) => return s,
+            Err(e) => assert!(
+                tokio::time::Instant::now() < deadline,
+                "no cell at {hub}: {e}"
+            ),
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+async fn status(session: &zenoh::Session, key: &str) -> Option<serde_json::Value> {
+    let replies = session
+        .get(key)
+        .timeout(Duration::from_secs(1))
+        .await
+        .ok()?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            return serde_json::from_slice(&sample.payload().to_bytes()).ok();
+        }
+    }
+    None
+}
+
+async fn wait_for<T>(what: &str, limit: Duration, mut probe: impl AsyncFnMut() -> Option<T>) -> T {
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        if let Some(v) = probe().await {
+            return v;
+        }
+        assert!(
+            tokio::time::Instant::now() < deadline,
+            "timed out waiting for {what}"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+async fn placed(session: &zenoh::Session, keys: &Keys) -> u64 {
+    status(session, &keys.status(bus::Role::WorldState, "main"))
+        .await
+        .and_then(|s| s["placed"].as_u64())
+        .unwrap_or(0)
+}
+
+#[test]
+fn the_default_scenario_assembles_across_processes() {
+    let cell = Cell::start("square", 1, &[]);
+    let (ok, result, dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(result["assembled"], true);
+    assert_eq!(result["placed"], 8);
+    assert!(
+        result["died"].as_array().is_some_and(Vec::is_empty),
+        "{result}"
+    );
+    for process in [
+        "sim-world",
+        "tag-filter",
+        "world-state",
+        "agent-arm-left",
+        "agent-arm-right",
+        "kinova-bridge-left",
+    ] {
+        assert!(dir
+            .path()
+            .join("logs")
+            .join(format!("{process}.log"))
+            .exists());
+        assert!(dir
+            .path()
+            .join("pids")
+            .join(format!("{process}.pid"))
+            .exists());
+    }
+}
+
+#[test]
+fn a_killed_arm_is_seen_gone_within_a_second_and_the_survivor_finishes() {
+    for seed in [2, 5] {
+        let cell = Cell::start("square", seed, &[]);
+        let keys = cell.keys();
+        let rt = runtime();
+        let gone_after = rt.block_on(async {
+            let s = client(&cell.hub).await;
+            let alive = s
+                .liveliness()
+                .declare_subscriber(keys.alive(bus::Role::Arm, "left"))
+                .history(true)
+                .await
+                .expect("liveliness");
+            // Mid-assembly: once something is placed.
+            wait_for("a placed part", Duration::from_secs(60), async || {
+                (placed(&s, &keys).await >= 1).then_some(())
+            })
+            .await;
+            let killed = Instant::now();
+            cell.signal("agent-arm-left", "KILL");
+            loop {
+                let sample = tokio::time::timeout(Duration::from_secs(5), alive.recv_async())
+                    .await
+                    .expect("liveliness change within 5 s")
+                    .expect("sample");
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    break killed.elapsed();
+                }
+            }
+        });
+        assert!(
+            gone_after < Duration::from_secs(1),
+            "seed {seed}: seen gone after {gone_after:?}"
+        );
+        let (ok, result, _dir) = cell.finish();
+        assert!(ok, "seed {seed}: {result}");
+        let died: Vec<&str> = result["died"]
+            .as_array()
+            .expect("died")
+            .iter()
+            .filter_map(|d| d["name"].as_str())
+            .collect();
+        assert_eq!(died, ["agent-arm-left"], "seed {seed}");
+    }
+}
+
+#[test]
+fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes() {
+    let cell = Cell::start("square", 3, &[]);
+    let keys = cell.keys();
+    let rt = runtime();
+    rt.block_on(async {
+        let s = client(&cell.hub).await;
+        wait_for("a placed part", Duration::from_secs(60), async || {
+            (placed(&s, &keys).await >= 1).then_some(())
+        })
+        .await;
+        cell.signal("agent-arm-left", "STOP");
+        let stopped = Instant::now();
+        // The peer drops it from its stale sub-goal stamps, long before
+        // zenoh's lease would expire.
+        wait_for(
+            "the right arm to see no peer",
+            Duration::from_secs(3),
+            async || {
+                let st = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
+                (st["peers"] == 0).then_some(())
+            },
+        )
+        .await;
+        let noticed = stopped.elapsed();
+        assert!(
+            noticed < Duration::from_millis(1500),
+            "noticed after {noticed:?}"
+        );
+        // Its bridge's watchdog halts the hand.
+        wait_for(
+            "the left bridge to halt",
+            Duration::from_secs(3),
+            async || {
+                let st = status(&s, &keys.status(bus::Role::Bridge, "left")).await?;
+                (st["halted"] == true).then_some(())
+            },
+        )
+        .await;
+        cell.signal("agent-arm-left", "CONT");
+    });
+    let (ok, result, _dir) = cell.finish();
+    assert!(ok, "{result}");
+}
+
+#[test]
+fn garbage_on_every_key_is_counted_and_survived() {
+    let cell = Cell::start_for("handover", 1, 12, &["--linger"]);
+    let keys = cell.keys();
+    let rt = runtime();
+    rt.block_on(async {
+        let s = client(&cell.hub).await;
+        wait_for("the world state", Duration::from_secs(20), async || {
+            status(&s, &keys.status(bus::Role::WorldState, "main")).await
+        })
+        .await;
+        let nan_target = bus::HandTarget {
+            arm: 0,
+            seq: 1,
+            stamp_us: bus::now_us(),
+            pose: bus::WirePose {
+                x: f64::NAN,
+                y: 0.0,
+                z: 0.2,
+                qw: 1.0,
+                qx: 0.0,
+                qy: 0.0,
+                qz: 0.0,
+            },
+            gripper: bus::WireGripper::Closed,
+        };
+        let nan_bytes = bus::encode(&nan_target).expect("encodes: NaN is caught on decode");
+        let mut truncated = bus::encode(&bus::Progress {
+            seq: 1,
+            stamp_us: 1,
+            placed: 0,
+            total: 2,
+            normalised_loss: 0.5,
+            assembled: false,
+        })
+        .expect("encode");
+        truncated.truncate(truncated.len() - 2);
+        let payloads: Vec<Vec<u8>> = vec![
+            b"garbage".to_vec(),
+            vec![0xff; 3],
+            truncated,
+            vec![0u8; bus::MAX_PAYLOAD + 10],
+            nan_bytes,
+        ];
+        let targets = [
+            keys.world_snapshot(),
+            keys.world_progress(),
+            keys.arm_subgoal("left"),
+            keys.arm_target("left"),
+            keys.arm_state("left"),
+            keys.arm_state("right"),
+            keys.camera_detections("top"),
+            keys.tags_components(),
+        ];
+        for _ in 0..5 {
+            for key in &targets {
+                for p in &payloads {
+                    s.put(key, p.clone()).await.expect("put");
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        for (role, name) in [
+            (bus::Role::Bridge, "left"),
+            (bus::Role::WorldState, "main"),
+            (bus::Role::TagFilter, "main"),
+            (bus::Role::Arm, "left"),
+            (bus::Role::Sim, "table"),
+        ] {
+            let st = status(&s, &keys.status(role, name)).await.expect("status");
+            let dropped = st["counters"]["dropped_bad_sample"].as_u64().unwrap_or(0);
+            assert!(dropped > 0, "{role:?}/{name} counted no bad samples: {st}");
+        }
+    });
+    let (_, result, _dir) = cell.finish();
+    assert!(
+        result["died"].as_array().is_some_and(Vec::is_empty),
+        "a process died: {result}"
+    );
+    assert_eq!(result["assembled"], true, "{result}");
+}
+
+#[test]
+fn two_cells_with_different_prefixes_do_not_see_each_other() {
+    let a = Cell::start_for("handover", 1, 8, &["--linger"]);
+    let b = Cell::start_for("handover", 2, 8, &["--linger"]);
+    let rt = runtime();
+    rt.block_on(async {
+        let s = client(&a.hub).await;
+        let sub = s.declare_subscriber("**").await.expect("subscribe");
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(4);
+        let mut seen = 0;
+        while let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, sub.recv_async()).await {
+            let key = sample.key_expr().as_str().to_owned();
+            assert!(key.starts_with(&a.prefix), "cell A's hub carried {key}");
+            seen += 1;
+        }
+        assert!(seen > 0, "cell A published nothing");
+    });
+    let (_, ra, _da) = a.finish();
+    let (_, rb, _db) = b.finish();
+    assert_eq!(ra["assembled"], true, "{ra}");
+    assert_eq!(rb["assembled"], true, "{rb}");
+}
+
+#[test]
+fn world_state_and_tag_filter_restarted_mid_run_the_cell_recovers() {
+    let cell = Cell::start("square", 1, &["--restart"]);
+    let keys = cell.keys();
+    let rt = runtime();
+    rt.block_on(async {
+        let s = client(&cell.hub).await;
+        wait_for("a placed part", Duration::from_secs(60), async || {
+            (placed(&s, &keys).await >= 1).then_some(())
+        })
+        .await;
+        // A hung world-state: snapshots stop, the arms hold while their
+        // inputs are stale, and resume when it comes back.
+        cell.signal("world-state", "STOP");
+        wait_for("the arms to hold", Duration::from_secs(5), async || {
+            let st = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
+            (st["sub_goal"]["phase"] == "hold").then_some(())
+        })
+        .await;
+        cell.signal("world-state", "CONT");
+        wait_for("the arms to resume", Duration::from_secs(5), async || {
+            let st = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
+            (st["sub_goal"]["phase"] != "hold").then_some(())
+        })
+        .await;
+        // A dead world-state, restarted by the launcher (--restart).
+        cell.signal("world-state", "KILL");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        wait_for("world-state back", Duration::from_secs(20), async || {
+            status(&s, &keys.status(bus::Role::WorldState, "main")).await
+        })
+        .await;
+        cell.signal("tag-filter", "KILL");
+        wait_for("tag-filter back", Duration::from_secs(20), async || {
+            status(&s, &keys.status(bus::Role::TagFilter, "main")).await
+        })
+        .await;
+    });
+    let (ok, result, _dir) = cell.finish();
+    assert!(ok, "{result}");
+    let died: Vec<&str> = result["died"]
+        .as_array()
+        .expect("died")
+        .iter()
+        .filter_map(|d| d["name"].as_str())
+        .collect();
+    assert_eq!(died, ["world-state", "tag-filter"]);
+}
