@@ -149,10 +149,31 @@ pub async fn run(args: Args) -> Result<()> {
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
     tokio::pin!(gone);
     tracing::info!(arm = %arm.name, "agent running");
+    let period = args.bus.period(rt.tick_hz);
+    let mut last_snapshot_plan = tokio::time::Instant::now() - period;
     loop {
+        // Plan as soon as a new snapshot arrives (event-driven replanning),
+        // at most once per tick period. The timer plans only when snapshots
+        // have stopped, so the arm keeps ticking (and holding) without them.
         tokio::select! {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
-            _ = interval.tick() => {}
+            _ = interval.tick() => {
+                if last_snapshot_plan.elapsed() < 2 * period {
+                    continue;
+                }
+            }
+            sample = snapshots.recv_async() => {
+                if let Ok(sample) = sample {
+                    if let Some(s) = node.decode_sample::<WorldSnapshot>(&sample) {
+                        snapshot = Some(s);
+                    }
+                }
+                let wait = period.saturating_sub(last_snapshot_plan.elapsed());
+                if !wait.is_zero() {
+                    tokio::time::sleep(wait).await;
+                }
+                last_snapshot_plan = tokio::time::Instant::now();
+            }
         }
         while let Ok(Some(token)) = alive.try_recv() {
             let name = Keys::segment_from_end(token.key_expr().as_str(), 0).unwrap_or("");

@@ -41,6 +41,16 @@ pub enum Command {
     Spy(crate::spy::SpyArgs),
     /// Print every process's JSON status.
     Status(crate::spy::StatusArgs),
+    /// Goal sets: record the current component poses as goals.
+    #[command(subcommand)]
+    Goals(GoalsCommand),
+}
+
+/// `bgbg goals ...`.
+#[derive(Debug, Subcommand)]
+pub enum GoalsCommand {
+    /// Store the current component poses of a running cell as a goal set.
+    Record(crate::goals::RecordArgs),
 }
 
 /// `bgbg run`.
@@ -64,6 +74,8 @@ pub enum BenchCommand {
     Convergence(ConvergenceArgs),
     /// Planning time per component and per tick.
     Timing(TimingArgs),
+    /// Replanning latency across processes beside the bus's own latency.
+    Bus(crate::busbench::BusBenchArgs),
 }
 
 /// `bgbg bench convergence`.
@@ -113,6 +125,16 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         Command::Run(args) => run(&args),
         Command::Bench(BenchCommand::Convergence(args)) => convergence(&args),
         Command::Bench(BenchCommand::Timing(args)) => timing(&args),
+        Command::Bench(BenchCommand::Bus(args)) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::busbench::bench_bus(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Goals(GoalsCommand::Record(args)) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::goals::record(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Launch(args) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::launch::launch(&args))

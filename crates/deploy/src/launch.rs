@@ -300,8 +300,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
 
     let world = status_json(&node, &keys.status(Role::WorldState, "main")).await;
     let result = LaunchResult {
-        assembled: ended_by == "assembled"
-            || (ended_by != "assembled" && last.as_ref().is_some_and(|p| p.assembled)),
+        assembled: ended_by == "assembled" || last.as_ref().is_some_and(|p| p.assembled),
         elapsed_s: started.elapsed().as_secs_f64(),
         final_normalised_loss: last.as_ref().map(|p| p.normalised_loss),
         placed: last.as_ref().map(|p| p.placed),

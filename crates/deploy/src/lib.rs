@@ -2,8 +2,10 @@
 //! planner, the paper's convergence and timing benchmarks, and their reports.
 
 pub mod bench;
+pub mod busbench;
 pub mod cli;
 pub mod episode;
+pub mod goals;
 pub mod launch;
 pub mod report;
 pub mod spy;

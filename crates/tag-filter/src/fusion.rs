@@ -78,7 +78,7 @@ pub fn fuse(
         .filter(|(p, _)| agrees(&anchor_pose, p))
         .collect();
     let total: f64 = kept.iter().map(|(_, w)| *w).sum();
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return None;
     }
     let position: Vector3<f64> = kept

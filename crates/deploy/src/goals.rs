@@ -1,0 +1,76 @@
+//! `bgbg goals record`: store the current component poses of a running cell
+//! as a goal set (the paper's operator-defined targets, recorded and
+//! reused with `world-state --goals FILE`).
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use bus::{decode, BusConfig, ComponentPoses, Keys};
+use world_state::Scenario;
+
+/// Options of `bgbg goals record`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecordArgs {
+    /// Scenario of the cell (component names).
+    #[arg(long)]
+    pub scenario: PathBuf,
+    /// Goal set file to write (TOML).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Key prefix of the cell.
+    #[arg(long, default_value = bus::DEFAULT_PREFIX)]
+    pub prefix: String,
+    /// Endpoint of the cell's hub.
+    #[arg(long, default_value = bus::DEFAULT_HUB)]
+    pub hub: String,
+    /// Give up after this many seconds without fresh poses of every component.
+    #[arg(long, default_value_t = 5.0)]
+    pub wait: f64,
+}
+
+/// Record a goal set from `<prefix>/tags/components`.
+///
+/// # Errors
+/// No cell, stale or missing components, or an unwritable file.
+pub async fn record(args: &RecordArgs) -> Result<()> {
+    let scenario = Scenario::load(&args.scenario)?;
+    let keys = Keys::new(&args.prefix)?;
+    let session = zenoh::open(
+        BusConfig::tool(&args.hub)
+            .to_zenoh()
+            .map_err(anyhow::Error::msg)?,
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("cannot reach the cell at {}: {e}", args.hub))?;
+    let sub = session
+        .declare_subscriber(keys.tags_components())
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(args.wait);
+    loop {
+        let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, sub.recv_async()).await else {
+            bail!(
+                "no complete, fresh set of component poses on {} within {} s",
+                keys.tags_components(),
+                args.wait
+            );
+        };
+        let Ok(msg) = decode::<ComponentPoses>(&sample.payload().to_bytes()) else {
+            continue;
+        };
+        let fresh: Vec<(usize, nalgebra::Isometry3<f64>)> = msg
+            .components
+            .iter()
+            .filter(|c| !c.stale)
+            .filter_map(|c| Some((usize::from(c.id), c.pose.to_isometry("pose").ok()?)))
+            .filter(|(i, _)| *i < scenario.components.len())
+            .collect();
+        if fresh.len() == scenario.components.len() {
+            world_state::goals::save(&args.out, &scenario, &fresh)
+                .context("writing the goal set")?;
+            println!("recorded {} goals to {}", fresh.len(), args.out.display());
+            return Ok(());
+        }
+    }
+}
