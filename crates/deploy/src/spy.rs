@@ -168,3 +168,30 @@ pub async fn status(args: &StatusArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn describe_decodes_by_kind_and_survives_garbage() {
+        let p = Progress {
+            seq: 3,
+            stamp_us: 4,
+            placed: 1,
+            total: 2,
+            normalised_loss: 0.5,
+            assembled: false,
+        };
+        let bytes = bus::encode(&p).expect("encode");
+        assert!(describe(&bytes, false).starts_with("Progress {"));
+        let json: serde_json::Value = serde_json::from_str(&describe(&bytes, true)).expect("json");
+        assert_eq!(json["type"], "bgbg.Progress");
+        assert_eq!(json["message"]["placed"], 1);
+        assert_eq!(describe(b"{\"a\":1}", false), "{\"a\":1}");
+        assert!(describe(&[0xff, 0x00, 0x13], false).contains("not a bgbg payload"));
+        let mut broken = bytes.clone();
+        broken.truncate(7);
+        assert!(describe(&broken, false).contains("undecodable"));
+    }
+}

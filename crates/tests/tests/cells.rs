@@ -314,7 +314,7 @@ fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes() {
 
 #[test]
 fn garbage_on_every_key_is_counted_and_survived() {
-    let cell = Cell::start_for("handover", 1, 12, &["--linger"]);
+    let cell = Cell::start_for("handover", 1, 30, &["--linger"]);
     let keys = cell.keys();
     let rt = runtime();
     rt.block_on(async {
@@ -366,9 +366,13 @@ fn garbage_on_every_key_is_counted_and_survived() {
             keys.camera_detections("top"),
             keys.tags_components(),
         ];
-        for _ in 0..5 {
+        for round in 0..5 {
             for key in &targets {
                 for p in &payloads {
+                    // One oversized burst is enough; more only congests the links.
+                    if round > 0 && p.len() > bus::MAX_PAYLOAD {
+                        continue;
+                    }
                     s.put(key, p.clone()).await.expect("put");
                 }
             }

@@ -314,3 +314,89 @@ pub async fn run(args: Args) -> Result<()> {
         node.set_field("placed_by_arm", serde_json::Value::Object(per_arm));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::feature::table_pose;
+    use bus::ComponentPose;
+
+    fn scenario() -> Scenario {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/handover.toml");
+        Scenario::load(std::path::Path::new(path)).expect("shipped scenario")
+    }
+
+    fn poses(model: &mut WorldModel, at: &[(u16, Isometry3<f64>)]) {
+        let msg = ComponentPoses {
+            seq: 1,
+            stamp_us: 1,
+            components: at
+                .iter()
+                .map(|(id, p)| ComponentPose {
+                    id: *id,
+                    pose: WirePose::from_isometry(p),
+                    last_seen_us: 1,
+                    stale: false,
+                })
+                .collect(),
+        };
+        model.on_components(&msg);
+    }
+
+    #[test]
+    fn grasps_are_inferred_from_a_gripper_closing_next_to_a_part_and_releases_count_placements() {
+        let s = scenario();
+        let goal = s.components[0].goal;
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        poses(&mut m, &[(0, beam), (1, table_pose(0.7, -0.4, 0.021, 0.0))]);
+        // Closing far away grasps nothing.
+        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), true);
+        assert!(m
+            .snapshot(1, 1)
+            .components
+            .iter()
+            .all(|c| c.held_by.is_none()));
+        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), false);
+        // Closing on the beam grasps it.
+        m.on_hand(ArmId(0), beam, true);
+        assert_eq!(m.snapshot(2, 2).components[0].held_by, Some(0));
+        // Carried to its goal and let go: placed, counted for the arm.
+        poses(&mut m, &[(0, goal)]);
+        m.on_hand(ArmId(0), goal, false);
+        let snap = m.snapshot(3, 3);
+        assert!(snap.components[0].placed && snap.components[0].held_by.is_none());
+        assert_eq!(m.placed_by(), &[1, 0]);
+    }
+
+    #[test]
+    fn a_part_left_behind_by_a_closed_gripper_is_no_longer_held() {
+        let s = scenario();
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        poses(&mut m, &[(0, beam)]);
+        m.on_hand(ArmId(0), beam, true);
+        assert_eq!(m.snapshot(1, 1).components[0].held_by, Some(0));
+        m.on_hand(ArmId(0), table_pose(-0.4, 0.2, 0.021, 0.5), true);
+        assert_eq!(m.snapshot(2, 2).components[0].held_by, None, "slipped");
+    }
+
+    #[test]
+    fn unseen_components_are_stale_and_unknown_ids_are_reported() {
+        let mut m = WorldModel::new(scenario());
+        let snap = m.snapshot(1, 1);
+        assert!(snap.components.iter().all(|c| c.stale));
+        assert!(!m.progress(&snap).assembled);
+        let unknown = m.on_components(&ComponentPoses {
+            seq: 1,
+            stamp_us: 1,
+            components: vec![ComponentPose {
+                id: 99,
+                pose: WirePose::from_isometry(&table_pose(0.0, 0.0, 0.0, 0.0)),
+                last_seen_us: 1,
+                stale: false,
+            }],
+        });
+        assert_eq!(unknown, 1);
+    }
+}
