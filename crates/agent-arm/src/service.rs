@@ -8,20 +8,28 @@
 //! sub-goal and, if it knows where its hand is, a target at the hand's
 //! measured pose; without a fresh hand state it publishes no target at all
 //! and the bridge's watchdog stops the arm.
+//!
+//! Latency: the arm plans in the snapshot subscriber's callback, on the
+//! zenoh thread that received the snapshot, and publishes from there (no
+//! hand-over to another thread); a timer plans only when snapshots stop or
+//! arrive faster than `runtime.tick_hz` (docs/bus.md, "Replanning latency").
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex, PoisonError};
+use std::time::{Duration, Instant};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, WireGripper, WirePhase,
-    WirePose, WorldSnapshot,
+    HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, TypedPublisher, WireGripper,
+    WirePhase, WirePose, WorldSnapshot,
 };
 use clap::Parser;
-use world_state::{ArmId, ComponentId, ComponentState, Scenario};
-use zenoh::handlers::{FifoChannel, RingChannel};
-use zenoh::sample::SampleKind;
+use world_state::{ArmId, ArmSpec, ComponentId, ComponentState, RuntimeParams, Scenario};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::{Sample, SampleKind};
 
 use crate::planner::{ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput};
 
@@ -81,144 +89,112 @@ pub fn views_from_snapshot(
         .collect()
 }
 
-/// Run the agent until the launcher goes or the process is stopped.
-///
-/// # Errors
-/// Bad scenario, unknown arm, or a bus failure at start.
-#[allow(clippy::too_many_lines)]
-pub async fn run(args: Args) -> Result<()> {
-    let scenario = Scenario::load(&args.scenario)?;
-    let Some(arm) = scenario.arm_by_name(&args.arm).cloned() else {
-        bail!(
-            "scenario {} has no arm `{}`",
-            args.scenario.display(),
-            args.arm
-        );
-    };
-    let rt = scenario.runtime;
-    let mut planner = Planner::new(&arm, scenario.planner);
-    let keys = args.bus.keys()?;
-    let node = Node::open(&args.bus.member(), keys.clone(), Role::Arm, &arm.name)
-        .await
-        .context("joining the bus")?;
-    let session = node.session();
-    let err = |e: zenoh::Error| anyhow::anyhow!("subscribe: {e}");
-    let snapshots = session
-        .declare_subscriber(keys.world_snapshot())
-        .with(RingChannel::new(1))
-        .await
-        .map_err(err)?;
-    let own_state = session
-        .declare_subscriber(keys.arm_state(&arm.name))
-        .with(RingChannel::new(1))
-        .await
-        .map_err(err)?;
-    let subgoals = session
-        .declare_subscriber(keys.all_subgoals())
-        .with(FifoChannel::new(256))
-        .await
-        .map_err(err)?;
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys.alive_role(Role::Arm))
-        .history(true)
-        .with(FifoChannel::new(64))
-        .await
-        .map_err(err)?;
-    let subgoal_pub = node
-        .publisher::<SubGoalMsg>(keys.arm_subgoal(&arm.name), Stream::SubGoal)
-        .await?;
-    let target_pub = node
-        .publisher::<HandTarget>(keys.arm_target(&arm.name), Stream::HandTarget)
-        .await?;
+/// What one arm's process knows and holds between ticks: its planner, the
+/// latest inputs, its bus handles. Shared between the snapshot subscriber's
+/// callback (event-driven replanning, on the thread that received the
+/// snapshot) and the timer loop (ticks while snapshots have stopped).
+struct Agent {
+    node: Arc<Node>,
+    arm: ArmSpec,
+    runtime: RuntimeParams,
+    /// Component names by id, for the status report.
+    component_names: Vec<String>,
+    /// Arm ids by name (liveliness tokens and keys carry names).
+    arm_ids: BTreeMap<String, ArmId>,
+    planner: Planner,
+    period: Duration,
+    live: BTreeSet<ArmId>,
+    peer_msgs: BTreeMap<ArmId, SubGoalMsg>,
+    snapshot: Option<WorldSnapshot>,
+    hand: Option<HandStateMsg>,
+    published: Option<PeerSubGoal>,
+    peers: Vec<PeerSubGoal>,
+    seq: u64,
+    last_plan: Option<Instant>,
+    /// A snapshot arrived within a tick period of the last plan; the timer
+    /// plans on it at the next tick.
+    pending: bool,
+    own_state: Subscriber<RingChannelHandler<Sample>>,
+    subgoals: Subscriber<FifoChannelHandler<Sample>>,
+    alive: Subscriber<FifoChannelHandler<Sample>>,
+    subgoal_pub: TypedPublisher<SubGoalMsg>,
+    target_pub: TypedPublisher<HandTarget>,
+}
 
-    let names: BTreeMap<String, ArmId> = scenario
-        .arms
-        .iter()
-        .map(|a| (a.name.clone(), a.id))
-        .collect();
-    let mut live: BTreeSet<ArmId> = BTreeSet::new();
-    let mut peer_msgs: BTreeMap<ArmId, SubGoalMsg> = BTreeMap::new();
-    let mut snapshot: Option<WorldSnapshot> = None;
-    let mut hand: Option<HandStateMsg> = None;
-    let mut published: Option<PeerSubGoal> = None;
-    let mut peers: Vec<PeerSubGoal> = Vec::with_capacity(scenario.arms.len());
-    let mut seq = 0u64;
-    let mut interval = tokio::time::interval(args.bus.period(rt.tick_hz));
-    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let gone = launcher_gone(&node, args.bus.exit_with_launcher);
-    tokio::pin!(gone);
-    tracing::info!(arm = %arm.name, "agent running");
-    let period = args.bus.period(rt.tick_hz);
-    let mut last_snapshot_plan = tokio::time::Instant::now() - period;
-    loop {
-        // Plan as soon as a new snapshot arrives (event-driven replanning),
-        // at most once per tick period. The timer plans only when snapshots
-        // have stopped, so the arm keeps ticking (and holding) without them.
-        tokio::select! {
-            () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
-            _ = interval.tick() => {
-                if last_snapshot_plan.elapsed() < 2 * period {
-                    continue;
-                }
-            }
-            sample = snapshots.recv_async() => {
-                if let Ok(sample) = sample {
-                    if let Some(s) = node.decode_sample::<WorldSnapshot>(&sample) {
-                        snapshot = Some(s);
-                    }
-                }
-                let wait = period.saturating_sub(last_snapshot_plan.elapsed());
-                if !wait.is_zero() {
-                    tokio::time::sleep(wait).await;
-                }
-                last_snapshot_plan = tokio::time::Instant::now();
-            }
+impl Agent {
+    /// A snapshot arrived: keep it, and plan at once unless the last plan is
+    /// less than a tick period old (then the timer plans on it).
+    fn on_snapshot(&mut self, sample: &Sample) {
+        if let Some(s) = self.node.decode_sample::<WorldSnapshot>(sample) {
+            self.snapshot = Some(s);
         }
-        while let Ok(Some(token)) = alive.try_recv() {
+        if self.last_plan.is_some_and(|t| t.elapsed() < self.period) {
+            self.pending = true;
+        } else {
+            self.step();
+        }
+    }
+
+    /// Timer tick: plan on a snapshot left pending, or keep ticking (and
+    /// holding) when snapshots have stopped.
+    fn on_timer(&mut self) {
+        if self.pending
+            || self
+                .last_plan
+                .is_none_or(|t| t.elapsed() >= 2 * self.period)
+        {
+            self.step();
+        }
+    }
+
+    /// Take in what arrived on the other keys since the last step.
+    fn drain_inputs(&mut self) {
+        while let Ok(Some(token)) = self.alive.try_recv() {
             let name = Keys::segment_from_end(token.key_expr().as_str(), 0).unwrap_or("");
-            if let Some(id) = names.get(name) {
+            if let Some(id) = self.arm_ids.get(name) {
                 match token.kind() {
-                    SampleKind::Put => live.insert(*id),
-                    SampleKind::Delete => live.remove(id),
+                    SampleKind::Put => self.live.insert(*id),
+                    SampleKind::Delete => self.live.remove(id),
                 };
             }
         }
-        while let Ok(Some(sample)) = subgoals.try_recv() {
-            let Some(msg) = node.decode_sample::<SubGoalMsg>(&sample) else {
+        while let Ok(Some(sample)) = self.subgoals.try_recv() {
+            let Some(msg) = self.node.decode_sample::<SubGoalMsg>(&sample) else {
                 continue;
             };
-            let key_arm =
-                Keys::segment_from_end(sample.key_expr().as_str(), 1).and_then(|n| names.get(n));
+            let key_arm = Keys::segment_from_end(sample.key_expr().as_str(), 1)
+                .and_then(|n| self.arm_ids.get(n));
             if key_arm.map(|a| a.0) != Some(msg.arm) {
-                node.count("mislabelled_subgoal");
+                self.node.count("mislabelled_subgoal");
                 continue;
             }
-            if msg.arm != arm.id.0 {
-                peer_msgs.insert(ArmId(msg.arm), msg);
+            if msg.arm != self.arm.id.0 {
+                self.peer_msgs.insert(ArmId(msg.arm), msg);
             }
         }
-        if let Ok(Some(sample)) = snapshots.try_recv() {
-            if let Some(s) = node.decode_sample::<WorldSnapshot>(&sample) {
-                snapshot = Some(s);
-            }
-        }
-        if let Ok(Some(sample)) = own_state.try_recv() {
-            if let Some(h) = node.decode_sample::<HandStateMsg>(&sample) {
-                if h.arm == arm.id.0 {
-                    hand = Some(h);
+        if let Ok(Some(sample)) = self.own_state.try_recv() {
+            if let Some(h) = self.node.decode_sample::<HandStateMsg>(&sample) {
+                if h.arm == self.arm.id.0 {
+                    self.hand = Some(h);
                 }
             }
         }
+    }
 
+    /// One tick: read the inputs, plan (or hold when they are stale) and
+    /// publish the sub-goal and the hand target.
+    fn step(&mut self) {
+        self.pending = false;
+        self.last_plan = Some(Instant::now());
+        self.drain_inputs();
         let now = bus::now_us();
         let fresh = |stamp: u64, limit_ms: u64| now.saturating_sub(stamp) <= limit_ms * 1000;
         // Peers: alive, and their sub-goal stamps fresh (a stopped process
         // keeps its zenoh link for ~10 s; its stamps stop at once).
-        peers.clear();
-        for (id, msg) in &peer_msgs {
-            if live.contains(id) && fresh(msg.stamp_us, rt.peer_stale_ms) {
-                peers.push(PeerSubGoal {
+        self.peers.clear();
+        for (id, msg) in &self.peer_msgs {
+            if self.live.contains(id) && fresh(msg.stamp_us, self.runtime.peer_stale_ms) {
+                self.peers.push(PeerSubGoal {
                     arm: *id,
                     component: msg.component.map(ComponentId),
                     energy: msg.energy,
@@ -226,49 +202,49 @@ pub async fn run(args: Args) -> Result<()> {
                 });
             }
         }
-        let alone = !scenario
-            .arms
-            .iter()
-            .any(|a| a.id != arm.id && live.contains(&a.id) && peers.iter().any(|p| p.arm == a.id));
-        planner.set_workspace(if alone { arm.reachable } else { arm.workspace });
+        // Alone: grow into what the arm can physically reach.
+        let alone = self.peers.is_empty();
+        self.planner.set_workspace(if alone {
+            self.arm.reachable
+        } else {
+            self.arm.workspace
+        });
 
-        let hand_fresh = hand
+        let hand = self
+            .hand
             .as_ref()
-            .filter(|h| fresh(h.stamp_us, rt.input_stale_ms));
-        let hand_pose = hand_fresh.and_then(|h| h.pose.to_isometry("hand").ok());
-        let views = snapshot
+            .filter(|h| fresh(h.stamp_us, self.runtime.input_stale_ms));
+        let hand_pose = hand.and_then(|h| h.pose.to_isometry("hand").ok());
+        let views = self
+            .snapshot
             .as_ref()
-            .filter(|s| fresh(s.stamp_us, rt.input_stale_ms))
-            .and_then(|s| views_from_snapshot(s, scenario.components.len()));
-        seq += 1;
-        let (sub, target) = match (hand_pose, hand_fresh, views) {
+            .filter(|s| fresh(s.stamp_us, self.runtime.input_stale_ms))
+            .and_then(|s| views_from_snapshot(s, self.component_names.len()));
+        self.seq += 1;
+        let snapshot_seq = self.snapshot.as_ref().map_or(0, |s| s.seq);
+        let (sub, target) = match (hand_pose, hand, views) {
             (Some(pose), Some(h), Some(views)) => {
-                let hand_view = HandView {
-                    pose,
-                    gripper_closed: h.gripper_closed,
-                };
-                let out = planner.tick(&TickInput {
-                    hand: &hand_view,
+                let out = self.planner.tick(&TickInput {
+                    hand: &HandView {
+                        pose,
+                        gripper_closed: h.gripper_closed,
+                    },
                     components: &views,
-                    peers: &peers,
-                    published: published.as_ref(),
+                    peers: &self.peers,
+                    published: self.published.as_ref(),
                 });
-                published = Some(PeerSubGoal {
-                    arm: arm.id,
+                self.published = Some(PeerSubGoal {
+                    arm: self.arm.id,
                     component: out.sub_goal.component,
                     energy: out.sub_goal.energy,
                     holding: out.sub_goal.holding,
                 });
-                let sub = SubGoalMsg {
-                    arm: arm.id.0,
-                    seq,
-                    stamp_us: now,
-                    component: out.sub_goal.component.map(|c| c.0),
-                    energy: out.sub_goal.energy,
-                    holding: out.sub_goal.holding,
-                    phase: wire_phase(out.sub_goal.phase),
-                    snapshot_seq: snapshot.as_ref().map_or(0, |s| s.seq),
-                };
+                let sub = (
+                    out.sub_goal.component.map(|c| c.0),
+                    out.sub_goal.energy,
+                    out.sub_goal.holding,
+                    wire_phase(out.sub_goal.phase),
+                );
                 let gripper = match out.command.gripper {
                     Gripper::Closed => WireGripper::Closed,
                     Gripper::Open => WireGripper::Open,
@@ -277,58 +253,160 @@ pub async fn run(args: Args) -> Result<()> {
             }
             (pose, h, _) => {
                 // Inputs stale: hold still where the hand is.
-                node.count("hold");
-                let sub = SubGoalMsg {
-                    arm: arm.id.0,
-                    seq,
-                    stamp_us: now,
-                    component: None,
-                    energy: 0.0,
-                    holding: false,
-                    phase: WirePhase::Hold,
-                    snapshot_seq: snapshot.as_ref().map_or(0, |s| s.seq),
-                };
+                self.node.count("hold");
                 let hold = pose.zip(h).map(|(p, h)| {
-                    (
-                        p,
-                        if h.gripper_closed {
-                            WireGripper::Closed
-                        } else {
-                            WireGripper::Open
-                        },
-                    )
+                    let gripper = if h.gripper_closed {
+                        WireGripper::Closed
+                    } else {
+                        WireGripper::Open
+                    };
+                    (p, gripper)
                 });
-                (sub, hold)
+                ((None, 0.0, false, WirePhase::Hold), hold)
             }
         };
-        if let Err(e) = subgoal_pub.put(&sub).await {
-            node.set_error(format!("publish sub-goal: {e}"));
-        }
+        let (component, energy, holding, phase) = sub;
+        // Stamped at publication: peers judge staleness by it, and the
+        // replanning latency (docs/bus.md) is measured to it.
+        let stamp = bus::now_us();
         if let Some((pose, gripper)) = target {
             let msg = HandTarget {
-                arm: arm.id.0,
-                seq,
-                stamp_us: now,
+                arm: self.arm.id.0,
+                seq: self.seq,
+                stamp_us: stamp,
                 pose: WirePose::from_isometry(&pose),
                 gripper,
             };
-            if let Err(e) = target_pub.put(&msg).await {
-                node.set_error(format!("publish target: {e}"));
+            if let Err(e) = self.target_pub.put_now(&msg) {
+                self.node.set_error(format!("publish target: {e}"));
             }
         }
-        node.set_field(
+        let msg = SubGoalMsg {
+            arm: self.arm.id.0,
+            seq: self.seq,
+            stamp_us: stamp,
+            component,
+            energy,
+            holding,
+            phase,
+            snapshot_seq,
+        };
+        if let Err(e) = self.subgoal_pub.put_now(&msg) {
+            self.node.set_error(format!("publish sub-goal: {e}"));
+        }
+        self.report(&msg, alone);
+    }
+
+    /// The arm's part of its JSON status.
+    fn report(&self, sub: &SubGoalMsg, alone: bool) {
+        let component = sub
+            .component
+            .and_then(|c| self.component_names.get(usize::from(c)));
+        self.node.set_field(
             "sub_goal",
             serde_json::json!({
-                "component": sub.component.and_then(|c| scenario.components.get(usize::from(c))).map(|c| c.name.clone()),
+                "component": component,
                 "phase": format!("{:?}", sub.phase).to_lowercase(),
                 "energy": sub.energy,
                 "holding": sub.holding,
             }),
         );
-        node.set_field("peers", serde_json::json!(peers.len()));
-        node.set_field(
+        self.node
+            .set_field("peers", serde_json::json!(self.peers.len()));
+        self.node.set_field(
             "workspace",
             serde_json::json!(if alone { "reachable" } else { "assigned" }),
         );
+    }
+}
+
+/// Run the agent until the launcher goes or the process is stopped.
+///
+/// # Errors
+/// Bad scenario, unknown arm, or a bus failure at start.
+pub async fn run(args: Args) -> Result<()> {
+    let (scenario, arm) = Scenario::load_for_arm(&args.scenario, &args.arm)?;
+    let keys = args.bus.keys()?;
+    let node = Arc::new(
+        Node::open(&args.bus.member(), keys.clone(), Role::Arm, &arm.name)
+            .await
+            .context("joining the bus")?,
+    );
+    let session = node.session().clone();
+    let err = |e: zenoh::Error| anyhow::anyhow!("subscribe: {e}");
+    let period = args.bus.period(scenario.runtime.tick_hz);
+    let agent = Agent {
+        node: Arc::clone(&node),
+        planner: Planner::new(&arm, scenario.planner),
+        runtime: scenario.runtime,
+        component_names: scenario.components.iter().map(|c| c.name.clone()).collect(),
+        arm_ids: scenario
+            .arms
+            .iter()
+            .map(|a| (a.name.clone(), a.id))
+            .collect(),
+        period,
+        live: BTreeSet::new(),
+        peer_msgs: BTreeMap::new(),
+        snapshot: None,
+        hand: None,
+        published: None,
+        peers: Vec::with_capacity(scenario.arms.len()),
+        seq: 0,
+        last_plan: None,
+        pending: false,
+        own_state: session
+            .declare_subscriber(keys.arm_state(&arm.name))
+            .with(RingChannel::new(1))
+            .await
+            .map_err(err)?,
+        subgoals: session
+            .declare_subscriber(keys.all_subgoals())
+            .with(FifoChannel::new(256))
+            .await
+            .map_err(err)?,
+        alive: session
+            .liveliness()
+            .declare_subscriber(keys.alive_role(Role::Arm))
+            .history(true)
+            .with(FifoChannel::new(64))
+            .await
+            .map_err(err)?,
+        subgoal_pub: node
+            .publisher::<SubGoalMsg>(keys.arm_subgoal(&arm.name), Stream::SubGoal)
+            .await?,
+        target_pub: node
+            .publisher::<HandTarget>(keys.arm_target(&arm.name), Stream::HandTarget)
+            .await?,
+        arm,
+    };
+    let agent = Arc::new(Mutex::new(agent));
+    // Event-driven replanning: plan on the thread that received the
+    // snapshot, as soon as it arrives (no hand-over to another thread).
+    let on_snapshot = Arc::clone(&agent);
+    let _snapshots = session
+        .declare_subscriber(keys.world_snapshot())
+        .callback(move |sample| {
+            if let Ok(mut a) = on_snapshot.lock() {
+                a.on_snapshot(&sample);
+            }
+        })
+        .await
+        .map_err(err)?;
+    let mut interval = tokio::time::interval(period);
+    interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let gone = launcher_gone(&node, args.bus.exit_with_launcher);
+    tokio::pin!(gone);
+    tracing::info!(arm = %args.arm, "agent running");
+    loop {
+        tokio::select! {
+            () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
+            _ = interval.tick() => {
+                agent
+                    .lock()
+                    .map_err(|_: PoisonError<_>| anyhow::anyhow!("agent state poisoned by a panic"))?
+                    .on_timer();
+            }
+        }
     }
 }

@@ -140,6 +140,12 @@ impl Keys {
         format!("{}/arm/{arm}/target", self.prefix)
     }
 
+    /// `<prefix>/arm/*/target`: every arm's hand target.
+    #[must_use]
+    pub fn all_targets(&self) -> String {
+        format!("{}/arm/*/target", self.prefix)
+    }
+
     /// `<prefix>/arm/<arm>/state`: measured hand state from the bridge.
     #[must_use]
     pub fn arm_state(&self, arm: &str) -> String {

@@ -295,4 +295,15 @@ impl<M: Message> TypedPublisher<M> {
         let bytes = encode(message).map_err(|e| e.to_string())?;
         self.publisher.put(bytes).await.map_err(|e| e.to_string())
     }
+
+    /// Encode and publish from synchronous code (a subscriber callback).
+    /// Never waits on the network for a `Drop` stream.
+    ///
+    /// # Errors
+    /// A message when encoding or sending fails.
+    pub fn put_now(&self, message: &M) -> Result<(), String> {
+        use zenoh::Wait;
+        let bytes = encode(message).map_err(|e| e.to_string())?;
+        self.publisher.put(bytes).wait().map_err(|e| e.to_string())
+    }
 }

@@ -124,7 +124,8 @@ pub enum Stream {
     HandState,
     /// Sub-goals: interactive priority, express, latest value.
     SubGoal,
-    /// World snapshots and filtered poses: data priority, latest value.
+    /// World snapshots and filtered poses: data priority, express, latest
+    /// value.
     WorldState,
     /// Raw detections: data priority, latest value.
     Detections,
@@ -141,9 +142,9 @@ pub fn qos_for(stream: Stream) -> Qos {
         Stream::HandState | Stream::SubGoal => {
             (Priority::InteractiveHigh, CongestionControl::Drop, true)
         }
-        Stream::WorldState | Stream::Detections => {
-            (Priority::DataHigh, CongestionControl::Drop, false)
-        }
+        // Snapshots start every arm's replanning: sent at once.
+        Stream::WorldState => (Priority::DataHigh, CongestionControl::Drop, true),
+        Stream::Detections => (Priority::DataHigh, CongestionControl::Drop, false),
         Stream::Progress => (Priority::Background, CongestionControl::Block, false),
     };
     Qos {

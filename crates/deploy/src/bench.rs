@@ -131,13 +131,15 @@ pub fn convergence_summary(
     }
 }
 
-/// Median, p90 and max of a sample.
+/// Median, p90, p99 and max of a sample.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Spread {
     /// Median.
     pub median: f64,
     /// 90th percentile.
     pub p90: f64,
+    /// 99th percentile.
+    pub p99: f64,
     /// Maximum.
     pub max: f64,
 }
@@ -151,6 +153,7 @@ impl Spread {
         Some(Self {
             median: quantile(&v, 0.5)?,
             p90: quantile(&v, 0.9)?,
+            p99: quantile(&v, 0.99)?,
             max: *v.last()?,
         })
     }

@@ -1,28 +1,47 @@
 //! `bgbg bench bus`: replanning latency across processes, beside zenoh's own
-//! one-way latency measured in the same run.
+//! one-way latency measured in the same run, on the same topology.
 //!
-//! The benchmark runs its own small cell on loopback: one `world-state`-like
-//! publisher (this process) and the real `agent-arm` processes of the
-//! scenario. Each published snapshot carries a fresh sequence number; every
-//! agent stamps the sub-goal it publishes with the snapshot sequence it
-//! planned on and its own wall-clock time. **Replanning latency** = the
-//! sub-goal's stamp minus the snapshot's stamp (one bus hop plus the planner
-//! tick, measured across processes with the host's one clock); also
-//! reported, the round trip to this process (two hops). Baseline: zenoh's
-//! one-way latency from a ping-pong between two sessions over the same hub
-//! (half the round trip), measured in the same run.
+//! The benchmark runs its own small cell on loopback. This process is the
+//! hub and plays world-state: it publishes snapshots (and the hand states
+//! the agents need to plan). It runs in two phases:
+//!
+//! 1. **Baseline.** One `bgbg bench pong` process per arm (an echo like
+//!    zenoh's own `z_pong`: a subscriber callback that puts the payload
+//!    straight back). This process publishes a ping on one key, fanned out to
+//!    every pong like a snapshot to every arm, at the same spacing as the
+//!    snapshots of phase 2. One-way bus latency = half the round trip. A
+//!    back-to-back ping-pong (no spacing, the machine kept hot) is reported
+//!    beside it for reference.
+//! 2. **Replanning.** The scenario's real `agent-arm` processes replace the
+//!    pongs. Every snapshot carries a fresh sequence number and its
+//!    publication time; every agent stamps the sub-goal it publishes with
+//!    the snapshot sequence it planned on and the time it published.
+//!    **Replanning latency** = sub-goal stamp − snapshot stamp: one bus hop,
+//!    the wake-up, decoding, the planner tick and encoding, measured across
+//!    processes with the host's one clock. The clock-free cross-check is the
+//!    round trip from the snapshot to the arm's hand target arriving back
+//!    here, beside the baseline's round trip.
+//!
+//! The planner tick is timed in this process on the same snapshot (same
+//! build, same code as the agents).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result};
+use agent_arm::planner::{HandView, Planner, TickInput};
+use agent_arm::service::views_from_snapshot;
+use anyhow::{bail, Context, Result};
 use bus::{
-    decode, encode, BusConfig, HandStateMsg, Keys, SnapshotComponent, SubGoalMsg, WirePose,
-    WorldSnapshot,
+    decode, encode, BusConfig, HandStateMsg, HandTarget, Keys, SnapshotComponent, SubGoalMsg,
+    WirePose, WorldSnapshot,
 };
-use tokio::process::Command;
+use nalgebra::Isometry3;
+use tokio::io::AsyncReadExt;
+use tokio::process::{Child, Command};
 use world_state::Scenario;
+use zenoh::Wait;
 
 use crate::bench::Spread;
 
@@ -32,31 +51,96 @@ pub struct BusBenchArgs {
     /// Scenario (arms and components).
     #[arg(long, default_value = "scenarios/square.toml")]
     pub scenario: PathBuf,
-    /// Snapshots to time.
-    #[arg(long, default_value_t = 300)]
+    /// Snapshots (and pings) to time.
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
     pub samples: u32,
     /// Hub endpoint for the benchmark's own cell.
     #[arg(long, default_value = "tcp/127.0.0.1:7457")]
     pub hub: String,
 }
 
+/// Options of the hidden `bgbg bench pong`: the baseline's echo process.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PongArgs {
+    /// Hub endpoint to connect to.
+    #[arg(long)]
+    pub hub: String,
+    /// Key prefix of the benchmark's cell.
+    #[arg(long)]
+    pub prefix: String,
+    /// Name of this echo (its reply key is `<prefix>/bench/pong/<name>`).
+    #[arg(long)]
+    pub name: String,
+}
+
 /// Agents tick at `tick_hz × AGENT_SPEED`; snapshots are spaced wider than
 /// that period so no plan waits for its rate limit.
 const AGENT_SPEED: f64 = 10.0;
+/// Untimed rounds before each timed phase (connections, caches, routes).
+const WARM_UP: u32 = 20;
+/// How long one round waits for every reply.
+const ROUND_TIMEOUT: Duration = Duration::from_millis(500);
 
-fn snapshot(scenario: &Scenario, seq: u64) -> WorldSnapshot {
+fn ping_key(prefix: &str) -> String {
+    format!("{prefix}/bench/ping")
+}
+
+fn pong_key(prefix: &str, name: &str) -> String {
+    format!("{prefix}/bench/pong/{name}")
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// Echo pings until stdin closes (the benchmark holds the other end, so an
+/// echo never outlives it). Like zenoh's `z_pong`: the subscriber callback
+/// puts the payload straight back, express.
+///
+/// # Errors
+/// A bus failure at start.
+pub async fn pong(args: &PongArgs) -> Result<()> {
+    let session = zenoh::open(
+        BusConfig::member(&args.hub)
+            .to_zenoh()
+            .map_err(anyhow::Error::msg)?,
+    )
+    .await
+    .map_err(zerr)?;
+    let publisher = session
+        .declare_publisher(pong_key(&args.prefix, &args.name))
+        .express(true)
+        .await
+        .map_err(zerr)?;
+    let _echo = session
+        .declare_subscriber(ping_key(&args.prefix))
+        .callback(move |sample| {
+            let _ = publisher.put(sample.payload().clone()).wait();
+        })
+        .await
+        .map_err(zerr)?;
+    let mut stdin = tokio::io::stdin();
+    let mut buf = [0u8; 64];
+    while stdin.read(&mut buf).await.is_ok_and(|n| n > 0) {}
+    Ok(())
+}
+
+/// A snapshot of the scenario's first random initial state (seed 0): every
+/// component away from its goal, so each tick does a planner's real work.
+fn snapshot(scenario: &Scenario, poses: &[Isometry3<f64>], seq: u64) -> WorldSnapshot {
     WorldSnapshot {
         seq,
         stamp_us: bus::now_us(),
         components: scenario
             .components
             .iter()
-            .map(|c| SnapshotComponent {
+            .zip(poses)
+            .map(|(c, pose)| SnapshotComponent {
                 id: c.id.0,
-                pose: WirePose::from_isometry(&c.goal),
+                pose: WirePose::from_isometry(pose),
                 goal: WirePose::from_isometry(&c.goal),
                 goal_loss: 0.0,
-                placed: true,
+                placed: false,
                 held_by: None,
                 stale: false,
             })
@@ -64,99 +148,138 @@ fn snapshot(scenario: &Scenario, seq: u64) -> WorldSnapshot {
     }
 }
 
-/// Run the benchmark and print the figures.
-///
-/// # Errors
-/// Missing programs or a bus failure.
-#[allow(clippy::too_many_lines)]
-pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
-    let scenario = Scenario::load(&args.scenario)?;
-    let prefix = format!("bench-{}", std::process::id());
-    let keys = Keys::new(&prefix)?;
-    let hub = zenoh::open(
-        BusConfig::hub(&args.hub)
-            .to_zenoh()
-            .map_err(anyhow::Error::msg)?,
-    )
-    .await
-    .map_err(|e| anyhow::anyhow!("listening on {}: {e}", args.hub))?;
-    let peer = zenoh::open(
-        BusConfig::member(&args.hub)
-            .to_zenoh()
-            .map_err(anyhow::Error::msg)?,
-    )
-    .await
-    .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-
-    // Baseline: ping-pong between two sessions through the same hub.
-    let ping_key = format!("{prefix}/bench/ping");
-    let pong_key = format!("{prefix}/bench/pong");
-    let ping_sub = peer.declare_subscriber(&ping_key).await.map_err(z)?;
-    let pong_pub = peer
-        .declare_publisher(pong_key.clone())
-        .express(true)
-        .await
-        .map_err(z)?;
-    let echo = tokio::spawn(async move {
-        while let Ok(s) = ping_sub.recv_async().await {
-            let _ = pong_pub.put(s.payload().to_bytes().to_vec()).await;
+/// Median time of one planner tick on `snapshot`, µs, for every arm.
+fn planner_tick_us(scenario: &Scenario, snapshot: &WorldSnapshot) -> Result<f64> {
+    let views = views_from_snapshot(snapshot, scenario.components.len())
+        .context("benchmark snapshot unusable")?;
+    let mut times = Vec::new();
+    for arm in &scenario.arms {
+        let planner = Planner::new(arm, scenario.planner);
+        let hand = HandView {
+            pose: arm.home,
+            gripper_closed: false,
+        };
+        for _ in 0..2000 {
+            let started = Instant::now();
+            let out = planner.tick(&TickInput {
+                hand: &hand,
+                components: &views,
+                peers: &[],
+                published: None,
+            });
+            times.push(started.elapsed().as_secs_f64() * 1e6);
+            std::hint::black_box(out);
         }
-    });
-    let pong_sub = hub.declare_subscriber(&pong_key).await.map_err(z)?;
-    let ping_pub = hub
-        .declare_publisher(ping_key.clone())
+    }
+    Spread::of(&times)
+        .map(|s| s.median)
+        .context("no planner ticks")
+}
+
+fn spawn_all<'a>(
+    program: &std::path::Path,
+    args_of: impl Fn(&str) -> Vec<String>,
+    names: impl Iterator<Item = &'a str>,
+) -> Result<Vec<Child>> {
+    names
+        .map(|name| {
+            Command::new(program)
+                .args(args_of(name))
+                .stdin(Stdio::piped())
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .kill_on_drop(true)
+                .spawn()
+                .with_context(|| format!("starting {}", program.display()))
+        })
+        .collect()
+}
+
+/// Ping every echo until all answer (they start and connect at their own
+/// pace), then time `rounds` fan-out round trips, `spacing` apart.
+/// Returns the round trips, µs, of every echo in every timed round.
+async fn ping_pong(
+    hub: &zenoh::Session,
+    prefix: &str,
+    echoes: usize,
+    rounds: u32,
+    spacing: Duration,
+) -> Result<Vec<f64>> {
+    let replies = hub
+        .declare_subscriber(format!("{prefix}/bench/pong/*"))
+        .await
+        .map_err(zerr)?;
+    let ping = hub
+        .declare_publisher(ping_key(prefix))
         .express(true)
         .await
-        .map_err(z)?;
-    let mut one_way = Vec::new();
-    for i in 0..(args.samples + 20) {
+        .map_err(zerr)?;
+    let mut round_trips = Vec::new();
+    let mut round = 0u64;
+    let mut answered_rounds = 0u32;
+    let started = Instant::now();
+    while answered_rounds < rounds + WARM_UP {
+        if answered_rounds == 0 && started.elapsed() > Duration::from_secs(20) {
+            bail!("the echo processes did not answer within 20 s");
+        }
+        tokio::time::sleep(spacing).await;
+        round += 1;
         let sent = Instant::now();
-        ping_pub.put(i.to_le_bytes().to_vec()).await.map_err(z)?;
-        if let Ok(Ok(_)) = tokio::time::timeout(Duration::from_secs(1), pong_sub.recv_async()).await
-        {
-            if i >= 20 {
-                one_way.push(sent.elapsed().as_secs_f64() * 1e6 / 2.0);
+        ping.put(round.to_le_bytes().to_vec()).await.map_err(zerr)?;
+        let mut got: HashMap<String, f64> = HashMap::new();
+        let deadline = tokio::time::Instant::now() + ROUND_TIMEOUT;
+        while got.len() < echoes {
+            let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, replies.recv_async()).await
+            else {
+                break;
+            };
+            if sample.payload().to_bytes().as_ref() == round.to_le_bytes() {
+                got.entry(sample.key_expr().as_str().to_owned())
+                    .or_insert_with(|| sent.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        if got.len() == echoes {
+            answered_rounds += 1;
+            if answered_rounds > WARM_UP {
+                round_trips.extend(got.into_values());
             }
         }
     }
-    echo.abort();
+    Ok(round_trips)
+}
 
-    // The agents under test, fed by this process: hand states and snapshots.
-    let exe = std::env::current_exe().context("locating bgbg")?;
-    let agent = exe.with_file_name("agent-arm");
-    let mut children = Vec::new();
-    for arm in &scenario.arms {
-        children.push(
-            Command::new(&agent)
-                .args(["--arm", &arm.name, "--scenario"])
-                .arg(&args.scenario)
-                // Fast ticks: the tick period must not hide the latency.
-                .args([
-                    "--prefix",
-                    &prefix,
-                    "--hub",
-                    &args.hub,
-                    "--speed",
-                    &AGENT_SPEED.to_string(),
-                ])
-                .stdout(std::process::Stdio::null())
-                .stderr(std::process::Stdio::null())
-                .kill_on_drop(true)
-                .spawn()
-                .with_context(|| format!("starting {}", agent.display()))?,
-        );
-    }
+/// What the replanning phase measured, µs.
+struct Replanning {
+    latency: Vec<f64>,
+    round_trip_to_target: Vec<f64>,
+}
+
+async fn replanning(
+    hub: &zenoh::Session,
+    scenario: &Scenario,
+    poses: &[Isometry3<f64>],
+    keys: &Keys,
+    samples: u32,
+    spacing: Duration,
+) -> Result<Replanning> {
     let subgoals = hub
         .declare_subscriber(keys.all_subgoals())
         .await
-        .map_err(z)?;
+        .map_err(zerr)?;
+    let targets = hub
+        .declare_subscriber(keys.all_targets())
+        .await
+        .map_err(zerr)?;
+    // Published as world-state publishes snapshots.
+    let qos = bus::qos_for(bus::Stream::WorldState);
     let snap_pub = hub
         .declare_publisher(keys.world_snapshot())
-        .express(true)
-        .priority(zenoh::qos::Priority::DataHigh)
+        .encoding(bus::encoding_of::<WorldSnapshot>())
+        .express(qos.express)
+        .priority(qos.priority)
+        .congestion_control(qos.congestion_control)
         .await
-        .map_err(z)?;
+        .map_err(zerr)?;
     let mut state_pubs = Vec::new();
     for arm in &scenario.arms {
         state_pubs.push((
@@ -164,17 +287,21 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
             arm.home,
             hub.declare_publisher(keys.arm_state(&arm.name))
                 .await
-                .map_err(z)?,
+                .map_err(zerr)?,
         ));
     }
     let arms = scenario.arms.len();
-    let mut latencies = Vec::new();
-    let mut round_trips = Vec::new();
+    let mut out = Replanning {
+        latency: Vec::new(),
+        round_trip_to_target: Vec::new(),
+    };
     let mut seq = 0u64;
-    let mut warm = 0;
-    let mut timed = 0;
-    let spacing = Duration::from_secs_f64(1.2 / (scenario.runtime.tick_hz * AGENT_SPEED));
-    while timed < args.samples {
+    let mut answered = 0u32;
+    let started = Instant::now();
+    while answered < samples + WARM_UP {
+        if answered == 0 && started.elapsed() > Duration::from_secs(20) {
+            bail!("the agents did not answer within 20 s");
+        }
         tokio::time::sleep(spacing).await;
         for (id, home, p) in &state_pubs {
             let msg = HandStateMsg {
@@ -185,71 +312,158 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
                 gripper_closed: false,
                 halted: false,
             };
-            p.put(encode(&msg)?).await.map_err(z)?;
+            p.put(encode(&msg)?).await.map_err(zerr)?;
         }
         seq += 1;
+        let snap = snapshot(scenario, poses, seq);
         let sent = Instant::now();
-        snap_pub
-            .put(encode(&snapshot(&scenario, seq))?)
-            .await
-            .map_err(z)?;
-        let sent_us = bus::now_us();
-        let mut got: HashMap<u16, (f64, f64)> = HashMap::new();
-        let deadline = tokio::time::Instant::now() + Duration::from_millis(500);
-        while got.len() < arms {
-            let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, subgoals.recv_async()).await
-            else {
-                break;
+        snap_pub.put(encode(&snap)?).await.map_err(zerr)?;
+        // Per arm: the sub-goal's (latency, tick seq); the targets that
+        // arrived, by (arm, tick seq), in whatever order the priorities
+        // deliver them (targets travel on a higher priority than sub-goals).
+        let mut planned: HashMap<u16, (f64, u64)> = HashMap::new();
+        let mut targeted: HashMap<(u16, u64), f64> = HashMap::new();
+        let complete = |planned: &HashMap<u16, (f64, u64)>, targeted: &HashMap<(u16, u64), f64>| {
+            planned.len() == arms
+                && planned
+                    .iter()
+                    .all(|(arm, (_, tick))| targeted.contains_key(&(*arm, *tick)))
+        };
+        let deadline = tokio::time::Instant::now() + ROUND_TIMEOUT;
+        while !complete(&planned, &targeted) {
+            let sample = tokio::select! {
+                s = tokio::time::timeout_at(deadline, subgoals.recv_async()) => s,
+                s = tokio::time::timeout_at(deadline, targets.recv_async()) => s,
             };
-            if let Ok(m) = decode::<SubGoalMsg>(&sample.payload().to_bytes()) {
+            let Ok(Ok(sample)) = sample else { break };
+            let bytes = sample.payload().to_bytes();
+            if let Ok(m) = decode::<SubGoalMsg>(&bytes) {
                 if m.snapshot_seq == seq {
                     #[allow(clippy::cast_precision_loss)]
-                    let one_hop = m.stamp_us.saturating_sub(sent_us) as f64;
-                    got.entry(m.arm)
-                        .or_insert_with(|| (one_hop, sent.elapsed().as_secs_f64() * 1e6));
+                    let latency = m.stamp_us.saturating_sub(snap.stamp_us) as f64;
+                    planned.entry(m.arm).or_insert((latency, m.seq));
+                }
+            } else if let Ok(t) = decode::<HandTarget>(&bytes) {
+                targeted
+                    .entry((t.arm, t.seq))
+                    .or_insert_with(|| sent.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        if complete(&planned, &targeted) {
+            answered += 1;
+            if answered > WARM_UP {
+                for (arm, (latency, tick)) in planned {
+                    out.latency.push(latency);
+                    out.round_trip_to_target.extend(targeted.get(&(arm, tick)));
                 }
             }
         }
-        if got.len() == arms {
-            if warm < 20 {
-                warm += 1;
-            } else {
-                latencies.extend(got.values().map(|v| v.0));
-                round_trips.extend(got.values().map(|v| v.1));
-                timed += 1;
-            }
-        }
     }
-    drop(children);
-    let p99 = |v: &[f64]| {
-        let mut sorted = v.to_vec();
-        sorted.sort_by(f64::total_cmp);
-        crate::bench::quantile(&sorted, 0.99).unwrap_or(f64::NAN)
-    };
-    let base = Spread::of(&one_way).context("no ping-pong samples")?;
-    let lat = Spread::of(&latencies).context("no latency samples")?;
-    let rtt = Spread::of(&round_trips).context("no latency samples")?;
-    println!("samples={} arms={arms}", args.samples);
+    Ok(out)
+}
+
+fn line(name: &str, s: &Spread) {
     println!(
-        "one_way_bus_us median={:.0} p90={:.0} p99={:.0} max={:.0}",
-        base.median,
-        base.p90,
-        p99(&one_way),
-        base.max
+        "{name} median={:.0} p90={:.0} p99={:.0} max={:.0}",
+        s.median, s.p90, s.p99, s.max
     );
+}
+
+/// Run the benchmark and print the figures.
+///
+/// # Errors
+/// Missing programs or a bus failure.
+pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
+    let scenario = Scenario::load(&args.scenario)?;
+    let poses = sim::sample_initial_poses(&scenario, 0)?;
+    let prefix = format!("bench-{}", std::process::id());
+    let keys = Keys::new(&prefix)?;
+    let hub = zenoh::open(
+        BusConfig::hub(&args.hub)
+            .to_zenoh()
+            .map_err(anyhow::Error::msg)?,
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("listening on {}: {e}", args.hub))?;
+    let spacing = Duration::from_secs_f64(1.2 / (scenario.runtime.tick_hz * AGENT_SPEED));
+    let exe = std::env::current_exe().context("locating bgbg")?;
+    let names = || scenario.arms.iter().map(|a| a.name.as_str());
+    let arms = scenario.arms.len();
+
+    // Phase 1: the baseline, one echo process per arm.
+    let pongs = spawn_all(
+        &exe,
+        |name| {
+            [
+                "bench", "pong", "--hub", &args.hub, "--prefix", &prefix, "--name", name,
+            ]
+            .map(str::to_owned)
+            .to_vec()
+        },
+        names(),
+    )?;
+    let paced = ping_pong(&hub, &prefix, arms, args.samples, spacing).await?;
+    let hot = ping_pong(&hub, &prefix, arms, args.samples, Duration::ZERO).await?;
+    drop(pongs);
+
+    // Phase 2: the agents under test.
+    let agents = spawn_all(
+        &exe.with_file_name("agent-arm"),
+        |name| {
+            let speed = AGENT_SPEED.to_string();
+            let scenario_path = args.scenario.display().to_string();
+            [
+                "--arm",
+                name,
+                "--scenario",
+                &scenario_path,
+                "--prefix",
+                &prefix,
+                "--hub",
+                &args.hub,
+                "--speed",
+                &speed,
+            ]
+            .map(str::to_owned)
+            .to_vec()
+        },
+        names(),
+    )?;
+    let measured = replanning(&hub, &scenario, &poses, &keys, args.samples, spacing).await?;
+    drop(agents);
+    let tick_us = planner_tick_us(&scenario, &snapshot(&scenario, &poses, 0))?;
+
+    let half: Vec<f64> = paced.iter().map(|r| r / 2.0).collect();
+    let hot_half: Vec<f64> = hot.iter().map(|r| r / 2.0).collect();
+    let one_way = Spread::of(&half).context("no ping-pong samples")?;
+    let rtt = Spread::of(&paced).context("no ping-pong samples")?;
+    let latency = Spread::of(&measured.latency).context("no latency samples")?;
+    let to_target = Spread::of(&measured.round_trip_to_target).context("no latency samples")?;
     println!(
-        "round_trip_to_subgoal_us median={:.0} p90={:.0} p99={:.0} max={:.0}",
-        rtt.median,
-        rtt.p90,
-        p99(&round_trips),
-        rtt.max
+        "samples={} arms={arms} spacing_us={:.0}",
+        args.samples,
+        spacing.as_secs_f64() * 1e6
     );
+    line("one_way_bus_us", &one_way);
+    line(
+        "one_way_bus_back_to_back_us",
+        &Spread::of(&hot_half).context("no ping-pong samples")?,
+    );
+    println!("planner_tick_us median={tick_us:.1}");
+    line("replanning_latency_us", &latency);
+    line("ping_pong_round_trip_us", &rtt);
+    line("round_trip_to_target_us", &to_target);
+    let bound = 1.2 * one_way.median + tick_us;
     println!(
-        "replanning_latency_us median={:.0} p90={:.0} p99={:.0} max={:.0}",
-        lat.median,
-        lat.p90,
-        p99(&latencies),
-        lat.max
+        "target: median replanning latency {:.0} us <= 1.2 x {:.0} + {:.1} = {bound:.0} us: {}",
+        latency.median,
+        one_way.median,
+        tick_us,
+        if latency.median <= bound {
+            "met"
+        } else {
+            "NOT met"
+        }
     );
     Ok(())
 }

@@ -76,6 +76,9 @@ pub enum BenchCommand {
     Timing(TimingArgs),
     /// Replanning latency across processes beside the bus's own latency.
     Bus(crate::busbench::BusBenchArgs),
+    /// The echo process of `bench bus`'s baseline (started by it).
+    #[command(hide = true)]
+    Pong(crate::busbench::PongArgs),
 }
 
 /// `bgbg bench convergence`.
@@ -128,6 +131,11 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         Command::Bench(BenchCommand::Bus(args)) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::busbench::bench_bus(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCommand::Pong(args)) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::busbench::pong(&args))?;
             Ok(ExitCode::SUCCESS)
         }
         Command::Goals(GoalsCommand::Record(args)) => {
