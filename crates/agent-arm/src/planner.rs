@@ -227,20 +227,18 @@ impl Planner {
             // Never derive a target from a non-finite measurement: park.
             return self.idle(self.home);
         }
+        let held = input
+            .components
+            .iter()
+            .find(|c| hand.gripper_closed && c.held_by == Some(self.arm));
         let slack = self.workspace.min_slack(&hand.pose.translation.vector);
         if slack.is_nan() || slack <= 0.0 {
-            return self.restore(hand);
+            return self.restore(hand, held);
         }
         let hand_f = pose_feature(&hand.pose);
 
-        if hand.gripper_closed {
-            if let Some(held) = input
-                .components
-                .iter()
-                .find(|c| c.held_by == Some(self.arm))
-            {
-                return self.carry(hand, held);
-            }
+        if let Some(held) = held {
+            return self.carry(hand, held);
         }
 
         match self.select(&hand_f, input) {
@@ -397,11 +395,17 @@ impl Planner {
             holding: true,
             phase: Phase::Carry,
         };
-        // Done with it: placed, or within √ε_g (in distance) of the best this
-        // set allows; with the goal inside `H_i` both read `g ≤ ε_g`.
-        if !needs_work(g, p.goal_threshold)
-            || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt()
-        {
+        // Done with it. Goal inside `H_i`: placed to the release threshold
+        // (tighter than `ε_g`, so noise cannot unplace it at once). Goal
+        // outside: placed, or within √ε_g (in distance) of the best this
+        // set allows (a handover).
+        let done = if achievable <= 0.0 {
+            !needs_work(g, p.release_threshold)
+        } else {
+            !needs_work(g, p.goal_threshold)
+                || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt()
+        };
+        if done {
             sub_goal.phase = Phase::Release;
             return TickOutput {
                 sub_goal,
@@ -475,7 +479,9 @@ impl Planner {
 
     /// Feasibility restoration: a hand found outside its set (a workspace
     /// change, or a measurement) moves straight back in before planning.
-    fn restore(&self, hand: &HandView) -> TickOutput {
+    /// A part in the gripper stays there and stays claimed: the sub-goal
+    /// says so, so no peer takes it meanwhile.
+    fn restore(&self, hand: &HandView, held: Option<&ComponentView>) -> TickOutput {
         let from = hand.pose.translation.vector;
         let inside = self.workspace.project(&from, RESTORE_MARGIN);
         let mut delta = inside - from;
@@ -486,9 +492,9 @@ impl Planner {
         let to = from + delta;
         TickOutput {
             sub_goal: SubGoal {
-                component: None,
-                energy: 0.0,
-                holding: false,
+                component: held.map(|c| c.id),
+                energy: held.map_or(0.0, ComponentView::goal_loss),
+                holding: held.is_some(),
                 phase: Phase::Recover,
             },
             command: HandCommand {
@@ -915,6 +921,30 @@ mod tests {
         let p = planner();
         let out = tick(&p, &hand(1.5, 0.0, 0.2), &[], &[]);
         assert_eq!(out.sub_goal.phase, Phase::Recover);
+        assert!(out.command.target.translation.vector.x < 1.5);
+        assert!(!out.sub_goal.holding);
+        assert_eq!(out.command.gripper, Gripper::Open);
+    }
+
+    #[test]
+    fn a_hand_carrying_a_part_outside_its_set_moves_back_in_and_keeps_its_claim() {
+        let p = planner();
+        let carrying = HandView {
+            pose: table_pose(1.5, 0.0, 0.1, 0.0),
+            gripper_closed: true,
+        };
+        let held = view(
+            3,
+            table_pose(1.5, 0.0, 0.021, 0.0),
+            table_pose(0.0, 0.0, 0.021, 0.0),
+            Some(ArmId(0)),
+        );
+        let out = tick(&p, &carrying, &[held], &[]);
+        assert_eq!(out.sub_goal.phase, Phase::Recover);
+        assert!(out.sub_goal.holding);
+        assert_eq!(out.sub_goal.component, Some(ComponentId(3)));
+        assert!(out.sub_goal.energy > 0.0);
+        assert_eq!(out.command.gripper, Gripper::Closed);
         assert!(out.command.target.translation.vector.x < 1.5);
     }
 

@@ -191,6 +191,18 @@ impl Bridge {
     pub fn close_gripper(&self) -> bool {
         self.close_gripper
     }
+
+    /// Open the gripper of a halted hand whose agent is gone, so the part
+    /// stays on the table for the other arms. Returns whether it was
+    /// closed. A moving hand (targets still arriving) is left alone: its
+    /// agent is commanding it.
+    pub fn release_abandoned(&mut self) -> bool {
+        let was_closed = self.halted && self.close_gripper;
+        if was_closed {
+            self.close_gripper = false;
+        }
+        was_closed
+    }
 }
 
 #[cfg(test)]
@@ -263,6 +275,25 @@ mod tests {
         let x2 = arm.measured().0.translation.vector.x;
         assert!((x2 - x1).abs() < 1e-4, "still moving: {x1} -> {x2}");
         assert!(x2 < 0.6, "stopped early, at {x2}");
+    }
+
+    #[test]
+    fn only_a_halted_closed_gripper_is_released_when_its_agent_is_gone() {
+        let start = table_pose(0.0, 0.0, 0.3, 0.0);
+        let mut bridge = Bridge::new(&start, limits(), 0.2, 0.05);
+        let mut arm = SimArm::new(&start, limits());
+        bridge.on_target(0.0, &start, true).expect("target");
+        drive(&mut bridge, &mut arm, 0.0, 0.1, 0.005);
+        // Still commanded: the gripper stays closed.
+        assert!(!bridge.release_abandoned());
+        assert!(bridge.close_gripper());
+        drive(&mut bridge, &mut arm, 0.1, 1.0, 0.005);
+        assert!(bridge.halted());
+        assert!(bridge.release_abandoned());
+        assert!(!bridge.close_gripper());
+        drive(&mut bridge, &mut arm, 1.0, 1.1, 0.005);
+        assert!(!arm.measured().1, "the arm's gripper opened");
+        assert!(!bridge.release_abandoned(), "released once");
     }
 
     #[test]

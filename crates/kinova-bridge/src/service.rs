@@ -4,12 +4,14 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{HandStateMsg, HandTarget, Node, Role, Stream, WireGripper, WirePose};
 use clap::{Parser, ValueEnum};
 use world_state::Scenario;
+use zenoh::handlers::FifoChannel;
 use zenoh::handlers::RingChannel;
+use zenoh::sample::SampleKind;
 
 use crate::bridge::{ArmBackend, Bridge, SimArm};
 use crate::tracking::Limits;
@@ -44,14 +46,7 @@ pub struct Args {
 /// # Errors
 /// Bad scenario, unknown arm, or a bus failure at start.
 pub async fn run(args: Args) -> Result<()> {
-    let scenario = Scenario::load(&args.scenario)?;
-    let Some(arm) = scenario.arm_by_name(&args.arm).cloned() else {
-        bail!(
-            "scenario {} has no arm `{}`",
-            args.scenario.display(),
-            args.arm
-        );
-    };
+    let (scenario, arm) = Scenario::load_for_arm(&args.scenario, &args.arm)?;
     let rt = scenario.runtime;
     let k = args.bus.speed;
     // Motion in simulated time: speeds scale with --speed; timeouts do not.
@@ -74,6 +69,19 @@ pub async fn run(args: Args) -> Result<()> {
     let state_pub = node
         .publisher::<HandStateMsg>(keys.arm_state(&arm.name), Stream::HandState)
         .await?;
+    // Our agent's liveliness: when it is gone for `agent_lost_release_ms`,
+    // a halted hand lets go of its part (see `Bridge::release_abandoned`).
+    let agent_alive = node
+        .session()
+        .liveliness()
+        .declare_subscriber(keys.alive(Role::Arm, &arm.name))
+        .history(true)
+        .with(FifoChannel::new(16))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let release_after = (rt.agent_lost_release_ms > 0)
+        .then(|| std::time::Duration::from_millis(rt.agent_lost_release_ms));
+    let mut agent_lost_at: Option<Instant> = None;
 
     let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
     let min_segment_s = 1.0 / rt.tick_hz;
@@ -97,6 +105,19 @@ pub async fn run(args: Args) -> Result<()> {
             _ = interval.tick() => {}
         }
         let now = start.elapsed().as_secs_f64() * k;
+        while let Ok(Some(token)) = agent_alive.try_recv() {
+            agent_lost_at = match token.kind() {
+                SampleKind::Put => None,
+                SampleKind::Delete => Some(Instant::now()),
+            };
+        }
+        let abandoned = agent_lost_at
+            .zip(release_after)
+            .is_some_and(|(at, after)| at.elapsed() >= after);
+        if abandoned && bridge.release_abandoned() {
+            node.count("released_on_agent_loss");
+            tracing::warn!(arm = %arm.name, "agent gone: gripper opened, the part is left on the table");
+        }
         while let Ok(Some(sample)) = targets.try_recv() {
             let Some(target) = node.decode_sample::<HandTarget>(&sample) else {
                 continue;
@@ -148,5 +169,6 @@ pub async fn run(args: Args) -> Result<()> {
             node.set_error(format!("publish state: {e}"));
         }
         node.set_field("halted", serde_json::json!(bridge.halted()));
+        node.set_field("agent_alive", serde_json::json!(agent_lost_at.is_none()));
     }
 }

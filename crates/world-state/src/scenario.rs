@@ -35,6 +35,16 @@ pub enum ScenarioError {
         /// The parser's message, with line, column and key.
         message: String,
     },
+    /// A process was asked to run an arm the scenario does not have.
+    #[error("scenario {origin} has no arm `{arm}` (its arms: {known})")]
+    UnknownArm {
+        /// File path.
+        origin: String,
+        /// The name asked for.
+        arm: String,
+        /// The scenario's arm names, comma-separated.
+        known: String,
+    },
     /// A value is out of range or inconsistent.
     #[error("scenario {origin}: field `{field}` {reason}")]
     Invalid {
@@ -70,6 +80,12 @@ pub struct PlannerParams {
     pub contact_threshold: f64,
     /// `ε_g`: a component with goal loss at or below it counts as placed.
     pub goal_threshold: f64,
+    /// A carried component whose goal lies inside the hand's set is
+    /// released once its goal loss is at or below this (≤ `ε_g`): placed
+    /// more precisely than the placed test asks, so perception noise does
+    /// not flip a just-placed part back above `ε_g` and draw the arm into
+    /// re-placing it forever.
+    pub release_threshold: f64,
     /// Height of the pre-grasp above the component, m.
     pub pregrasp_height: f64,
     /// Squared horizontal feature distance below which the hand descends
@@ -102,6 +118,7 @@ impl Default for PlannerParams {
             step_size: 0.2,
             contact_threshold: 1e-4,
             goal_threshold: 1e-4,
+            release_threshold: 2.5e-5,
             pregrasp_height: 0.16,
             pregrasp_switch: 0.01,
             preplace_height: 0.1,
@@ -169,6 +186,11 @@ pub struct RuntimeParams {
     pub perception_stale_ms: u64,
     /// The bridge stops the hand when no target arrived for this long, ms.
     pub watchdog_ms: u64,
+    /// When the arm's agent process is gone (its liveliness token vanished)
+    /// for this long, its bridge opens the gripper, leaving the part on the
+    /// table for the other arms to take over, ms. 0: never (the gripper
+    /// keeps holding until an agent commands it).
+    pub agent_lost_release_ms: u64,
     /// Largest hand speed, m/s.
     pub max_speed: f64,
     /// Largest hand acceleration, m/s².
@@ -184,10 +206,11 @@ impl Default for RuntimeParams {
             snapshot_hz: 30.0,
             control_hz: 100.0,
             camera_hz: 30.0,
-            peer_stale_ms: 500,
+            peer_stale_ms: 300,
             input_stale_ms: 500,
             perception_stale_ms: 1000,
             watchdog_ms: 300,
+            agent_lost_release_ms: 1000,
             max_speed: 0.5,
             max_accel: 2.0,
             max_yaw_rate: 2.0,
@@ -479,6 +502,13 @@ impl Checker<'_> {
         }
         self.positive("planner.contact_threshold", p.contact_threshold)?;
         self.positive("planner.goal_threshold", p.goal_threshold)?;
+        self.positive("planner.release_threshold", p.release_threshold)?;
+        if p.release_threshold > p.goal_threshold {
+            return Err(self.fail(
+                "planner.release_threshold",
+                "must not exceed planner.goal_threshold",
+            ));
+        }
         self.non_negative("planner.pregrasp_height", p.pregrasp_height)?;
         self.positive("planner.pregrasp_switch", p.pregrasp_switch)?;
         self.non_negative("planner.preplace_height", p.preplace_height)?;
@@ -790,6 +820,27 @@ impl Scenario {
     pub fn arm_by_name(&self, name: &str) -> Option<&ArmSpec> {
         self.arms.iter().find(|a| a.name == name)
     }
+
+    /// Load a scenario for the process of one arm (agent, bridge).
+    ///
+    /// # Errors
+    /// What [`Scenario::load`] returns, or [`ScenarioError::UnknownArm`].
+    pub fn load_for_arm(path: &Path, arm: &str) -> Result<(Self, ArmSpec), ScenarioError> {
+        let scenario = Self::load(path)?;
+        let Some(spec) = scenario.arm_by_name(arm).cloned() else {
+            return Err(ScenarioError::UnknownArm {
+                origin: path.display().to_string(),
+                arm: arm.to_owned(),
+                known: scenario
+                    .arms
+                    .iter()
+                    .map(|a| a.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+            });
+        };
+        Ok((scenario, spec))
+    }
 }
 
 #[cfg(test)]
@@ -889,5 +940,19 @@ max = [1.0, 1.0, 0.6]
     fn missing_file_is_an_io_error() {
         let e = Scenario::load(Path::new("/nonexistent/scenario.toml")).expect_err("missing");
         assert!(matches!(e, ScenarioError::Io { .. }));
+    }
+
+    #[test]
+    fn an_arm_process_for_an_arm_the_scenario_lacks_is_refused_with_the_known_names() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/square.toml");
+        let (scenario, right) = Scenario::load_for_arm(&path, "right").expect("right arm");
+        assert_eq!(right, scenario.arms[1]);
+        let e = Scenario::load_for_arm(&path, "middle").expect_err("no such arm");
+        assert!(matches!(e, ScenarioError::UnknownArm { .. }));
+        let text = e.to_string();
+        assert!(
+            text.contains("`middle`") && text.contains("left, right"),
+            "{text}"
+        );
     }
 }
