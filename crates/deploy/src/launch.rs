@@ -68,6 +68,10 @@ pub struct LaunchResult {
     pub components: usize,
     /// Components each arm released at their goal (from world-state's status).
     pub placed_by_arm: serde_json::Value,
+    /// Times a gripper closed on a part another hand held (the simulated
+    /// table's count; 0 when the arms keep to the one-holder rule). `null`
+    /// when the simulator did not answer.
+    pub contested_grasps: Option<u64>,
     /// Processes that exited during the run, with their exit status.
     pub died: Vec<DeadProcess>,
     /// Why the run ended: `assembled`, `timeout`, `signal`.
@@ -299,6 +303,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     };
 
     let world = status_json(&node, &keys.status(Role::WorldState, "main")).await;
+    let table = status_json(&node, &keys.status(Role::Sim, "table")).await;
     let result = LaunchResult {
         assembled: ended_by == "assembled" || last.as_ref().is_some_and(|p| p.assembled),
         elapsed_s: started.elapsed().as_secs_f64(),
@@ -309,6 +314,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             .as_ref()
             .and_then(|w| w.get("placed_by_arm").cloned())
             .unwrap_or(serde_json::Value::Null),
+        contested_grasps: table.map(|t| t["counters"]["contested_grasps"].as_u64().unwrap_or(0)),
         died,
         ended_by: ended_by.to_owned(),
     };

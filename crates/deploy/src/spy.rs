@@ -103,19 +103,24 @@ pub async fn spy(args: &SpyArgs) -> Result<()> {
                 } else {
                     format!("{} {}", token.kind(), token.key_expr())
                 };
-                println!("{line}");
+                if !emit(&line)? {
+                    return Ok(());
+                }
             }
             sample = sub.recv_async() => {
                 let Ok(sample) = sample else { return Ok(()) };
                 let bytes = sample.payload().to_bytes();
                 let body = describe(&bytes, args.json);
-                if args.json {
-                    println!("{{\"key\":{},\"encoding\":{},\"sample\":{}}}",
+                let line = if args.json {
+                    format!("{{\"key\":{},\"encoding\":{},\"sample\":{}}}",
                         serde_json::Value::from(sample.key_expr().as_str()),
                         serde_json::Value::from(sample.encoding().to_string()),
-                        if body.starts_with('{') { body } else { serde_json::Value::from(body).to_string() });
+                        if body.starts_with('{') { body } else { serde_json::Value::from(body).to_string() })
                 } else {
-                    println!("{} [{}] {body}", sample.key_expr(), sample.encoding());
+                    format!("{} [{}] {body}", sample.key_expr(), sample.encoding())
+                };
+                if !emit(&line)? {
+                    return Ok(());
                 }
                 seen += 1;
                 if args.count.is_some_and(|c| seen >= c) {
@@ -123,6 +128,19 @@ pub async fn spy(args: &SpyArgs) -> Result<()> {
                 }
             }
         }
+    }
+}
+
+/// Print one line and flush it (a reader such as `grep` or a script sees
+/// each sample at once). `Ok(false)` when the reader has gone (`| head`):
+/// the spy then ends quietly.
+fn emit(line: &str) -> Result<bool> {
+    use std::io::Write;
+    let mut out = std::io::stdout().lock();
+    match writeln!(out, "{line}").and_then(|()| out.flush()) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(false),
+        Err(e) => Err(e).context("writing to stdout"),
     }
 }
 

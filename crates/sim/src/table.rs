@@ -97,6 +97,10 @@ pub struct MotionReport {
     /// The carried part was held back more than `sim.slip_distance` and
     /// slipped out of the gripper.
     pub slipped: Option<ComponentId>,
+    /// The gripper closed on a component another hand holds (it grasps
+    /// nothing: a part has one holder). Never happens when the arms keep
+    /// to the paper's rule; the cell tests count it.
+    pub contested: Option<ComponentId>,
 }
 
 /// The simulated world.
@@ -316,15 +320,13 @@ impl Table {
         let hand = self.hands[h];
         if close && !hand.gripper_closed {
             let hand_f = pose_feature(&hand.pose);
+            let within = |i: usize| {
+                let d2 = feature_distance_sq(&hand_f, &pose_feature(&self.poses[i]));
+                (d2 < self.params.grasp_threshold).then_some((i, d2))
+            };
             let nearest = (0..self.poses.len())
                 .filter(|&i| self.held_by[i].is_none())
-                .map(|i| {
-                    (
-                        i,
-                        feature_distance_sq(&hand_f, &pose_feature(&self.poses[i])),
-                    )
-                })
-                .filter(|&(_, d2)| d2 < self.params.grasp_threshold)
+                .filter_map(within)
                 .min_by(|a, b| a.1.total_cmp(&b.1));
             let hand = &mut self.hands[h];
             hand.gripper_closed = true;
@@ -333,6 +335,11 @@ impl Table {
                 hand.holding = Some((id, hand.pose.inverse() * self.poses[i]));
                 self.held_by[i] = Some(arm);
                 report.grasped = Some(id);
+            } else {
+                report.contested = (0..self.poses.len())
+                    .filter(|&i| self.held_by[i].is_some())
+                    .find_map(within)
+                    .map(|(i, _)| self.specs[i].id);
             }
         } else if !close && hand.gripper_closed {
             let hand = &mut self.hands[h];
@@ -715,6 +722,22 @@ max = [1.0, 1.0, 0.6]
             "the compliant hand was deflected with its part"
         );
         assert!((hand_b - t.poses()[1].translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn closing_on_a_part_another_hand_holds_grasps_nothing_and_is_reported() {
+        let a = table_pose(0.0, 0.0, 0.021, 0.0);
+        let mut t = table(a, table_pose(0.0, 0.6, 0.021, 0.0));
+        t.place_hand(ArmId(0), &a).expect("hand");
+        t.place_hand(ArmId(1), &a).expect("hand");
+        let first = t.command(ArmId(0), &a, true).expect("grasp");
+        assert_eq!(first.grasped, Some(ComponentId(0)));
+        assert_eq!(first.contested, None);
+        let second = t.command(ArmId(1), &a, true).expect("second grasp");
+        assert_eq!(second.grasped, None);
+        assert_eq!(second.contested, Some(ComponentId(0)));
+        assert_eq!(t.held_by()[0], Some(ArmId(0)));
+        assert_eq!(t.hands()[1].holding, None);
     }
 
     #[test]

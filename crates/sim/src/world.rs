@@ -106,8 +106,15 @@ pub async fn run(args: Args) -> Result<()> {
                 continue;
             }
             let arm = ArmId(state.arm);
-            if let Err(e) = table.command(arm, &pose, state.gripper_closed) {
-                node.set_error(format!("hand {arm}: {e}"));
+            match table.command(arm, &pose, state.gripper_closed) {
+                Ok(report) => {
+                    if let Some(c) = report.contested {
+                        // Two hands on one part: the arms broke the rule.
+                        node.count("contested_grasps");
+                        node.set_error(format!("hand {arm} closed on {c}, held by another hand"));
+                    }
+                }
+                Err(e) => node.set_error(format!("hand {arm}: {e}")),
             }
         }
         let sim_s = start.elapsed().as_secs_f64() * k;

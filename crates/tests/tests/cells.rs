@@ -122,6 +122,11 @@ impl Cell {
     fn keys(&self) -> Keys {
         Keys::new(&self.prefix).expect("prefix")
     }
+
+    /// Whether the launcher is still running.
+    fn running(&mut self) -> bool {
+        self.child.try_wait().expect("wait").is_none()
+    }
 }
 
 impl Drop for Cell {
@@ -188,6 +193,119 @@ async fn placed(session: &zenoh::Session, keys: &Keys) -> u64 {
         .unwrap_or(0)
 }
 
+/// Watches every arm's published sub-goals for the one-holder rule: two
+/// arms must never both claim to hold the same component at the same time
+/// (claims within `SIMULTANEOUS` of each other; a dead arm's last claim ages
+/// out).
+#[derive(Default)]
+struct ClaimMonitor {
+    latest: std::collections::BTreeMap<u16, bus::SubGoalMsg>,
+    violations: Vec<String>,
+    seen: u64,
+}
+
+impl ClaimMonitor {
+    const SIMULTANEOUS_US: u64 = 200_000;
+
+    fn observe(&mut self, sample: &zenoh::sample::Sample) {
+        let Ok(m) = bus::decode::<bus::SubGoalMsg>(&sample.payload().to_bytes()) else {
+            return;
+        };
+        self.seen += 1;
+        if m.holding {
+            for (arm, other) in &self.latest {
+                if *arm != m.arm
+                    && other.holding
+                    && other.component == m.component
+                    && m.stamp_us.abs_diff(other.stamp_us) < Self::SIMULTANEOUS_US
+                {
+                    self.violations.push(format!(
+                        "arms {} and {} both hold component {:?}",
+                        arm, m.arm, m.component
+                    ));
+                }
+            }
+        }
+        self.latest.insert(m.arm, m);
+    }
+}
+
+type Samples =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// Watch the left arm's liveliness and every arm's sub-goals; once the left
+/// arm holds a part (mid-assembly, the hardest moment), SIGKILL it.
+async fn kill_left_while_carrying(
+    cell: &Cell,
+    s: &zenoh::Session,
+) -> (Samples, Samples, ClaimMonitor, Instant) {
+    let keys = cell.keys();
+    let alive = s
+        .liveliness()
+        .declare_subscriber(keys.alive(bus::Role::Arm, "left"))
+        .history(true)
+        .await
+        .expect("liveliness");
+    let subgoals = s
+        .declare_subscriber(keys.all_subgoals())
+        .await
+        .expect("subscribe");
+    let mut monitor = ClaimMonitor::default();
+    until_holding(&subgoals, &mut monitor, 0, Duration::from_secs(60)).await;
+    let killed = Instant::now();
+    cell.signal("agent-arm-left", "KILL");
+    (alive, subgoals, monitor, killed)
+}
+
+/// Wait until `arm` publishes a sub-goal saying it holds a part (after at
+/// least `after` of the run), feeding `monitor` meanwhile.
+async fn until_holding(
+    subgoals: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    monitor: &mut ClaimMonitor,
+    arm: u16,
+    limit: Duration,
+) {
+    let deadline = tokio::time::Instant::now() + limit;
+    loop {
+        let sample = tokio::time::timeout_at(deadline, subgoals.recv_async())
+            .await
+            .expect("the arm holds a part in time")
+            .expect("sample");
+        monitor.observe(&sample);
+        if monitor.latest.get(&arm).is_some_and(|m| m.holding) {
+            return;
+        }
+    }
+}
+
+/// Feed `monitor` until the launcher exits.
+async fn monitor_until_done(
+    cell: &mut Cell,
+    subgoals: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    monitor: &mut ClaimMonitor,
+) {
+    while cell.running() {
+        if let Ok(Ok(sample)) =
+            tokio::time::timeout(Duration::from_millis(100), subgoals.recv_async()).await
+        {
+            monitor.observe(&sample);
+        }
+    }
+}
+
+fn died(result: &serde_json::Value) -> Vec<&str> {
+    result["died"]
+        .as_array()
+        .expect("died")
+        .iter()
+        .filter_map(|d| d["name"].as_str())
+        .collect()
+}
+
 #[test]
 fn the_default_scenario_assembles_across_processes() {
     let cell = Cell::start("square", 1, &[]);
@@ -221,27 +339,14 @@ fn the_default_scenario_assembles_across_processes() {
 }
 
 #[test]
-fn a_killed_arm_is_seen_gone_within_a_second_and_the_survivor_finishes() {
-    for seed in [2, 5] {
-        let cell = Cell::start("square", seed, &[]);
-        let keys = cell.keys();
+fn an_arm_killed_while_carrying_is_seen_gone_within_a_second_and_the_survivor_finishes() {
+    for seed in [2, 5, 7] {
+        let mut cell = Cell::start("square", seed, &[]);
         let rt = runtime();
-        let gone_after = rt.block_on(async {
+        let (gone_after, monitor) = rt.block_on(async {
             let s = client(&cell.hub).await;
-            let alive = s
-                .liveliness()
-                .declare_subscriber(keys.alive(bus::Role::Arm, "left"))
-                .history(true)
-                .await
-                .expect("liveliness");
-            // Mid-assembly: once something is placed.
-            wait_for("a placed part", Duration::from_secs(60), async || {
-                (placed(&s, &keys).await >= 1).then_some(())
-            })
-            .await;
-            let killed = Instant::now();
-            cell.signal("agent-arm-left", "KILL");
-            loop {
+            let (alive, subgoals, mut monitor, killed) = kill_left_while_carrying(&cell, &s).await;
+            let gone_after = loop {
                 let sample = tokio::time::timeout(Duration::from_secs(5), alive.recv_async())
                     .await
                     .expect("liveliness change within 5 s")
@@ -249,31 +354,91 @@ fn a_killed_arm_is_seen_gone_within_a_second_and_the_survivor_finishes() {
                 if sample.kind() == zenoh::sample::SampleKind::Delete {
                     break killed.elapsed();
                 }
-            }
+            };
+            monitor_until_done(&mut cell, &subgoals, &mut monitor).await;
+            (gone_after, monitor)
         });
         assert!(
             gone_after < Duration::from_secs(1),
             "seed {seed}: seen gone after {gone_after:?}"
         );
+        assert!(
+            monitor.violations.is_empty(),
+            "seed {seed}: {:?}",
+            monitor.violations
+        );
         let (ok, result, _dir) = cell.finish();
         assert!(ok, "seed {seed}: {result}");
-        let died: Vec<&str> = result["died"]
-            .as_array()
-            .expect("died")
-            .iter()
-            .filter_map(|d| d["name"].as_str())
-            .collect();
-        assert_eq!(died, ["agent-arm-left"], "seed {seed}");
+        assert_eq!(died(&result), ["agent-arm-left"], "seed {seed}");
+        assert_eq!(result["contested_grasps"], 0, "seed {seed}: {result}");
     }
 }
 
 #[test]
-fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes() {
+fn a_killed_arm_restarted_rejoins_without_two_arms_holding_one_part() {
+    let mut cell = Cell::start("square", 4, &["--restart"]);
+    let keys = cell.keys();
+    let rt = runtime();
+    let monitor = rt.block_on(async {
+        let s = client(&cell.hub).await;
+        let (alive, subgoals, mut monitor, _) = kill_left_while_carrying(&cell, &s).await;
+        // Gone, then back: the launcher restarts it.
+        let mut went = false;
+        loop {
+            let sample = tokio::time::timeout(Duration::from_secs(10), alive.recv_async())
+                .await
+                .expect("liveliness change within 10 s")
+                .expect("sample");
+            match sample.kind() {
+                zenoh::sample::SampleKind::Delete => went = true,
+                zenoh::sample::SampleKind::Put if went => break,
+                zenoh::sample::SampleKind::Put => {}
+            }
+        }
+        // The two arms see each other again and both work on.
+        wait_for(
+            "the arms to see each other again",
+            Duration::from_secs(10),
+            async || {
+                let left = status(&s, &keys.status(bus::Role::Arm, "left")).await?;
+                let right = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
+                (left["peers"] == 1 && right["peers"] == 1).then_some(())
+            },
+        )
+        .await;
+        monitor_until_done(&mut cell, &subgoals, &mut monitor).await;
+        monitor
+    });
+    assert!(monitor.violations.is_empty(), "{:?}", monitor.violations);
+    assert!(
+        monitor.seen > 100,
+        "watched only {} sub-goals",
+        monitor.seen
+    );
+    let (ok, result, _dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(died(&result), ["agent-arm-left"]);
+    assert_eq!(result["contested_grasps"], 0, "{result}");
+}
+
+#[test]
+fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes_on_fresh_state() {
     let cell = Cell::start("square", 3, &[]);
     let keys = cell.keys();
+    let scenario = tests::scenario("square");
     let rt = runtime();
     rt.block_on(async {
         let s = client(&cell.hub).await;
+        let snapshots = s
+            .declare_subscriber(keys.world_snapshot())
+            .with(zenoh::handlers::FifoChannel::new(100_000))
+            .await
+            .expect("subscribe");
+        let left_subgoals = s
+            .declare_subscriber(keys.arm_subgoal("left"))
+            .with(zenoh::handlers::FifoChannel::new(100_000))
+            .await
+            .expect("subscribe");
         wait_for("a placed part", Duration::from_secs(60), async || {
             (placed(&s, &keys).await >= 1).then_some(())
         })
@@ -281,19 +446,20 @@ fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes() {
         cell.signal("agent-arm-left", "STOP");
         let stopped = Instant::now();
         // The peer drops it from its stale sub-goal stamps, long before
-        // zenoh's lease would expire.
-        wait_for(
-            "the right arm to see no peer",
-            Duration::from_secs(3),
-            async || {
-                let st = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
-                (st["peers"] == 0).then_some(())
-            },
-        )
-        .await;
-        let noticed = stopped.elapsed();
+        // zenoh's lease would expire (~10 s).
+        let noticed = loop {
+            let st = status(&s, &keys.status(bus::Role::Arm, "right")).await;
+            if st.is_some_and(|st| st["peers"] == 0) {
+                break stopped.elapsed();
+            }
+            assert!(
+                stopped.elapsed() < Duration::from_secs(3),
+                "the right arm still sees its peer"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        };
         assert!(
-            noticed < Duration::from_millis(1500),
+            noticed < Duration::from_millis(500),
             "noticed after {noticed:?}"
         );
         // Its bridge's watchdog halts the hand.
@@ -306,10 +472,46 @@ fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes() {
             },
         )
         .await;
+        // Stopped for longer than any input stays fresh.
+        tokio::time::sleep(Duration::from_millis(700)).await;
         cell.signal("agent-arm-left", "CONT");
+        // After SIGCONT: every plan (anything but `hold`) is made on a
+        // snapshot that was fresh when the arm published its plan.
+        tokio::time::sleep(Duration::from_secs(2)).await;
+        let mut stamps = std::collections::HashMap::new();
+        while let Ok(Some(sample)) = snapshots.try_recv() {
+            if let Ok(snap) = bus::decode::<bus::WorldSnapshot>(&sample.payload().to_bytes()) {
+                stamps.insert(snap.seq, snap.stamp_us);
+            }
+        }
+        let limit_us = scenario.runtime.input_stale_ms * 1000 + 20_000;
+        let (mut plans, mut holds) = (0, 0);
+        while let Ok(Some(sample)) = left_subgoals.try_recv() {
+            let Ok(m) = bus::decode::<bus::SubGoalMsg>(&sample.payload().to_bytes()) else {
+                continue;
+            };
+            if m.phase == bus::WirePhase::Hold {
+                holds += 1;
+                continue;
+            }
+            if let Some(snap_stamp) = stamps.get(&m.snapshot_seq) {
+                assert!(
+                    m.stamp_us.saturating_sub(*snap_stamp) <= limit_us,
+                    "planned on snapshot {} from {} ms before: {m:?}",
+                    m.snapshot_seq,
+                    m.stamp_us.saturating_sub(*snap_stamp) / 1000
+                );
+                plans += 1;
+            }
+        }
+        assert!(
+            plans > 0,
+            "the arm made no plan after SIGCONT (holds: {holds})"
+        );
     });
     let (ok, result, _dir) = cell.finish();
     assert!(ok, "{result}");
+    assert_eq!(result["contested_grasps"], 0, "{result}");
 }
 
 #[test]
@@ -469,4 +671,33 @@ fn world_state_and_tag_filter_restarted_mid_run_the_cell_recovers() {
         .filter_map(|d| d["name"].as_str())
         .collect();
     assert_eq!(died, ["world-state", "tag-filter"]);
+}
+
+#[test]
+fn bench_bus_measures_baseline_and_replanning_across_processes() {
+    // A smoke run of `bgbg bench bus` (figures are judged in docs/bus.md,
+    // never here): echo processes, real agents, every line printed.
+    let port = free_port();
+    let out = Command::new(bgbg())
+        .args(["bench", "bus", "--samples", "20", "--scenario"])
+        .arg(tests::scenario_path("square"))
+        .args(["--hub", &format!("tcp/127.0.0.1:{port}")])
+        .output()
+        .expect("bgbg bench bus runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for line in [
+        "one_way_bus_us median=",
+        "one_way_bus_back_to_back_us median=",
+        "planner_tick_us median=",
+        "replanning_latency_us median=",
+        "round_trip_to_target_us median=",
+        "target: median replanning latency",
+    ] {
+        assert!(text.contains(line), "no `{line}` in:\n{text}");
+    }
 }
