@@ -269,6 +269,8 @@ impl Planner {
     /// (equation `eq:cost`), restricted to components this hand may work
     /// on: not carried by another arm, reachable, improvable inside `H_i`,
     /// and not claimed by a peer with priority (see [`peer_has_priority`]).
+    /// The component of my last published sub-goal stays eligible down to
+    /// the release threshold (hysteresis, `docs/method.md`).
     fn select<'a>(
         &self,
         hand_f: &Feature,
@@ -281,7 +283,19 @@ impl Planner {
                 continue;
             }
             let g = c.goal_loss();
-            if !needs_work(g, p.goal_threshold) {
+            // Hysteresis: a part I already work on stays mine until it is
+            // placed to the release threshold, so a part hovering at `ε_g`
+            // (a neighbour's nudge, perception noise) cannot make me flip
+            // between it and another part every tick.
+            let committed = input
+                .published
+                .is_some_and(|mine| mine.component == Some(c.id));
+            let threshold = if committed {
+                p.release_threshold
+            } else {
+                p.goal_threshold
+            };
+            if !needs_work(g, threshold) {
                 // Placed (or non-finite: never act on a non-finite pose).
                 continue;
             }
@@ -299,7 +313,7 @@ impl Planner {
             if best.is_some_and(|(_, bf)| bf <= f) {
                 continue;
             }
-            if !self.improvable(g, &c.goal_feature) {
+            if !self.improvable(g, &c.goal_feature, threshold) {
                 continue;
             }
             // My claim on n is what the peers see of me: my published energy
@@ -323,16 +337,17 @@ impl Planner {
     }
 
     /// Whether this hand can still improve a free component with goal loss
-    /// `g`. With the goal inside `H_i`: whenever it is not placed. With the
+    /// `g`. With the goal inside `H_i`: whenever it is above `threshold`
+    /// (`ε_g`, or the release threshold for a part I work on). With the
     /// goal outside: only when the component is more than
     /// `handover_tolerance` (m) farther from its goal than this hand can bring
     /// it, so a part left at the boundary for the other arm is not picked
     /// up again for a marginal gain (that would fight the other arm).
-    fn improvable(&self, g: f64, goal: &Feature) -> bool {
+    fn improvable(&self, g: f64, goal: &Feature, threshold: f64) -> bool {
         let p = &self.params;
         let achievable = achievable_goal_loss(&self.workspace, goal, p.workspace_margin);
         if achievable <= 0.0 {
-            return g > p.goal_threshold;
+            return g > threshold;
         }
         g.sqrt() - achievable.sqrt() > p.handover_tolerance
     }
@@ -647,6 +662,54 @@ mod tests {
         let out = tick(&p, &h, &[placed, now_placed], &[]);
         assert_eq!(out.sub_goal.phase, Phase::Idle);
         assert!(out.command.target.translation.vector.z > h.pose.translation.vector.z);
+    }
+
+    #[test]
+    fn a_part_hovering_at_the_placed_threshold_stays_mine_once_chosen() {
+        let p = planner();
+        let goal = table_pose(0.0, 0.0, 0.021, 0.0);
+        // 8 mm off: g = 6.4e-5, placed by ε_g = 1e-4, above the release
+        // threshold (2.5e-5).
+        let hovering = view(0, table_pose(0.008, 0.0, 0.021, 0.0), goal, None);
+        let far = view(
+            1,
+            table_pose(0.3, 0.1, 0.021, 0.0),
+            table_pose(-0.5, 0.5, 0.021, 0.0),
+            None,
+        );
+        let h = hand(0.1, 0.0, 0.2);
+        let fresh = tick(&p, &h, &[hovering, far], &[]);
+        assert_eq!(
+            fresh.sub_goal.component,
+            Some(ComponentId(1)),
+            "placed: not chosen afresh"
+        );
+        let mine = PeerSubGoal {
+            arm: ArmId(0),
+            component: Some(ComponentId(0)),
+            energy: 0.01,
+            holding: false,
+        };
+        let committed = p.tick(&TickInput {
+            hand: &h,
+            components: &[hovering, far],
+            peers: &[],
+            published: Some(&mine),
+        });
+        assert_eq!(
+            committed.sub_goal.component,
+            Some(ComponentId(0)),
+            "mine until released"
+        );
+        // Placed to the release threshold: done with it.
+        let precise = view(0, table_pose(0.004, 0.0, 0.021, 0.0), goal, None);
+        let done = p.tick(&TickInput {
+            hand: &h,
+            components: &[precise, far],
+            peers: &[],
+            published: Some(&mine),
+        });
+        assert_eq!(done.sub_goal.component, Some(ComponentId(1)));
     }
 
     #[test]
