@@ -41,6 +41,9 @@ pub struct WorldModel {
     poses: Vec<Option<(Isometry3<f64>, bool)>>,
     hands: Vec<Option<(Isometry3<f64>, bool)>>,
     held_by: Vec<Option<ArmId>>,
+    /// Pose of a held component in its hand's frame, taken from perception
+    /// at the grasp (hand and part still, so the estimate is unbiased).
+    grasp_offset: Vec<Option<Isometry3<f64>>>,
     placed_by: Vec<u32>,
     max_total: f64,
     grasp_threshold: f64,
@@ -60,6 +63,7 @@ impl WorldModel {
             poses: vec![None; n],
             hands: vec![None; arms],
             held_by: vec![None; n],
+            grasp_offset: vec![None; n],
             placed_by: vec![0; arms],
             max_total: 0.0,
             grasp_threshold,
@@ -82,8 +86,25 @@ impl WorldModel {
         unknown
     }
 
+    /// The best estimate of component `i`'s pose and whether its
+    /// perception is stale. A held part moves rigidly with its hand, so its
+    /// pose is the hand's measured pose times the grasp offset: fresh at the
+    /// hand-state rate, where the camera path lags by frames and filtering.
+    /// Planning a carry on a lagging pose is a delayed feedback loop that
+    /// went unstable on a loaded machine (parts spun and were flung off the
+    /// table); the hand-derived pose removes the delay from the loop.
+    /// Free parts: the filtered perceived pose.
+    fn estimate(&self, i: usize) -> Option<(Isometry3<f64>, bool)> {
+        let (perceived, stale) = self.poses[i]?;
+        let held = self.held_by[i]
+            .and_then(|arm| self.hands.get(usize::from(arm.0)).copied().flatten())
+            .zip(self.grasp_offset[i])
+            .map(|((hand, _), offset)| hand * offset);
+        Some((held.unwrap_or(perceived), stale))
+    }
+
     fn goal_loss_of(&self, i: usize) -> Option<f64> {
-        let (pose, _) = self.poses[i]?;
+        let (pose, _) = self.estimate(i)?;
         Some(goal_loss(
             &pose_feature(&pose),
             &self.scenario.components[i].goal_feature(),
@@ -110,30 +131,36 @@ impl WorldModel {
                 .min_by(|x, y| x.1.total_cmp(&y.1));
             if let Some((i, _)) = nearest {
                 self.held_by[i] = Some(arm);
+                self.grasp_offset[i] = self.poses[i].map(|(p, _)| pose.inverse() * p);
             }
         } else if closed {
             // A part that no longer moves with the closed gripper slipped out.
             let slip = self.scenario.sim.slip_distance;
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
+                    // Where the part would be if it still moved with the
+                    // hand, against where the camera sees it.
+                    let carried = pose * self.grasp_offset[i].unwrap_or_else(Isometry3::identity);
                     let far = self.poses[i].is_some_and(|(p, _)| {
-                        (p.translation.vector - pose.translation.vector).norm() > 2.0 * slip
+                        (p.translation.vector - carried.translation.vector).norm() > 2.0 * slip
                     });
                     if far {
                         self.held_by[i] = None;
+                        self.grasp_offset[i] = None;
                     }
                 }
             }
         } else {
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
-                    self.held_by[i] = None;
                     if self
                         .goal_loss_of(i)
                         .is_some_and(|g| g <= self.scenario.planner.goal_threshold)
                     {
                         self.placed_by[a] += 1;
                     }
+                    self.held_by[i] = None;
+                    self.grasp_offset[i] = None;
                 }
             }
         }
@@ -149,7 +176,7 @@ impl WorldModel {
             .iter()
             .enumerate()
             .map(|(i, spec)| {
-                let (pose, stale) = self.poses[i].unwrap_or((spec.goal, true));
+                let (pose, stale) = self.estimate(i).unwrap_or((spec.goal, true));
                 let g = goal_loss(&pose_feature(&pose), &spec.goal_feature());
                 SnapshotComponent {
                     id: spec.id.0,
@@ -367,6 +394,33 @@ mod tests {
         let snap = m.snapshot(3, 3);
         assert!(snap.components[0].placed && snap.components[0].held_by.is_none());
         assert_eq!(m.placed_by(), &[1, 0]);
+    }
+
+    #[test]
+    fn a_held_part_follows_its_hand_not_the_lagging_camera() {
+        let s = scenario();
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        poses(&mut m, &[(0, beam)]);
+        let hand = table_pose(-0.8, 0.2, 0.03, 0.5);
+        m.on_hand(ArmId(0), hand, true);
+        // The hand carries it 2 cm and turns it; the camera has not caught up.
+        let moved = table_pose(-0.78, 0.2, 0.03, 0.6);
+        m.on_hand(ArmId(0), moved, true);
+        let snap = m.snapshot(1, 1);
+        let c = &snap.components[0];
+        assert_eq!(c.held_by, Some(0));
+        let expected = moved * (hand.inverse() * beam);
+        let got = c.pose.to_isometry("pose").expect("finite");
+        assert!((got.translation.vector - expected.translation.vector).norm() < 1e-9);
+        assert!(got.rotation.angle_to(&expected.rotation) < 1e-9);
+        // Released: perception rules again.
+        m.on_hand(ArmId(0), moved, false);
+        let got = m.snapshot(2, 2).components[0]
+            .pose
+            .to_isometry("pose")
+            .expect("finite");
+        assert!((got.translation.vector - beam.translation.vector).norm() < 1e-9);
     }
 
     #[test]
