@@ -178,10 +178,20 @@ impl Bridge {
             self.segment_start = now;
             self.halted = true;
         }
-        let sp = clamp_to_workspace(
-            &self.segment.sample(now - self.segment_start),
-            &self.limits.workspace,
-        );
+        let sample = self.segment.sample(now - self.segment_start);
+        if !sample.is_finite() {
+            // Never project a non-finite set point into the workspace (NaN
+            // would land on its minimum corner): stop where the last good
+            // one was, and wait for a new target.
+            let mut rest = self.last_set_point;
+            rest.dq = Vector4::zeros();
+            rest.ddq = Vector4::zeros();
+            self.segment = Quintic::new(&rest, &rest.q, self.min_segment_s);
+            self.segment_start = now;
+            self.halted = true;
+            return rest;
+        }
+        let sp = clamp_to_workspace(&sample, &self.limits.workspace);
         self.last_set_point = sp;
         sp
     }
@@ -294,6 +304,33 @@ mod tests {
         drive(&mut bridge, &mut arm, 1.0, 1.1, 0.005);
         assert!(!arm.measured().1, "the arm's gripper opened");
         assert!(!bridge.release_abandoned(), "released once");
+    }
+
+    #[test]
+    fn a_non_finite_set_point_is_never_commanded_the_hand_stops_where_it_was() {
+        let start = table_pose(0.3, -0.2, 0.3, 0.0);
+        let mut bridge = Bridge::new(&start, limits(), 10.0, 0.05);
+        bridge.on_target(0.0, &start, false).expect("target");
+        let good = bridge.set_point(0.01);
+        // A corrupted segment (nothing public can build one; a defence in depth).
+        let mut broken = good;
+        broken.q[0] = f64::NAN;
+        bridge.segment = Quintic::new(&broken, &good.q, 0.05);
+        let sp = bridge.set_point(0.02);
+        assert!(sp.is_finite());
+        assert!(
+            (sp.q - good.q).norm() < 1e-12,
+            "stopped where it was: {sp:?}"
+        );
+        assert!(sp.dq.norm() == 0.0);
+        assert!(bridge.halted());
+        assert!(bridge.set_point(0.5).is_finite());
+        // A new target moves it again.
+        bridge
+            .on_target(0.6, &table_pose(0.35, -0.2, 0.3, 0.0), false)
+            .expect("target");
+        assert!(!bridge.halted());
+        assert!(bridge.set_point(0.7).is_finite());
     }
 
     #[test]

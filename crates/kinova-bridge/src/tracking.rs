@@ -50,6 +50,16 @@ impl SetPoint {
         }
     }
 
+    /// Whether every component is finite.
+    #[must_use]
+    pub fn is_finite(&self) -> bool {
+        self.q
+            .iter()
+            .chain(&self.dq)
+            .chain(&self.ddq)
+            .all(|v| v.is_finite())
+    }
+
     /// The pose of this set point.
     #[must_use]
     pub fn pose(&self) -> Isometry3<f64> {
