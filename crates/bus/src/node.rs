@@ -292,8 +292,8 @@ impl<M: Message> TypedPublisher<M> {
     /// # Errors
     /// A message when encoding or sending fails.
     pub async fn put(&self, message: &M) -> Result<(), String> {
-        let bytes = encode(message).map_err(|e| e.to_string())?;
-        self.publisher.put(bytes).await.map_err(|e| e.to_string())
+        // zenoh resolves a put at once (its future is `ready(wait())`).
+        self.put_now(message)
     }
 
     /// Encode and publish from synchronous code (a subscriber callback).
