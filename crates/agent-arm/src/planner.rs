@@ -8,8 +8,8 @@ use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, pose_is_finite, yaw_of, ArmId, ArmSpec, ComponentId, ComponentState, Feature,
-    PlannerParams, Workspace,
+    pose_feature, pose_is_finite, wrap_angle, yaw_of, ArmId, ArmSpec, ComponentId, ComponentState,
+    Feature, PlannerParams, Workspace,
 };
 
 use crate::energy::{
@@ -555,19 +555,6 @@ fn needs_work(goal_loss: f64, goal_threshold: f64) -> bool {
     goal_loss.is_finite() && goal_loss > goal_threshold
 }
 
-/// Wrap an angle to `(-π, π]`.
-#[must_use]
-pub fn wrap_angle(a: f64) -> f64 {
-    let two_pi = std::f64::consts::TAU;
-    let mut w = a % two_pi;
-    if w <= -std::f64::consts::PI {
-        w += two_pi;
-    } else if w > std::f64::consts::PI {
-        w -= two_pi;
-    }
-    w
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1009,19 +996,6 @@ mod tests {
         assert!(out.sub_goal.energy > 0.0);
         assert_eq!(out.command.gripper, Gripper::Closed);
         assert!(out.command.target.translation.vector.x < 1.5);
-    }
-
-    #[test]
-    fn wrap_angle_stays_in_range() {
-        for k in -20..20 {
-            let a = f64::from(k) * 0.7;
-            let w = wrap_angle(a);
-            assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI + 1e-12);
-            assert!(
-                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
-                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
-            );
-        }
     }
 
     proptest! {

@@ -9,7 +9,7 @@
 //! is attenuated (tested with alternating ±1 mm measurement noise).
 
 use nalgebra::{Isometry3, Vector3};
-use world_state::{table_pose, yaw_of};
+use world_state::{table_pose, wrap_angle, yaw_of};
 
 /// Filter gains.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,8 +64,8 @@ impl AlphaBeta {
         self.p = predicted + residual * gains.alpha;
         self.v += residual * (gains.beta / dt);
         let predicted_yaw = self.yaw + self.yaw_rate * dt;
-        let r = wrap(yaw_of(pose) - predicted_yaw);
-        self.yaw = wrap(predicted_yaw + gains.alpha * r);
+        let r = wrap_angle(yaw_of(pose) - predicted_yaw);
+        self.yaw = wrap_angle(predicted_yaw + gains.alpha * r);
         self.yaw_rate += gains.beta * r / dt;
         self.stamp_s = stamp_s;
     }
@@ -81,10 +81,6 @@ impl AlphaBeta {
     pub fn stamp_s(&self) -> f64 {
         self.stamp_s
     }
-}
-
-fn wrap(a: f64) -> f64 {
-    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
 #[cfg(test)]

@@ -37,6 +37,19 @@ pub fn yaw_of(pose: &Isometry3<f64>) -> f64 {
     m[(1, 0)].atan2(m[(0, 0)])
 }
 
+/// Wrap an angle to `(-π, π]`.
+#[must_use]
+pub fn wrap_angle(a: f64) -> f64 {
+    let two_pi = std::f64::consts::TAU;
+    let mut w = a % two_pi;
+    if w <= -std::f64::consts::PI {
+        w += two_pi;
+    } else if w > std::f64::consts::PI {
+        w -= two_pi;
+    }
+    w
+}
+
 /// The universal-joint feature map `x ↦ x̃` (section "Bimanual Assembly").
 #[must_use]
 pub fn pose_feature(pose: &Isometry3<f64>) -> Feature {
@@ -92,6 +105,19 @@ pub fn horizontal_distance_sq(a: &Feature, b: &Feature) -> f64 {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn wrap_angle_stays_in_range() {
+        for k in -20..20 {
+            let a = f64::from(k) * 0.7;
+            let w = wrap_angle(a);
+            assert!(w > -std::f64::consts::PI - 1e-12 && w <= std::f64::consts::PI + 1e-12);
+            assert!(
+                ((a - w) / std::f64::consts::TAU).fract().abs() < 1e-9
+                    || ((a - w) / std::f64::consts::TAU).fract().abs() > 1.0 - 1e-9
+            );
+        }
+    }
 
     #[test]
     fn feature_of_table_pose_is_position_and_yaw_pair() {

@@ -11,7 +11,7 @@ pub mod workspace;
 
 pub use feature::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, table_pose, yaw_of, Feature, FEATURE_DIM,
+    pose_feature, table_pose, wrap_angle, yaw_of, Feature, FEATURE_DIM,
 };
 pub use model::{
     pose_is_finite, ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec, ComponentState,
