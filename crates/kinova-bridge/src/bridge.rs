@@ -5,7 +5,7 @@
 use nalgebra::{Isometry3, Vector3, Vector4};
 use world_state::pose_is_finite;
 
-use crate::tracking::{clamp_to_workspace, plan, Limits, Quintic, SetPoint};
+use crate::tracking::{brake, clamp_to_workspace, plan, Limits, Quintic, SetPoint};
 
 /// A robot arm as the bridge drives it.
 pub trait ArmBackend {
@@ -170,11 +170,7 @@ impl Bridge {
             // Stop: decelerate from the current set point to rest where it
             // would stop under the acceleration limit.
             let here = self.segment.sample(now - self.segment_start);
-            let speed = Vector3::new(here.dq[0], here.dq[1], here.dq[2]).norm();
-            let stop_time = (2.0 * speed / self.limits.max_accel).max(self.min_segment_s);
-            let mut stop_at = here.q + here.dq * (stop_time / 2.0);
-            stop_at[3] = here.q[3];
-            self.segment = Quintic::new(&here, &stop_at, stop_time);
+            self.segment = brake(&here, &self.limits, self.min_segment_s);
             self.segment_start = now;
             self.halted = true;
         }
@@ -218,7 +214,7 @@ impl Bridge {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use world_state::{table_pose, Workspace};
+    use world_state::{table_pose, wrap_angle, yaw_of, Workspace};
 
     fn limits() -> Limits {
         Limits {
@@ -264,6 +260,98 @@ mod tests {
         assert!((pose.translation.vector - target.translation.vector).norm() < 1e-3);
         assert!(closed);
         assert!(peak <= 0.5 * 1.01, "peak speed {peak}");
+    }
+
+    /// One closed loop as in a cell, drawn from `seed`: the planner derives
+    /// every target from the measured hand, seen late (10–110 ms), by a
+    /// gradient step toward an attractor pose (translation clipped to 0.1 m,
+    /// yaw to 0.5 rad, as the planner clips them); targets come every
+    /// 50–150 ms, the control loop runs every 5–15 ms with occasional stalls
+    /// of up to 0.35 s (a loaded machine at `--speed 10`). Returns the final
+    /// position and yaw errors and the largest set-point speed and yaw rate
+    /// as fractions of their limits.
+    fn chase(seed: u64) -> (f64, f64, f64, f64) {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let limits = limits();
+        let mut draw = |lo: f64, hi: f64| rng.random_range(lo..hi);
+        let home = table_pose(
+            draw(-0.9, 0.9),
+            draw(-0.9, 0.9),
+            draw(0.1, 0.7),
+            draw(-3.0, 3.0),
+        );
+        let attractor = Vector3::new(draw(-0.95, 0.95), draw(-0.95, 0.95), draw(0.05, 0.75));
+        let attractor_yaw = draw(-3.0, 3.0);
+        let mut bridge = Bridge::new(&home, limits, 0.5, 0.1);
+        let mut arm = SimArm::new(&home, limits);
+        let (mut now, mut last, mut next_target) = (0.0, 0.0, 0.0);
+        let mut seen: std::collections::VecDeque<(f64, Isometry3<f64>)> =
+            std::collections::VecDeque::from([(0.0, home)]);
+        let (mut peak_v, mut peak_w) = (0.0f64, 0.0f64);
+        while now < 30.0 {
+            now += if draw(0.0, 1.0) < 0.02 {
+                draw(0.05, 0.35)
+            } else {
+                draw(0.005, 0.015)
+            };
+            if now >= next_target {
+                let late = now - draw(0.01, 0.11);
+                let m = seen
+                    .iter()
+                    .rev()
+                    .find(|(t, _)| *t <= late)
+                    .map_or(seen[0].1, |(_, m)| *m);
+                let here = m.translation.vector;
+                let mut step = 0.4 * (attractor - here);
+                if step.norm() > 0.1 {
+                    step *= 0.1 / step.norm();
+                }
+                let to = here + step;
+                let yaw = yaw_of(&m);
+                let dyaw = (0.4 * wrap_angle(attractor_yaw - yaw)).clamp(-0.5, 0.5);
+                let target = table_pose(to.x, to.y, to.z, yaw + dyaw);
+                bridge
+                    .on_target(now, &target, false)
+                    .expect("finite target");
+                next_target = now + draw(0.05, 0.15);
+            }
+            let sp = bridge.set_point(now + (now - last).max(0.01));
+            peak_v = peak_v.max(sp.dq.xyz().norm() / limits.max_speed);
+            peak_w = peak_w.max(sp.dq[3].abs() / limits.max_yaw_rate);
+            arm.command(&sp, false, now - last).expect("sim arm");
+            last = now;
+            seen.push_back((now, arm.measured().0));
+            if seen.len() > 64 {
+                seen.pop_front();
+            }
+        }
+        let m = arm.measured().0;
+        (
+            (m.translation.vector - attractor).norm(),
+            wrap_angle(yaw_of(&m) - attractor_yaw).abs(),
+            peak_v,
+            peak_w,
+        )
+    }
+
+    #[test]
+    fn a_hand_chasing_its_own_measured_pose_converges_without_running_away() {
+        // Regression: a set point a hair over the yaw-rate (or speed) limit
+        // made every plan fail its limit check, and the bridge coasted at
+        // that rate for thousands of seconds: the hand spun, ran past its
+        // attractor into a workspace corner and stayed there.
+        for seed in 0..200 {
+            let (dp, dyaw, v, w) = chase(seed);
+            assert!(
+                dp < 2e-3 && dyaw < 2e-3,
+                "seed {seed}: {dp} m, {dyaw} rad from the attractor"
+            );
+            assert!(
+                v <= 1.002 && w <= 1.002,
+                "seed {seed}: speed {v}, yaw rate {w} x limit"
+            );
+        }
     }
 
     #[test]

@@ -60,6 +60,30 @@ impl SetPoint {
             .all(|v| v.is_finite())
     }
 
+    /// This set point with its velocity and acceleration brought inside
+    /// `limits`: translational speed and acceleration scaled down to their
+    /// limits (direction kept), yaw rate clipped. Positions are untouched.
+    #[must_use]
+    pub fn within_limits(&self, limits: &Limits) -> Self {
+        let mut out = *self;
+        let v = self.dq.xyz().norm();
+        if v > limits.max_speed {
+            let s = limits.max_speed / v;
+            for axis in 0..3 {
+                out.dq[axis] *= s;
+            }
+        }
+        out.dq[3] = self.dq[3].clamp(-limits.max_yaw_rate, limits.max_yaw_rate);
+        let a = self.ddq.xyz().norm();
+        if a > limits.max_accel {
+            let s = limits.max_accel / a;
+            for axis in 0..3 {
+                out.ddq[axis] *= s;
+            }
+        }
+        out
+    }
+
     /// The pose of this set point.
     #[must_use]
     pub fn pose(&self) -> Isometry3<f64> {
@@ -128,11 +152,28 @@ impl Quintic {
         }
         (v, a, w)
     }
+
+    /// Whether the sampled peaks respect `limits` (with a 0.1 % slack).
+    #[must_use]
+    pub fn within(&self, limits: &Limits) -> bool {
+        let (v, a, w) = self.peaks();
+        let ok = |peak: f64, limit: f64| peak <= limit * (1.0 + LIMIT_TOLERANCE);
+        ok(v, limits.max_speed) && ok(a, limits.max_accel) && ok(w, limits.max_yaw_rate)
+    }
 }
 
 /// Plan the quintic from `start` to `target`, no shorter than `min_duration`
 /// and long enough that the limits hold (the duration grows by 25 % until
 /// they do).
+///
+/// The start state is first brought inside the limits (speed, yaw rate and
+/// acceleration; see [`SetPoint::within_limits`]). Without that, a start a
+/// hair above a limit (a sampled peak can miss the true one by a fraction
+/// of a per cent) makes every duration fail the check, the duration grows
+/// to thousands of seconds, and the segment *coasts* at its start velocity
+/// whatever the target: the hand runs to the edge of its workspace. Should
+/// no duration satisfy the limits all the same, the segment brakes to rest
+/// where the acceleration limit allows instead of following the target.
 #[must_use]
 pub fn plan(
     start: &SetPoint,
@@ -140,6 +181,7 @@ pub fn plan(
     min_duration: f64,
     limits: &Limits,
 ) -> Quintic {
+    let start = start.within_limits(limits);
     let t = target.translation.vector;
     let mut yaw = yaw_of(target);
     // Unwrap the yaw to the nearest turn of the current set point.
@@ -153,18 +195,35 @@ pub fn plan(
         .max(1.875 * d / limits.max_speed)
         .max((5.7735 * d / limits.max_accel).sqrt())
         .max(1.875 * (goal[3] - start.q[3]).abs() / limits.max_yaw_rate);
-    for _ in 0..40 {
-        let q = Quintic::new(start, &goal, duration);
-        let (v, a, w) = q.peaks();
-        if v <= limits.max_speed * 1.0001
-            && a <= limits.max_accel * 1.0001
-            && w <= limits.max_yaw_rate * 1.0001
-        {
+    for _ in 0..PLAN_ATTEMPTS {
+        let q = Quintic::new(&start, &goal, duration);
+        if q.within(limits) {
             return q;
         }
         duration *= 1.25;
     }
-    Quintic::new(start, &goal, duration)
+    brake(&start, limits, min_duration)
+}
+
+/// Durations tried by [`plan`] (the last is 1.25^39 ≈ 6000 × the first).
+const PLAN_ATTEMPTS: usize = 40;
+
+/// Relative slack of the limit checks on sampled peaks.
+const LIMIT_TOLERANCE: f64 = 1e-3;
+
+/// A segment from `start` to rest along its current velocity (yaw too):
+/// the quintic with `q1 = q0 + v0 T / 2`, whose speed falls monotonically
+/// (`v(t) = v0 (1 − 3τ² + 2τ³)` from rest acceleration, peak deceleration
+/// `1.5 v0 / T`), with `T = 2 v0 / a_max` so it brakes at 0.75 × the
+/// acceleration limit and never turns back. Where
+/// the hand stops when it must not follow a target (watchdog, or no plan
+/// within the limits).
+#[must_use]
+pub fn brake(start: &SetPoint, limits: &Limits, min_duration: f64) -> Quintic {
+    let start = start.within_limits(limits);
+    let speed = start.dq.xyz().norm();
+    let duration = (2.0 * speed / limits.max_accel).max(min_duration);
+    Quintic::new(&start, &(start.q + start.dq * (duration / 2.0)), duration)
 }
 
 /// Clamp a set point into the workspace (the set point, not only the
@@ -179,9 +238,11 @@ pub fn clamp_to_workspace(sp: &SetPoint, workspace: &Workspace) -> SetPoint {
     let inside = workspace.project(&p, 0.0);
     let mut out = *sp;
     for axis in 0..3 {
-        out.q[axis] = inside[axis];
-        out.dq[axis] = 0.0;
-        out.ddq[axis] = 0.0;
+        if inside[axis] != p[axis] {
+            out.q[axis] = inside[axis];
+            out.dq[axis] = 0.0;
+            out.ddq[axis] = 0.0;
+        }
     }
     out
 }
@@ -234,6 +295,55 @@ mod tests {
         );
         let end = q.sample(q.duration()).pose();
         assert!((end.translation.vector - Vector3::new(0.9, 0.7, 0.5)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_start_a_hair_above_a_limit_does_not_coast_past_its_target() {
+        // Regression: a start 0.02 % over the speed limit made every
+        // duration fail, and the plan was a 2858 s segment coasting at full
+        // speed away from its target, into the workspace corner.
+        let l = limits();
+        for over in [1.0002, 1.001, 1.05] {
+            let start = SetPoint {
+                q: Vector4::new(0.0, 0.0, 0.3, 0.0),
+                dq: Vector4::new(0.5 * over, 0.0, 0.0, 1.5 * over),
+                ddq: Vector4::new(0.0, 0.0, 0.0, 0.0),
+            };
+            let q = plan(&start, &table_pose(-0.05, 0.0, 0.3, 0.0), 0.1, &l);
+            assert!(q.duration() < 3.0, "over {over}: {} s", q.duration());
+            assert!(q.within(&l), "over {over}: {:?}", q.peaks());
+            let end = q.sample(q.duration());
+            assert!((end.q[0] + 0.05).abs() < 1e-9 && end.dq.norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn braking_never_turns_back_and_respects_the_limits() {
+        let l = limits();
+        let start = SetPoint {
+            q: Vector4::new(0.0, 0.2, 0.3, 1.0),
+            dq: Vector4::new(0.3, -0.4, 0.0, 1.5),
+            ddq: Vector4::new(-1.0, 0.5, 0.0, 0.0),
+        };
+        let stop = brake(&start, &l, 0.05);
+        assert!(stop.within(&l), "{:?}", stop.peaks());
+        let mut last = stop.sample(0.0).q;
+        for k in 1..=100 {
+            let here = stop.sample(stop.duration() * f64::from(k) / 100.0);
+            // Past the first instants (the start acceleration), every axis
+            // moves along its start velocity or stops.
+            if k > 20 {
+                for axis in [0, 3] {
+                    assert!(
+                        (here.q[axis] - last[axis]) >= -1e-12,
+                        "axis {axis} turned back"
+                    );
+                }
+                assert!((here.q[1] - last[1]) <= 1e-12, "y turned back");
+            }
+            last = here.q;
+        }
+        assert!(stop.sample(stop.duration()).dq.norm() < 1e-9);
     }
 
     #[test]
