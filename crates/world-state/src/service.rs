@@ -3,6 +3,7 @@
 //! published as one consistent snapshot with a sequence number, plus
 //! assembly progress.
 
+use std::collections::VecDeque;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
@@ -34,16 +35,36 @@ pub struct Args {
     pub bus: BusArgs,
 }
 
+/// How long measured hand poses are kept to line perception up with the
+/// hand that produced it, µs (perception lags the hand by its latency plus
+/// filtering: tens of milliseconds).
+const HAND_HISTORY_US: u64 = 2_000_000;
+/// Upper bound on the hand poses kept per arm, whatever their rate.
+const HAND_HISTORY_MAX: usize = 8192;
+
+/// A perceived component: filtered pose, stale flag, and the stamp of the
+/// detection it comes from, µs.
+#[derive(Debug, Clone, Copy)]
+struct Perceived {
+    pose: Isometry3<f64>,
+    stale: bool,
+    seen_us: u64,
+}
+
 /// The world picture, free of I/O.
 #[derive(Debug, Clone)]
 pub struct WorldModel {
     scenario: Scenario,
-    poses: Vec<Option<(Isometry3<f64>, bool)>>,
+    poses: Vec<Option<Perceived>>,
     hands: Vec<Option<(Isometry3<f64>, bool)>>,
+    /// Recent measured hand poses per arm, stamped, oldest first.
+    hand_history: Vec<VecDeque<(u64, Isometry3<f64>)>>,
     held_by: Vec<Option<ArmId>>,
     /// Pose of a held component in its hand's frame, taken from perception
     /// at the grasp (hand and part still, so the estimate is unbiased).
     grasp_offset: Vec<Option<Isometry3<f64>>>,
+    /// Stamp of the hand state that inferred each grasp, µs.
+    grasped_at_us: Vec<u64>,
     placed_by: Vec<u32>,
     max_total: f64,
     grasp_threshold: f64,
@@ -62,8 +83,10 @@ impl WorldModel {
             scenario,
             poses: vec![None; n],
             hands: vec![None; arms],
+            hand_history: vec![VecDeque::new(); arms],
             held_by: vec![None; n],
             grasp_offset: vec![None; n],
+            grasped_at_us: vec![0; n],
             placed_by: vec![0; arms],
             max_total: 0.0,
             grasp_threshold,
@@ -71,7 +94,9 @@ impl WorldModel {
     }
 
     /// Filtered poses from tag-filter. Unknown ids are ignored and counted
-    /// by the caller.
+    /// by the caller. A held part the camera sees away from where its hand
+    /// had it *when the camera saw it* slipped out (see
+    /// [`WorldModel::slipped`]).
     pub fn on_components(&mut self, msg: &ComponentPoses) -> usize {
         let mut unknown = 0;
         for c in &msg.components {
@@ -80,10 +105,58 @@ impl WorldModel {
                 continue;
             };
             if let Ok(pose) = c.pose.to_isometry("component") {
-                *slot = Some((pose, c.stale));
+                *slot = Some(Perceived {
+                    pose,
+                    stale: c.stale,
+                    seen_us: c.last_seen_us,
+                });
+            }
+        }
+        for i in 0..self.held_by.len() {
+            if self.slipped(i) {
+                self.held_by[i] = None;
+                self.grasp_offset[i] = None;
             }
         }
         unknown
+    }
+
+    /// Whether held component `i` no longer moves with its closed gripper:
+    /// the camera sees it more than twice `sim.slip_distance` from where
+    /// the hand carried it at the detection's stamp. Comparing against the
+    /// hand *now* instead would read perception latency as a slip: at
+    /// 0.5 m/s and `--speed 10`, 20 ms of lag on a loaded machine is 0.1 m,
+    /// and carried parts were dropped in mid-air. Undecided (false) for a
+    /// detection from before the grasp, or when the hand history does not
+    /// reach back to it.
+    fn slipped(&self, i: usize) -> bool {
+        let (Some(arm), Some(offset), Some(seen)) =
+            (self.held_by[i], self.grasp_offset[i], self.poses[i])
+        else {
+            return false;
+        };
+        if seen.seen_us < self.grasped_at_us[i] {
+            // Seen before the grasp: says nothing about the carry.
+            return false;
+        }
+        let Some(hand) = self.hand_at(arm, seen.seen_us) else {
+            return false;
+        };
+        let carried = hand * offset;
+        (seen.pose.translation.vector - carried.translation.vector).norm()
+            > 2.0 * self.scenario.sim.slip_distance
+    }
+
+    /// The measured pose of `arm`'s hand at `stamp_us`: the last one
+    /// measured at or before it (the newest if the stamp is newer than all);
+    /// `None` when the history does not reach back that far.
+    fn hand_at(&self, arm: ArmId, stamp_us: u64) -> Option<Isometry3<f64>> {
+        let history = self.hand_history.get(usize::from(arm.0))?;
+        history
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= stamp_us)
+            .map(|(_, pose)| *pose)
     }
 
     /// The best estimate of component `i`'s pose and whether its
@@ -95,7 +168,11 @@ impl WorldModel {
     /// table); the hand-derived pose removes the delay from the loop.
     /// Free parts: the filtered perceived pose.
     fn estimate(&self, i: usize) -> Option<(Isometry3<f64>, bool)> {
-        let (perceived, stale) = self.poses[i]?;
+        let Perceived {
+            pose: perceived,
+            stale,
+            ..
+        } = self.poses[i]?;
         let held = self.held_by[i]
             .and_then(|arm| self.hands.get(usize::from(arm.0)).copied().flatten())
             .zip(self.grasp_offset[i])
@@ -111,12 +188,26 @@ impl WorldModel {
         ))
     }
 
-    /// A hand state from a bridge: infers grasps (gripper closing next to a
-    /// free component) and releases (gripper opening).
-    pub fn on_hand(&mut self, arm: ArmId, pose: Isometry3<f64>, closed: bool) {
+    /// A hand state from a bridge, measured at `stamp_us`: infers grasps
+    /// (gripper closing next to a free component) and releases (gripper
+    /// opening).
+    pub fn on_hand(&mut self, arm: ArmId, pose: Isometry3<f64>, closed: bool, stamp_us: u64) {
         let a = usize::from(arm.0);
         if a >= self.hands.len() {
             return;
+        }
+        let history = &mut self.hand_history[a];
+        if history.back().is_some_and(|(t, _)| *t > stamp_us) {
+            // A bridge restarted or its clock stepped back: start over.
+            history.clear();
+        }
+        history.push_back((stamp_us, pose));
+        while history.len() > HAND_HISTORY_MAX
+            || history
+                .front()
+                .is_some_and(|(t, _)| stamp_us - t > HAND_HISTORY_US)
+        {
+            history.pop_front();
         }
         let was_closed = self.hands[a].is_some_and(|(_, c)| c);
         self.hands[a] = Some((pose, closed));
@@ -125,32 +216,18 @@ impl WorldModel {
             let nearest = (0..self.poses.len())
                 .filter(|&i| self.held_by[i].is_none())
                 .filter_map(|i| {
-                    self.poses[i].map(|(p, _)| (i, feature_distance_sq(&hand_f, &pose_feature(&p))))
+                    self.poses[i].map(|p| (i, feature_distance_sq(&hand_f, &pose_feature(&p.pose))))
                 })
                 .filter(|&(_, d2)| d2 < self.grasp_threshold)
                 .min_by(|x, y| x.1.total_cmp(&y.1));
             if let Some((i, _)) = nearest {
                 self.held_by[i] = Some(arm);
-                self.grasp_offset[i] = self.poses[i].map(|(p, _)| pose.inverse() * p);
+                // Hand and part are still at a grasp: the part as last seen
+                // in the frame of the hand now.
+                self.grasp_offset[i] = self.poses[i].map(|p| pose.inverse() * p.pose);
+                self.grasped_at_us[i] = stamp_us;
             }
-        } else if closed {
-            // A part that no longer moves with the closed gripper slipped out.
-            let slip = self.scenario.sim.slip_distance;
-            for i in 0..self.held_by.len() {
-                if self.held_by[i] == Some(arm) {
-                    // Where the part would be if it still moved with the
-                    // hand, against where the camera sees it.
-                    let carried = pose * self.grasp_offset[i].unwrap_or_else(Isometry3::identity);
-                    let far = self.poses[i].is_some_and(|(p, _)| {
-                        (p.translation.vector - carried.translation.vector).norm() > 2.0 * slip
-                    });
-                    if far {
-                        self.held_by[i] = None;
-                        self.grasp_offset[i] = None;
-                    }
-                }
-            }
-        } else {
+        } else if !closed {
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
                     if self
@@ -234,7 +311,7 @@ impl WorldModel {
         self.poses
             .iter()
             .enumerate()
-            .filter_map(|(i, p)| p.map(|(pose, _)| (i, pose)))
+            .filter_map(|(i, p)| p.map(|p| (i, p.pose)))
             .collect()
     }
 }
@@ -300,7 +377,7 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("unknown_arm");
                 continue;
             }
-            model.on_hand(ArmId(state.arm), pose, state.gripper_closed);
+            model.on_hand(ArmId(state.arm), pose, state.gripper_closed, state.stamp_us);
         }
         if let Ok(Some(sample)) = poses_sub.try_recv() {
             if let Some(msg) = node.decode_sample::<ComponentPoses>(&sample) {
@@ -353,16 +430,17 @@ mod tests {
         Scenario::load(std::path::Path::new(path)).expect("shipped scenario")
     }
 
-    fn poses(model: &mut WorldModel, at: &[(u16, Isometry3<f64>)]) {
+    /// Perception of the parts in `at`, detected at `seen_us`.
+    fn poses(model: &mut WorldModel, at: &[(u16, Isometry3<f64>)], seen_us: u64) {
         let msg = ComponentPoses {
             seq: 1,
-            stamp_us: 1,
+            stamp_us: seen_us,
             components: at
                 .iter()
                 .map(|(id, p)| ComponentPose {
                     id: *id,
                     pose: WirePose::from_isometry(p),
-                    last_seen_us: 1,
+                    last_seen_us: seen_us,
                     stale: false,
                 })
                 .collect(),
@@ -376,21 +454,26 @@ mod tests {
         let goal = s.components[0].goal;
         let mut m = WorldModel::new(s);
         let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
-        poses(&mut m, &[(0, beam), (1, table_pose(0.7, -0.4, 0.021, 0.0))]);
+        poses(
+            &mut m,
+            &[(0, beam), (1, table_pose(0.7, -0.4, 0.021, 0.0))],
+            10,
+        );
         // Closing far away grasps nothing.
-        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), true);
+        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), true, 20);
         assert!(m
             .snapshot(1, 1)
             .components
             .iter()
             .all(|c| c.held_by.is_none()));
-        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), false);
+        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), false, 30);
         // Closing on the beam grasps it.
-        m.on_hand(ArmId(0), beam, true);
+        m.on_hand(ArmId(0), beam, true, 40);
         assert_eq!(m.snapshot(2, 2).components[0].held_by, Some(0));
         // Carried to its goal and let go: placed, counted for the arm.
-        poses(&mut m, &[(0, goal)]);
-        m.on_hand(ArmId(0), goal, false);
+        m.on_hand(ArmId(0), goal, true, 50);
+        poses(&mut m, &[(0, goal)], 50);
+        m.on_hand(ArmId(0), goal, false, 60);
         let snap = m.snapshot(3, 3);
         assert!(snap.components[0].placed && snap.components[0].held_by.is_none());
         assert_eq!(m.placed_by(), &[1, 0]);
@@ -401,12 +484,12 @@ mod tests {
         let s = scenario();
         let mut m = WorldModel::new(s);
         let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
-        poses(&mut m, &[(0, beam)]);
+        poses(&mut m, &[(0, beam)], 10);
         let hand = table_pose(-0.8, 0.2, 0.03, 0.5);
-        m.on_hand(ArmId(0), hand, true);
+        m.on_hand(ArmId(0), hand, true, 20);
         // The hand carries it 2 cm and turns it; the camera has not caught up.
         let moved = table_pose(-0.78, 0.2, 0.03, 0.6);
-        m.on_hand(ArmId(0), moved, true);
+        m.on_hand(ArmId(0), moved, true, 30);
         let snap = m.snapshot(1, 1);
         let c = &snap.components[0];
         assert_eq!(c.held_by, Some(0));
@@ -415,7 +498,7 @@ mod tests {
         assert!((got.translation.vector - expected.translation.vector).norm() < 1e-9);
         assert!(got.rotation.angle_to(&expected.rotation) < 1e-9);
         // Released: perception rules again.
-        m.on_hand(ArmId(0), moved, false);
+        m.on_hand(ArmId(0), moved, false, 40);
         let got = m.snapshot(2, 2).components[0]
             .pose
             .to_isometry("pose")
@@ -428,11 +511,56 @@ mod tests {
         let s = scenario();
         let mut m = WorldModel::new(s);
         let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
-        poses(&mut m, &[(0, beam)]);
-        m.on_hand(ArmId(0), beam, true);
+        poses(&mut m, &[(0, beam)], 10);
+        m.on_hand(ArmId(0), beam, true, 20);
         assert_eq!(m.snapshot(1, 1).components[0].held_by, Some(0));
-        m.on_hand(ArmId(0), table_pose(-0.4, 0.2, 0.021, 0.5), true);
+        // The hand moved on 0.4 m; the camera, after the move, still sees
+        // the part where it was.
+        m.on_hand(ArmId(0), table_pose(-0.4, 0.2, 0.021, 0.5), true, 30);
+        poses(&mut m, &[(0, beam)], 35);
         assert_eq!(m.snapshot(2, 2).components[0].held_by, None, "slipped");
+    }
+
+    #[test]
+    fn a_carried_part_seen_late_by_the_camera_has_not_slipped() {
+        // A 0.5 m/s carry seen through 0.3 s of perception latency: the
+        // camera's pose is 0.15 m behind the hand now, but exactly where the
+        // hand had it when the camera saw it.
+        let s = scenario();
+        let slip = s.sim.slip_distance;
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        poses(&mut m, &[(0, beam)], 0);
+        m.on_hand(ArmId(0), beam, true, 1_000);
+        let offset = beam.inverse() * beam;
+        let at = |t_us: u64| {
+            let x = -0.8 + 0.5 * (t_us.saturating_sub(1_000) as f64 / 1e6);
+            table_pose(x, 0.2, 0.021, 0.5)
+        };
+        for k in 1..=100u64 {
+            let now = 1_000 + k * 10_000;
+            m.on_hand(ArmId(0), at(now), true, now);
+            if now >= 301_000 {
+                let seen = now - 300_000;
+                poses(&mut m, &[(0, at(seen) * offset)], seen);
+                let lag = (at(now).translation.vector - at(seen).translation.vector).norm();
+                assert!(
+                    lag > 2.0 * slip,
+                    "the test must lag more than the slip distance"
+                );
+                assert_eq!(
+                    m.snapshot(k, now).components[0].held_by,
+                    Some(0),
+                    "at {now} µs"
+                );
+            }
+        }
+        // Seen late *and* away from where the hand had it: a slip.
+        let now = 1_000 + 101 * 10_000;
+        m.on_hand(ArmId(0), at(now), true, now);
+        let seen = now - 300_000;
+        poses(&mut m, &[(0, table_pose(-0.8, 0.5, 0.021, 0.5))], seen);
+        assert_eq!(m.snapshot(200, now).components[0].held_by, None);
     }
 
     #[test]
