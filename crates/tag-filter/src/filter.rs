@@ -7,6 +7,15 @@
 //! (T the update period). With the defaults (α = 0.5, β = 0.2) and a 30 Hz
 //! camera that is 2.8 mm per m/s² of acceleration. Noise on a static part
 //! is attenuated (tested with alternating ±1 mm measurement noise).
+//!
+//! Irregular frames: α and β are the gains for the nominal frame period
+//! `T`. A frame `dt` after the last one uses `α(dt) = 1 − (1 − α)^(dt/T)`
+//! (the nominal smoothing applied for `dt/T` periods) and
+//! `β(dt) = β · min(dt/T, 1)²` (the rate gain of a continuous observer,
+//! `∝ dt²`). With fixed gains a frame close behind another (a camera loop
+//! catching up after a stall, a burst of delayed frames) kicked the rate by
+//! `residual · β / dt` and the filter rang or diverged: on a loaded machine
+//! perceived parts jittered in yaw and an arm chased them forever.
 
 use nalgebra::{Isometry3, Vector3};
 use world_state::{table_pose, wrap_angle, yaw_of};
@@ -18,6 +27,8 @@ pub struct Gains {
     pub alpha: f64,
     /// Rate gain β ∈ (0, 2).
     pub beta: f64,
+    /// Nominal frame period `T` the gains are meant for, s.
+    pub period_s: f64,
 }
 
 impl Default for Gains {
@@ -25,7 +36,20 @@ impl Default for Gains {
         Self {
             alpha: 0.5,
             beta: 0.2,
+            period_s: 1.0 / 30.0,
         }
+    }
+}
+
+impl Gains {
+    /// The gains `(α(dt), β(dt))` for a frame `dt` seconds after the last
+    /// (see the module documentation).
+    #[must_use]
+    pub fn at(&self, dt: f64) -> (f64, f64) {
+        let periods = (dt / self.period_s).max(0.0);
+        let alpha = 1.0 - (1.0 - self.alpha).powf(periods);
+        let beta = self.beta * periods.min(1.0).powi(2);
+        (alpha, beta)
     }
 }
 
@@ -59,14 +83,15 @@ impl AlphaBeta {
         if dt <= 0.0 {
             return;
         }
+        let (alpha, beta) = gains.at(dt);
         let predicted = self.p + self.v * dt;
         let residual = pose.translation.vector - predicted;
-        self.p = predicted + residual * gains.alpha;
-        self.v += residual * (gains.beta / dt);
+        self.p = predicted + residual * alpha;
+        self.v += residual * (beta / dt);
         let predicted_yaw = self.yaw + self.yaw_rate * dt;
         let r = wrap_angle(yaw_of(pose) - predicted_yaw);
-        self.yaw = wrap_angle(predicted_yaw + gains.alpha * r);
-        self.yaw_rate += gains.beta * r / dt;
+        self.yaw = wrap_angle(predicted_yaw + alpha * r);
+        self.yaw_rate += beta * r / dt;
         self.stamp_s = stamp_s;
     }
 
@@ -119,6 +144,52 @@ mod tests {
         }
         let lag = speed * 4.0 - f.pose().translation.vector.x;
         assert!(lag.abs() < 1e-4, "lag {lag}");
+    }
+
+    #[test]
+    fn irregular_frames_neither_ring_nor_lag() {
+        // A part moving at 0.3 m/s and turning at 1 rad/s, seen with ±1 mm
+        // and ±5 mrad noise through irregular frames: mostly 1/30 s apart,
+        // some a hundredth of that behind the previous one (a catching-up
+        // camera loop), some after a gap of three periods.
+        let g = Gains::default();
+        let truth = |t: f64| (0.3 * t, 1.0 * t);
+        let mut f = AlphaBeta::new(&table_pose(0.0, 0.0, 0.02, 0.0), 0.0);
+        let (mut t, mut worst_p, mut worst_yaw) = (0.0, 0.0f64, 0.0f64);
+        for k in 1..=600u32 {
+            t += match k % 7 {
+                3 => g.period_s / 100.0,
+                5 => 3.0 * g.period_s,
+                _ => g.period_s,
+            };
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            let (x, yaw) = truth(t);
+            f.update(
+                &table_pose(x + 0.001 * sign, 0.0, 0.02, yaw + 0.005 * sign),
+                t,
+                &g,
+            );
+            if k > 60 {
+                let p = f.pose();
+                worst_p = worst_p.max((p.translation.vector.x - x).abs());
+                worst_yaw = worst_yaw.max(wrap_angle(yaw_of(&p) - yaw).abs());
+            }
+        }
+        assert!(
+            worst_p < 0.003 && worst_yaw < 0.015,
+            "{worst_p} m, {worst_yaw} rad"
+        );
+    }
+
+    #[test]
+    fn the_gains_at_the_nominal_period_are_the_configured_ones() {
+        let g = Gains::default();
+        let (a, b) = g.at(g.period_s);
+        assert!((a - g.alpha).abs() < 1e-12 && (b - g.beta).abs() < 1e-12);
+        let (a, b) = g.at(g.period_s / 10.0);
+        assert!(a < g.alpha && b < g.beta / 50.0);
+        let (a, b) = g.at(10.0 * g.period_s);
+        assert!(a > 0.99 && (b - g.beta).abs() < 1e-12);
     }
 
     #[test]

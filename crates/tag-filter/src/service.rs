@@ -68,7 +68,12 @@ pub async fn run(args: Args) -> Result<()> {
         max_position_error: args.max_position_error,
         max_angle_error: args.max_angle_error_deg.to_radians(),
     };
-    let gains = Gains::default();
+    // Frame stamps are wall-clock: at `--speed K` frames come K times as
+    // often, and the gains are meant for that period.
+    let gains = Gains {
+        period_s: args.bus.period(scenario.runtime.camera_hz).as_secs_f64(),
+        ..Gains::default()
+    };
     let stale_us = scenario.runtime.perception_stale_ms * 1000;
     let mut filters: Vec<Option<(AlphaBeta, u64)>> = vec![None; scenario.components.len()];
     let mut seq = 0u64;
