@@ -194,6 +194,12 @@ impl Keys {
         format!("{}/status/{}/{name}", self.prefix, role.as_str())
     }
 
+    /// `<prefix>/status/**`: every process's status.
+    #[must_use]
+    pub fn all_statuses(&self) -> String {
+        format!("{}/status/**", self.prefix)
+    }
+
     /// The last segment of a key, e.g. the arm name of
     /// `bgbg/arm/left/subgoal` at `from_end = 1`.
     #[must_use]

@@ -185,22 +185,6 @@ fn spawn(spec: &Spec, run_dir: &Path) -> Result<Child> {
     Ok(child)
 }
 
-async fn status_json(node: &Node, key: &str) -> Option<serde_json::Value> {
-    let replies = node
-        .session()
-        .get(key)
-        .timeout(Duration::from_millis(500))
-        .await
-        .ok()?;
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
-            let bytes = sample.payload().to_bytes();
-            return serde_json::from_slice(&bytes).ok();
-        }
-    }
-    None
-}
-
 fn terminate(children: &mut BTreeMap<String, Child>) {
     for child in children.values_mut() {
         if let Some(pid) = child.id() {
@@ -302,8 +286,19 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
         }
     };
 
-    let world = status_json(&node, &keys.status(Role::WorldState, "main")).await;
-    let table = status_json(&node, &keys.status(Role::Sim, "table")).await;
+    // Every process's last word, for a look at how the run ended.
+    let statuses: serde_json::Map<String, serde_json::Value> =
+        crate::spy::statuses(node.session(), &keys, Duration::from_millis(500))
+            .await
+            .unwrap_or_default()
+            .into_iter()
+            .map(|(key, text)| {
+                let value = serde_json::from_str(&text).unwrap_or(serde_json::Value::String(text));
+                (key, value)
+            })
+            .collect();
+    let world = statuses.get(&keys.status(Role::WorldState, "main"));
+    let table = statuses.get(&keys.status(Role::Sim, "table"));
     let result = LaunchResult {
         assembled: ended_by == "assembled" || last.as_ref().is_some_and(|p| p.assembled),
         elapsed_s: started.elapsed().as_secs_f64(),
@@ -329,6 +324,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     }
     let text = serde_json::to_string_pretty(&result)? + "\n";
     std::fs::write(args.run_dir.join("result.json"), &text).context("writing result.json")?;
+    let text = serde_json::to_string_pretty(&statuses)? + "\n";
+    std::fs::write(args.run_dir.join("status.json"), &text).context("writing status.json")?;
     println!(
         "{} after {:.1} s: placed {}/{}, normalised loss {}",
         if result.assembled {

@@ -166,25 +166,37 @@ pub async fn status(args: &StatusArgs) -> Result<()> {
     let session = zenoh::open(config.to_zenoh().map_err(anyhow::Error::msg)?)
         .await
         .map_err(|e| anyhow::anyhow!("cannot reach the cell at {}: {e}", args.hub))?;
+    for (key, text) in statuses(&session, &keys, Duration::from_secs(2)).await? {
+        println!("{key} {text}");
+    }
+    Ok(())
+}
+
+/// Every process's status reply, `(key, JSON text)`, sorted by key.
+///
+/// # Errors
+/// The query could not be sent.
+pub async fn statuses(
+    session: &zenoh::Session,
+    keys: &Keys,
+    timeout: Duration,
+) -> Result<Vec<(String, String)>> {
     let replies = session
-        .get(format!("{}/status/**", keys.prefix()))
+        .get(keys.all_statuses())
         .target(zenoh::query::QueryTarget::All)
         .consolidation(zenoh::query::ConsolidationMode::None)
-        .timeout(Duration::from_secs(2))
+        .timeout(timeout)
         .await
         .map_err(|e| anyhow::anyhow!("query: {e}"))?;
-    let mut lines = Vec::new();
+    let mut out = Vec::new();
     while let Ok(reply) = replies.recv_async().await {
         if let Ok(sample) = reply.result() {
             let text = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
-            lines.push(format!("{} {text}", sample.key_expr()));
+            out.push((sample.key_expr().to_string(), text));
         }
     }
-    lines.sort();
-    for l in lines {
-        println!("{l}");
-    }
-    Ok(())
+    out.sort();
+    Ok(out)
 }
 
 #[cfg(test)]

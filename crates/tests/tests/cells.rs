@@ -111,8 +111,50 @@ impl Cell {
         };
         let text = std::fs::read_to_string(self.path().join("result.json")).expect("result.json");
         let result: serde_json::Value = serde_json::from_str(&text).expect("result json");
+        if !status.success() {
+            self.report_failure();
+        }
         let dir = self.dir.take().expect("run dir");
         (status.success(), result, dir)
+    }
+
+    /// A cell that did not assemble: print the end of every process's log
+    /// and every process's final status (CI keeps only the output), and
+    /// copy both to `target/cell-failures/<prefix>/` for a local look.
+    fn report_failure(&self) {
+        let logs = self.path().join("logs");
+        let kept = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../target/cell-failures")
+            .join(&self.prefix);
+        let _ = std::fs::create_dir_all(&kept);
+        let Ok(entries) = std::fs::read_dir(&logs) else {
+            return;
+        };
+        let mut paths: Vec<_> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        paths.sort();
+        for path in paths {
+            let Ok(text) = std::fs::read_to_string(&path) else {
+                continue;
+            };
+            if let Some(name) = path.file_name() {
+                let _ = std::fs::write(kept.join(name), &text);
+            }
+            let lines: Vec<&str> = text.lines().collect();
+            eprintln!("── {} (last 20 of {} lines)", path.display(), lines.len());
+            for line in &lines[lines.len().saturating_sub(20)..] {
+                eprintln!("{line}");
+            }
+        }
+        if let Ok(text) = std::fs::read_to_string(self.path().join("status.json")) {
+            let _ = std::fs::write(kept.join("status.json"), &text);
+            if let Ok(serde_json::Value::Object(all)) = serde_json::from_str(&text) {
+                eprintln!("── final statuses");
+                for (key, status) in all {
+                    eprintln!("{key} {status}");
+                }
+            }
+        }
+        eprintln!("logs kept in {}", kept.display());
     }
 
     fn path(&self) -> &Path {
@@ -309,6 +351,7 @@ fn died(result: &serde_json::Value) -> Vec<&str> {
 #[test]
 fn the_default_scenario_assembles_across_processes() {
     let cell = Cell::start("square", 1, &[]);
+    let prefix = cell.prefix.clone();
     let (ok, result, dir) = cell.finish();
     assert!(ok, "{result}");
     assert_eq!(result["assembled"], true);
@@ -335,6 +378,15 @@ fn the_default_scenario_assembles_across_processes() {
             .join("pids")
             .join(format!("{process}.pid"))
             .exists());
+    }
+    // Every process's final status, by key.
+    let statuses: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
+    )
+    .expect("status json");
+    for (role, name) in [("arm", "left"), ("arm", "right"), ("world-state", "main")] {
+        let status = &statuses[format!("{prefix}/status/{role}/{name}")];
+        assert_eq!(status["name"], name, "{statuses}");
     }
 }
 
