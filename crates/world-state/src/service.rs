@@ -65,6 +65,9 @@ pub struct WorldModel {
     grasp_offset: Vec<Option<Isometry3<f64>>>,
     /// Stamp of the hand state that inferred each grasp, µs.
     grasped_at_us: Vec<u64>,
+    /// Per arm: its gripper is closed and may hold a part this model has
+    /// not matched yet (see [`WorldModel::on_hand`]).
+    grasp_unresolved: Vec<bool>,
     placed_by: Vec<u32>,
     max_total: f64,
     grasp_threshold: f64,
@@ -87,6 +90,7 @@ impl WorldModel {
             held_by: vec![None; n],
             grasp_offset: vec![None; n],
             grasped_at_us: vec![0; n],
+            grasp_unresolved: vec![false; arms],
             placed_by: vec![0; arms],
             max_total: 0.0,
             grasp_threshold,
@@ -188,6 +192,51 @@ impl WorldModel {
         ))
     }
 
+    /// Mark the free component nearest to `arm`'s closed gripper (within
+    /// the grasp threshold) as held by it; whether one was. `deferred`: the
+    /// closing happened earlier, so each part is compared with the hand
+    /// where it was when the camera saw the part.
+    fn infer_grasp(&mut self, arm: ArmId, deferred: bool) -> bool {
+        let Some((now, _)) = self.hands[usize::from(arm.0)] else {
+            return false;
+        };
+        let hand_when = |p: &Perceived| {
+            if deferred {
+                self.hand_at(arm, p.seen_us).unwrap_or(now)
+            } else {
+                now
+            }
+        };
+        let nearest = (0..self.poses.len())
+            .filter(|&i| self.held_by[i].is_none())
+            .filter_map(|i| {
+                let p = self.poses[i]?;
+                let hand = hand_when(&p);
+                let d2 = feature_distance_sq(&pose_feature(&hand), &pose_feature(&p.pose));
+                (d2 < self.grasp_threshold).then_some((i, d2, hand.inverse() * p.pose, p.seen_us))
+            })
+            .min_by(|x, y| x.1.total_cmp(&y.1));
+        let Some((i, _, offset, seen_us)) = nearest else {
+            return false;
+        };
+        self.held_by[i] = Some(arm);
+        self.grasp_offset[i] = Some(offset);
+        self.grasped_at_us[i] = if deferred {
+            seen_us
+        } else {
+            self.hand_stamp(arm)
+        };
+        true
+    }
+
+    /// Stamp of `arm`'s latest hand state, µs (0 before any).
+    fn hand_stamp(&self, arm: ArmId) -> u64 {
+        self.hand_history
+            .get(usize::from(arm.0))
+            .and_then(|h| h.back())
+            .map_or(0, |(t, _)| *t)
+    }
+
     /// A hand state from a bridge, measured at `stamp_us`: infers grasps
     /// (gripper closing next to a free component) and releases (gripper
     /// opening).
@@ -209,25 +258,24 @@ impl WorldModel {
         {
             history.pop_front();
         }
+        let seen_before = self.hands[a].is_some();
         let was_closed = self.hands[a].is_some_and(|(_, c)| c);
         self.hands[a] = Some((pose, closed));
         if closed && !was_closed {
-            let hand_f = pose_feature(&pose);
-            let nearest = (0..self.poses.len())
-                .filter(|&i| self.held_by[i].is_none())
-                .filter_map(|i| {
-                    self.poses[i].map(|p| (i, feature_distance_sq(&hand_f, &pose_feature(&p.pose))))
-                })
-                .filter(|&(_, d2)| d2 < self.grasp_threshold)
-                .min_by(|x, y| x.1.total_cmp(&y.1));
-            if let Some((i, _)) = nearest {
-                self.held_by[i] = Some(arm);
-                // Hand and part are still at a grasp: the part as last seen
-                // in the frame of the hand now.
-                self.grasp_offset[i] = self.poses[i].map(|p| pose.inverse() * p.pose);
-                self.grasped_at_us[i] = stamp_us;
-            }
+            let grasped = self.infer_grasp(arm, false);
+            // A closing this model did not witness (it started, or
+            // restarted, with the gripper already closed), or one it saw
+            // with nothing perceived yet: the gripper may hold a part, and
+            // the grasp is inferred once perception shows one in it.
+            // Without this, a world-state restarted while an arm carried a
+            // part left that arm closed on a part nobody knew it held, in
+            // the grasp phase for good.
+            self.grasp_unresolved[a] =
+                !grasped && (!seen_before || self.poses.iter().all(Option::is_none));
+        } else if closed && self.grasp_unresolved[a] {
+            self.grasp_unresolved[a] = !self.infer_grasp(arm, true);
         } else if !closed {
+            self.grasp_unresolved[a] = false;
             for i in 0..self.held_by.len() {
                 if self.held_by[i] == Some(arm) {
                     if self
@@ -561,6 +609,38 @@ mod tests {
         let seen = now - 300_000;
         poses(&mut m, &[(0, table_pose(-0.8, 0.5, 0.021, 0.5))], seen);
         assert_eq!(m.snapshot(200, now).components[0].held_by, None);
+    }
+
+    #[test]
+    fn a_grasp_this_model_did_not_see_is_inferred_once_perception_shows_the_part_in_the_hand() {
+        // world-state (re)started while the arm carried a part: the first
+        // hand state is already closed, and no pose is known yet.
+        let s = scenario();
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        m.on_hand(ArmId(0), beam, true, 10);
+        assert_eq!(m.snapshot(1, 1).components[0].held_by, None);
+        poses(
+            &mut m,
+            &[(0, beam), (1, table_pose(0.7, -0.4, 0.021, 0.0))],
+            15,
+        );
+        m.on_hand(ArmId(0), beam, true, 20);
+        assert_eq!(m.snapshot(2, 2).components[0].held_by, Some(0));
+        assert_eq!(m.snapshot(3, 3).components[1].held_by, None);
+    }
+
+    #[test]
+    fn a_gripper_seen_closing_on_nothing_does_not_pick_parts_up_later() {
+        let s = scenario();
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        poses(&mut m, &[(0, beam)], 5);
+        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), false, 10);
+        // A missed grasp: closed far from the beam, then passing over it.
+        m.on_hand(ArmId(0), table_pose(0.0, 0.0, 0.3, 0.0), true, 20);
+        m.on_hand(ArmId(0), beam, true, 30);
+        assert_eq!(m.snapshot(1, 1).components[0].held_by, None);
     }
 
     #[test]
