@@ -293,20 +293,20 @@ async fn kill_left_while_carrying(
         .await
         .expect("subscribe");
     let mut monitor = ClaimMonitor::default();
-    until_holding(&subgoals, &mut monitor, 0, Duration::from_secs(60)).await;
+    until_holding(&subgoals, &mut monitor, Some(0), Duration::from_secs(60)).await;
     let killed = Instant::now();
     cell.signal("agent-arm-left", "KILL");
     (alive, subgoals, monitor, killed)
 }
 
-/// Wait until `arm` publishes a sub-goal saying it holds a part (after at
-/// least `after` of the run), feeding `monitor` meanwhile.
+/// Wait until `arm` (any arm for `None`) publishes a sub-goal saying it
+/// holds a part, feeding `monitor` meanwhile.
 async fn until_holding(
     subgoals: &zenoh::pubsub::Subscriber<
         zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
     >,
     monitor: &mut ClaimMonitor,
-    arm: u16,
+    arm: Option<u16>,
     limit: Duration,
 ) {
     let deadline = tokio::time::Instant::now() + limit;
@@ -316,7 +316,11 @@ async fn until_holding(
             .expect("the arm holds a part in time")
             .expect("sample");
         monitor.observe(&sample);
-        if monitor.latest.get(&arm).is_some_and(|m| m.holding) {
+        if monitor
+            .latest
+            .iter()
+            .any(|(a, m)| arm.is_none_or(|arm| arm == *a) && m.holding)
+        {
             return;
         }
     }
@@ -701,7 +705,15 @@ fn world_state_and_tag_filter_restarted_mid_run_the_cell_recovers() {
             (st["sub_goal"]["phase"] != "hold").then_some(())
         })
         .await;
-        // A dead world-state, restarted by the launcher (--restart).
+        // A dead world-state, restarted by the launcher (--restart), killed
+        // while an arm carries a part: the new one must learn that the
+        // closed gripper holds it (it never saw the grasp).
+        let subgoals = s
+            .declare_subscriber(keys.all_subgoals())
+            .await
+            .expect("subscribe");
+        let mut monitor = ClaimMonitor::default();
+        until_holding(&subgoals, &mut monitor, None, Duration::from_secs(30)).await;
         cell.signal("world-state", "KILL");
         tokio::time::sleep(Duration::from_millis(300)).await;
         wait_for("world-state back", Duration::from_secs(20), async || {
