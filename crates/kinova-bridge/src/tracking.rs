@@ -215,14 +215,20 @@ const LIMIT_TOLERANCE: f64 = 1e-3;
 /// the quintic with `q1 = q0 + v0 T / 2`, whose speed falls monotonically
 /// (`v(t) = v0 (1 − 3τ² + 2τ³)` from rest acceleration, peak deceleration
 /// `1.5 v0 / T`), with `T = 2 v0 / a_max` so it brakes at 0.75 × the
-/// acceleration limit and never turns back. Where
+/// acceleration limit and never turns back (yaw in the time translation
+/// would take from the same fraction of its top speed). Where
 /// the hand stops when it must not follow a target (watchdog, or no plan
 /// within the limits).
 #[must_use]
 pub fn brake(start: &SetPoint, limits: &Limits, min_duration: f64) -> Quintic {
     let start = start.within_limits(limits);
     let speed = start.dq.xyz().norm();
-    let duration = (2.0 * speed / limits.max_accel).max(min_duration);
+    // Yaw has no acceleration limit of its own: stop it in the time the
+    // translation takes to stop from the same fraction of its top speed.
+    let yaw_fraction = start.dq[3].abs() / limits.max_yaw_rate;
+    let duration = (2.0 * speed / limits.max_accel)
+        .max(2.0 * yaw_fraction * limits.max_speed / limits.max_accel)
+        .max(min_duration);
     Quintic::new(&start, &(start.q + start.dq * (duration / 2.0)), duration)
 }
 
@@ -344,6 +350,14 @@ mod tests {
             last = here.q;
         }
         assert!(stop.sample(stop.duration()).dq.norm() < 1e-9);
+        // Spinning in place at the top yaw rate: stopped as gently as from
+        // the top speed (0.5 s here), not within one short segment.
+        let spin = SetPoint {
+            q: Vector4::new(0.0, 0.2, 0.3, 1.0),
+            dq: Vector4::new(0.0, 0.0, 0.0, 1.5),
+            ddq: Vector4::zeros(),
+        };
+        assert!(brake(&spin, &l, 0.05).duration() >= 0.5 - 1e-9);
     }
 
     #[test]
