@@ -12,7 +12,7 @@ pub mod planner;
 pub mod service;
 
 pub use planner::{
-    peer_has_priority, ComponentView, Gripper, HandCommand, HandView, PeerSubGoal, Phase, Planner,
-    SubGoal, TickInput, TickOutput,
+    peer_has_priority, takeover_workspace, ComponentView, Gripper, HandCommand, HandView,
+    PeerSubGoal, Phase, Planner, SubGoal, TickInput, TickOutput,
 };
 pub use world_state::{wrap_angle, PlannerParams};

@@ -524,6 +524,38 @@ impl Planner {
     }
 }
 
+/// The workspace set of an arm some of whose peers have stopped (killed,
+/// hung, cut off): its assigned set `H_i` grown to cover the assigned sets
+/// of the `gone` arms, as far as it can physically reach, so the survivors
+/// take over the work of the dead. The set stays convex, as the barrier
+/// needs: the bounding box of the assigned boxes, cut to the reachable box,
+/// with the reachable set's reach ball. Several survivors may grow over the
+/// same region; the conflict rule shares it. With no peer gone it is `H_i`;
+/// an arm with no peer left at all works in its whole reachable set (the
+/// caller's choice, `docs/method.md`). Falls back to the reachable set if
+/// the grown box does not meet the reach ball.
+#[must_use]
+pub fn takeover_workspace(arm: &ArmSpec, gone: &[&ArmSpec]) -> Workspace {
+    if gone.is_empty() {
+        return arm.workspace;
+    }
+    let (mut lo, mut hi) = (arm.workspace.min, arm.workspace.max);
+    for peer in gone {
+        lo = lo.inf(&peer.workspace.min);
+        hi = hi.sup(&peer.workspace.max);
+    }
+    let grown = Workspace {
+        min: lo.sup(&arm.reachable.min),
+        max: hi.inf(&arm.reachable.max),
+        reach: arm.reachable.reach,
+    };
+    if grown.validate().is_ok() {
+        grown
+    } else {
+        arm.reachable
+    }
+}
+
 /// The decentralised conflict rule, from published values alone: a peer
 /// keeps component `n` over me when it holds `n`, or when it targets `n`
 /// with a lower energy than my claim, or an equal energy and a lower arm id.
@@ -612,6 +644,33 @@ mod tests {
             peers,
             published: None,
         })
+    }
+
+    #[test]
+    fn survivors_grow_over_the_assigned_sets_of_the_gone_as_far_as_they_reach() {
+        // Three slices of a table along x; every arm reaches all of it.
+        let reach = Workspace::boxed(Vector3::new(-1.3, -0.9, 0.0), Vector3::new(1.3, 0.9, 0.5));
+        let slice = |id: u16, x0: f64, x1: f64| ArmSpec {
+            reachable: reach,
+            ..arm(id, [x0, -0.9, 0.0], [x1, 0.9, 0.5])
+        };
+        let (west, middle, east) = (
+            slice(0, -1.3, -0.25),
+            slice(1, -0.55, 0.55),
+            slice(2, 0.25, 1.3),
+        );
+        assert_eq!(takeover_workspace(&west, &[]), west.workspace);
+        let grown = takeover_workspace(&west, &[&middle]);
+        assert_eq!(grown.min, Vector3::new(-1.3, -0.9, 0.0));
+        assert_eq!(grown.max, Vector3::new(0.55, 0.9, 0.5));
+        let grown = takeover_workspace(&east, &[&middle]);
+        assert_eq!(grown.min, Vector3::new(-0.55, -0.9, 0.0));
+        // Cut to what the arm reaches.
+        let short = ArmSpec {
+            reachable: Workspace::boxed(Vector3::new(-1.3, -0.9, 0.0), Vector3::new(0.1, 0.9, 0.5)),
+            ..west.clone()
+        };
+        assert_eq!(takeover_workspace(&short, &[&middle, &east]).max.x, 0.1);
     }
 
     #[test]

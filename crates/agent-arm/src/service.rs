@@ -31,7 +31,9 @@ use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelH
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
 
-use crate::planner::{ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput};
+use crate::planner::{
+    takeover_workspace, ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput,
+};
 
 /// agent-arm: the BGBG planner of one arm.
 #[derive(Debug, Parser)]
@@ -89,6 +91,17 @@ pub fn views_from_snapshot(
         .collect()
 }
 
+/// Which workspace set the planner works in this tick.
+#[derive(Debug, Clone, Copy)]
+enum WorkspaceInUse {
+    /// `H_i`: every peer is there.
+    Assigned,
+    /// `H_i` grown over the assigned sets of the peers that are gone.
+    Grown,
+    /// No peer left: all the arm can reach.
+    Reachable,
+}
+
 /// What one arm's process knows and holds between ticks: its planner, the
 /// latest inputs, its bus handles. Shared between the snapshot subscriber's
 /// callback (event-driven replanning, on the thread that received the
@@ -96,6 +109,9 @@ pub fn views_from_snapshot(
 struct Agent {
     node: Arc<Node>,
     arm: ArmSpec,
+    /// The scenario's other arms (their assigned sets are taken over when
+    /// they are gone).
+    other_arms: Vec<ArmSpec>,
     runtime: RuntimeParams,
     /// Component names by id, for the status report.
     component_names: Vec<String>,
@@ -202,13 +218,28 @@ impl Agent {
                 });
             }
         }
-        // Alone: grow into what the arm can physically reach.
-        let alone = self.peers.is_empty();
-        self.planner.set_workspace(if alone {
-            self.arm.reachable
+        // Peers gone: grow over their assigned sets (all gone: into what
+        // the arm can physically reach), so the survivors take over.
+        let gone: Vec<&ArmSpec> = self
+            .other_arms
+            .iter()
+            .filter(|a| !self.peers.iter().any(|p| p.arm == a.id))
+            .collect();
+        let workspace = if self.peers.is_empty() {
+            WorkspaceInUse::Reachable
+        } else if gone.is_empty() {
+            WorkspaceInUse::Assigned
         } else {
-            self.arm.workspace
+            WorkspaceInUse::Grown
+        };
+        self.planner.set_workspace(match workspace {
+            WorkspaceInUse::Reachable => self.arm.reachable,
+            WorkspaceInUse::Assigned => self.arm.workspace,
+            WorkspaceInUse::Grown => takeover_workspace(&self.arm, &gone),
         });
+        let taking_over: Vec<&str> = gone.iter().map(|a| a.name.as_str()).collect();
+        self.node
+            .set_field("taking_over", serde_json::json!(taking_over));
 
         let hand = self
             .hand
@@ -294,11 +325,11 @@ impl Agent {
         if let Err(e) = self.subgoal_pub.put_now(&msg) {
             self.node.set_error(format!("publish sub-goal: {e}"));
         }
-        self.report(&msg, alone);
+        self.report(&msg, workspace);
     }
 
     /// The arm's part of its JSON status.
-    fn report(&self, sub: &SubGoalMsg, alone: bool) {
+    fn report(&self, sub: &SubGoalMsg, workspace: WorkspaceInUse) {
         let component = sub
             .component
             .and_then(|c| self.component_names.get(usize::from(c)));
@@ -315,7 +346,11 @@ impl Agent {
             .set_field("peers", serde_json::json!(self.peers.len()));
         self.node.set_field(
             "workspace",
-            serde_json::json!(if alone { "reachable" } else { "assigned" }),
+            serde_json::json!(match workspace {
+                WorkspaceInUse::Assigned => "assigned",
+                WorkspaceInUse::Grown => "grown",
+                WorkspaceInUse::Reachable => "reachable",
+            }),
         );
     }
 }
@@ -338,6 +373,12 @@ pub async fn run(args: Args) -> Result<()> {
     let agent = Agent {
         node: Arc::clone(&node),
         planner: Planner::new(&arm, scenario.planner),
+        other_arms: scenario
+            .arms
+            .iter()
+            .filter(|a| a.id != arm.id)
+            .cloned()
+            .collect(),
         runtime: scenario.runtime,
         component_names: scenario.components.iter().map(|c| c.name.clone()).collect(),
         arm_ids: scenario

@@ -281,10 +281,22 @@ async fn kill_left_while_carrying(
     cell: &Cell,
     s: &zenoh::Session,
 ) -> (Samples, Samples, ClaimMonitor, Instant) {
+    kill_while_carrying(cell, s, "left", 0).await
+}
+
+/// SIGKILL agent-arm `name` (arm id `id`) as soon as it publishes a
+/// sub-goal saying it holds a part; its liveliness, every sub-goal (fed to
+/// a claim monitor so far) and the kill time.
+async fn kill_while_carrying(
+    cell: &Cell,
+    s: &zenoh::Session,
+    name: &str,
+    id: u16,
+) -> (Samples, Samples, ClaimMonitor, Instant) {
     let keys = cell.keys();
     let alive = s
         .liveliness()
-        .declare_subscriber(keys.alive(bus::Role::Arm, "left"))
+        .declare_subscriber(keys.alive(bus::Role::Arm, name))
         .history(true)
         .await
         .expect("liveliness");
@@ -293,9 +305,9 @@ async fn kill_left_while_carrying(
         .await
         .expect("subscribe");
     let mut monitor = ClaimMonitor::default();
-    until_holding(&subgoals, &mut monitor, Some(0), Duration::from_secs(60)).await;
+    until_holding(&subgoals, &mut monitor, Some(id), Duration::from_secs(60)).await;
     let killed = Instant::now();
-    cell.signal("agent-arm-left", "KILL");
+    cell.signal(&format!("agent-arm-{name}"), "KILL");
     (alive, subgoals, monitor, killed)
 }
 
@@ -428,6 +440,41 @@ fn an_arm_killed_while_carrying_is_seen_gone_within_a_second_and_the_survivor_fi
         assert_eq!(died(&result), ["agent-arm-left"], "seed {seed}");
         assert_eq!(result["contested_grasps"], 0, "seed {seed}: {result}");
     }
+}
+
+#[test]
+fn with_three_arms_the_survivors_take_over_the_killed_middle_arms_slice() {
+    // The middle hand's slice of the row lies outside both other hands'
+    // assigned sets: the cell completes only if they grow over it.
+    let mut cell = Cell::start("three-arms", 1, &[]);
+    let keys = cell.keys();
+    let rt = runtime();
+    let monitor = rt.block_on(async {
+        let s = client(&cell.hub).await;
+        let (_alive, subgoals, mut monitor, _) = kill_while_carrying(&cell, &s, "middle", 1).await;
+        wait_for(
+            "the survivors to take over the middle slice",
+            Duration::from_secs(5),
+            async || {
+                for name in ["west", "east"] {
+                    let st = status(&s, &keys.status(bus::Role::Arm, name)).await?;
+                    let over = st["taking_over"] == serde_json::json!(["middle"]);
+                    if !(st["workspace"] == "grown" && over && st["peers"] == 1) {
+                        return None;
+                    }
+                }
+                Some(())
+            },
+        )
+        .await;
+        monitor_until_done(&mut cell, &subgoals, &mut monitor).await;
+        monitor
+    });
+    assert!(monitor.violations.is_empty(), "{:?}", monitor.violations);
+    let (ok, result, _dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(died(&result), ["agent-arm-middle"]);
+    assert_eq!(result["contested_grasps"], 0, "{result}");
 }
 
 #[test]
