@@ -2,10 +2,12 @@
 //! through an [`ArmBackend`] (the simulated arm here; the Kortex backend later
 //! implements the same trait). Pure state machine: time is an argument.
 
-use nalgebra::{Isometry3, Vector3, Vector4};
+use nalgebra::{Isometry3, Vector4};
 use world_state::pose_is_finite;
 
-use crate::tracking::{brake, clamp_to_workspace, plan, Limits, Quintic, SetPoint};
+use crate::tracking::{
+    brake, cap_translation, clamp_to_workspace, plan, Limits, Quintic, SetPoint,
+};
 
 /// A robot arm as the bridge drives it.
 pub trait ArmBackend {
@@ -52,23 +54,10 @@ impl ArmBackend for SimArm {
             return Ok(());
         }
         let mut want = sp.dq + (sp.q - self.q) / self.time_constant;
-        let lin = Vector3::new(want[0], want[1], want[2]);
-        if lin.norm() > self.limits.max_speed {
-            let s = self.limits.max_speed / lin.norm();
-            for axis in 0..3 {
-                want[axis] *= s;
-            }
-        }
+        cap_translation(&mut want, self.limits.max_speed);
         want[3] = want[3].clamp(-self.limits.max_yaw_rate, self.limits.max_yaw_rate);
         let mut dv = want - self.v;
-        let dv_lin = Vector3::new(dv[0], dv[1], dv[2]);
-        let max_dv = self.limits.max_accel * dt;
-        if dv_lin.norm() > max_dv {
-            let s = max_dv / dv_lin.norm();
-            for axis in 0..3 {
-                dv[axis] *= s;
-            }
-        }
+        cap_translation(&mut dv, self.limits.max_accel * dt);
         self.v += dv;
         self.q += self.v * dt;
         self.gripper_closed = close_gripper;
@@ -214,6 +203,7 @@ impl Bridge {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
     use world_state::{table_pose, wrap_angle, yaw_of, Workspace};
 
     fn limits() -> Limits {

@@ -66,21 +66,9 @@ impl SetPoint {
     #[must_use]
     pub fn within_limits(&self, limits: &Limits) -> Self {
         let mut out = *self;
-        let v = self.dq.xyz().norm();
-        if v > limits.max_speed {
-            let s = limits.max_speed / v;
-            for axis in 0..3 {
-                out.dq[axis] *= s;
-            }
-        }
+        cap_translation(&mut out.dq, limits.max_speed);
         out.dq[3] = self.dq[3].clamp(-limits.max_yaw_rate, limits.max_yaw_rate);
-        let a = self.ddq.xyz().norm();
-        if a > limits.max_accel {
-            let s = limits.max_accel / a;
-            for axis in 0..3 {
-                out.ddq[axis] *= s;
-            }
-        }
+        cap_translation(&mut out.ddq, limits.max_accel);
         out
     }
 
@@ -88,6 +76,18 @@ impl SetPoint {
     #[must_use]
     pub fn pose(&self) -> Isometry3<f64> {
         table_pose(self.q[0], self.q[1], self.q[2], self.q[3])
+    }
+}
+
+/// Scale the translational part (x, y, z) of `v` down to norm `limit`,
+/// keeping its direction; yaw untouched.
+pub(crate) fn cap_translation(v: &mut Vector4<f64>, limit: f64) {
+    let norm = v.xyz().norm();
+    if norm > limit {
+        let s = limit / norm;
+        for axis in 0..3 {
+            v[axis] *= s;
+        }
     }
 }
 
