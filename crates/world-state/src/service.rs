@@ -193,10 +193,11 @@ impl WorldModel {
     }
 
     /// Mark the free component nearest to `arm`'s closed gripper (within
-    /// the grasp threshold) as held by it; whether one was. `deferred`: the
-    /// closing happened earlier, so each part is compared with the hand
-    /// where it was when the camera saw the part.
-    fn infer_grasp(&mut self, arm: ArmId, deferred: bool) -> bool {
+    /// the grasp threshold) as held by it, grasped at `stamp_us`; whether
+    /// one was. `deferred`: the closing happened earlier, so each part is
+    /// compared with the hand where it was when the camera saw the part,
+    /// and the grasp dates from that detection.
+    fn infer_grasp(&mut self, arm: ArmId, stamp_us: u64, deferred: bool) -> bool {
         let Some((now, _)) = self.hands[usize::from(arm.0)] else {
             return false;
         };
@@ -221,20 +222,8 @@ impl WorldModel {
         };
         self.held_by[i] = Some(arm);
         self.grasp_offset[i] = Some(offset);
-        self.grasped_at_us[i] = if deferred {
-            seen_us
-        } else {
-            self.hand_stamp(arm)
-        };
+        self.grasped_at_us[i] = if deferred { seen_us } else { stamp_us };
         true
-    }
-
-    /// Stamp of `arm`'s latest hand state, µs (0 before any).
-    fn hand_stamp(&self, arm: ArmId) -> u64 {
-        self.hand_history
-            .get(usize::from(arm.0))
-            .and_then(|h| h.back())
-            .map_or(0, |(t, _)| *t)
     }
 
     /// A hand state from a bridge, measured at `stamp_us`: infers grasps
@@ -262,7 +251,7 @@ impl WorldModel {
         let was_closed = self.hands[a].is_some_and(|(_, c)| c);
         self.hands[a] = Some((pose, closed));
         if closed && !was_closed {
-            let grasped = self.infer_grasp(arm, false);
+            let grasped = self.infer_grasp(arm, stamp_us, false);
             // A closing this model did not witness (it started, or
             // restarted, with the gripper already closed), or one it saw
             // with nothing perceived yet: the gripper may hold a part, and
@@ -273,7 +262,7 @@ impl WorldModel {
             self.grasp_unresolved[a] =
                 !grasped && (!seen_before || self.poses.iter().all(Option::is_none));
         } else if closed && self.grasp_unresolved[a] {
-            self.grasp_unresolved[a] = !self.infer_grasp(arm, true);
+            self.grasp_unresolved[a] = !self.infer_grasp(arm, stamp_us, true);
         } else if !closed {
             self.grasp_unresolved[a] = false;
             for i in 0..self.held_by.len() {
