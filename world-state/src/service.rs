@@ -463,7 +463,7 @@ mod tests {
     use bus::ComponentPose;
 
     fn scenario() -> Scenario {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/handover.toml");
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/handover.toml");
         Scenario::load(std::path::Path::new(path)).expect("shipped scenario")
     }
 

@@ -12,7 +12,7 @@ use world_state::{goal_loss, pose_feature, ArmId, ComponentId, Scenario};
 use crate::episode::{Episode, CONVERGENCE_THRESHOLD};
 
 /// Font for plot text (DejaVu Sans, see `assets/fonts/DejaVu-LICENSE`).
-const FONT: &[u8] = include_bytes!("../../../assets/fonts/DejaVuSans.ttf");
+const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 
 /// Why a report could not be written.
 #[derive(Debug, thiserror::Error)]

@@ -124,7 +124,7 @@ impl Cell {
     fn report_failure(&self) {
         let logs = self.path().join("logs");
         let kept = Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../target/cell-failures")
+            .join("../target/cell-failures")
             .join(&self.prefix);
         let _ = std::fs::create_dir_all(&kept);
         let Ok(entries) = std::fs::read_dir(&logs) else {

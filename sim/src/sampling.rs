@@ -117,7 +117,7 @@ mod tests {
     use crate::table::Table;
 
     fn square() -> Scenario {
-        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../scenarios/square.toml");
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/square.toml");
         Scenario::load(std::path::Path::new(path)).expect("shipped scenario")
     }
 

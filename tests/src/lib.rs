@@ -9,7 +9,7 @@ use world_state::Scenario;
 #[must_use]
 pub fn scenario_path(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../../scenarios")
+        .join("../scenarios")
         .join(format!("{name}.toml"))
 }
 

@@ -944,7 +944,7 @@ max = [1.0, 1.0, 0.6]
 
     #[test]
     fn an_arm_process_for_an_arm_the_scenario_lacks_is_refused_with_the_known_names() {
-        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/square.toml");
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/square.toml");
         let (scenario, right) = Scenario::load_for_arm(&path, "right").expect("right arm");
         assert_eq!(right, scenario.arms[1]);
         let e = Scenario::load_for_arm(&path, "middle").expect_err("no such arm");
