@@ -20,6 +20,16 @@ fn bgbg() -> PathBuf {
     target_dir().join("bgbg")
 }
 
+/// Whole cells run one at a time: seven processes each would starve one another on a 2-core
+/// machine. `cargo test` runs the tests of this file on parallel threads; each test holds this
+/// lock for its whole length (under nextest, one process per test, it is never contended).
+/// A test that failed poisons the lock; the next one still runs.
+fn one_cell_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
@@ -366,6 +376,7 @@ fn died(result: &serde_json::Value) -> Vec<&str> {
 
 #[test]
 fn the_default_scenario_assembles_across_processes() {
+    let _serial = one_cell_at_a_time();
     let cell = Cell::start("square", 1, &[]);
     let prefix = cell.prefix.clone();
     let (ok, result, dir) = cell.finish();
@@ -408,6 +419,7 @@ fn the_default_scenario_assembles_across_processes() {
 
 #[test]
 fn an_arm_killed_while_carrying_is_seen_gone_within_a_second_and_the_survivor_finishes() {
+    let _serial = one_cell_at_a_time();
     for seed in [2, 5, 7] {
         let mut cell = Cell::start("square", seed, &[]);
         let rt = runtime();
@@ -444,6 +456,7 @@ fn an_arm_killed_while_carrying_is_seen_gone_within_a_second_and_the_survivor_fi
 
 #[test]
 fn with_three_arms_the_survivors_take_over_the_killed_middle_arms_slice() {
+    let _serial = one_cell_at_a_time();
     // The middle hand's slice of the row lies outside both other hands'
     // assigned sets: the cell completes only if they grow over it.
     let mut cell = Cell::start("three-arms", 1, &[]);
@@ -479,6 +492,7 @@ fn with_three_arms_the_survivors_take_over_the_killed_middle_arms_slice() {
 
 #[test]
 fn a_killed_arm_restarted_rejoins_without_two_arms_holding_one_part() {
+    let _serial = one_cell_at_a_time();
     let mut cell = Cell::start("square", 4, &["--restart"]);
     let keys = cell.keys();
     let rt = runtime();
@@ -526,6 +540,7 @@ fn a_killed_arm_restarted_rejoins_without_two_arms_holding_one_part() {
 
 #[test]
 fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes_on_fresh_state() {
+    let _serial = one_cell_at_a_time();
     let cell = Cell::start("square", 3, &[]);
     let keys = cell.keys();
     let scenario = tests::scenario("square");
@@ -619,6 +634,7 @@ fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes_on_fresh_
 
 #[test]
 fn garbage_on_every_key_is_counted_and_survived() {
+    let _serial = one_cell_at_a_time();
     let cell = Cell::start_for("handover", 1, 30, &["--linger"]);
     let keys = cell.keys();
     let rt = runtime();
@@ -641,7 +657,7 @@ fn garbage_on_every_key_is_counted_and_survived() {
                 qy: 0.0,
                 qz: 0.0,
             },
-            gripper: bus::WireGripper::Closed,
+            gripper: bus::Gripper::Closed,
         };
         let nan_bytes = bus::encode(&nan_target).expect("encodes: NaN is caught on decode");
         let mut truncated = bus::encode(&bus::Progress {
@@ -706,6 +722,7 @@ fn garbage_on_every_key_is_counted_and_survived() {
 
 #[test]
 fn two_cells_with_different_prefixes_do_not_see_each_other() {
+    let _serial = one_cell_at_a_time();
     let a = Cell::start_for("handover", 1, 8, &["--linger"]);
     let b = Cell::start_for("handover", 2, 8, &["--linger"]);
     let rt = runtime();
@@ -729,6 +746,7 @@ fn two_cells_with_different_prefixes_do_not_see_each_other() {
 
 #[test]
 fn world_state_and_tag_filter_restarted_mid_run_the_cell_recovers() {
+    let _serial = one_cell_at_a_time();
     let cell = Cell::start("square", 1, &["--restart"]);
     let keys = cell.keys();
     let rt = runtime();
@@ -786,6 +804,7 @@ fn world_state_and_tag_filter_restarted_mid_run_the_cell_recovers() {
 
 #[test]
 fn bench_bus_measures_baseline_and_replanning_across_processes() {
+    let _serial = one_cell_at_a_time();
     // A smoke run of `bgbg bench bus` (figures are judged in docs/bus.md,
     // never here): echo processes, real agents, every line printed.
     let port = free_port();
