@@ -4,6 +4,8 @@
 //!
 //! Pure: plain data in, plain data out; no I/O, no clock, no allocation.
 
+/// The phase and gripper types are the bus messages' own (one definition each).
+pub use bus::{Gripper, Phase};
 use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
@@ -81,52 +83,6 @@ pub struct PeerSubGoal {
     pub energy: f64,
     /// Whether it holds that component.
     pub holding: bool,
-}
-
-/// What the hand is doing this tick.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Phase {
-    /// Nothing to do: returning to the home pose.
-    Idle,
-    /// Moving toward the pre-grasp above the sub-goal component.
-    Approach,
-    /// Aligned above it: descending to the grasp.
-    Descend,
-    /// In contact (`P = 1`): closing the gripper.
-    Grasp,
-    /// Carrying the component down its goal-loss gradient.
-    Carry,
-    /// Opening the gripper: placed, or improved as far as this set allows.
-    Release,
-    /// The hand is outside its set: moving back in (feasibility restoration).
-    Recover,
-}
-
-impl Phase {
-    /// Lower-case name, as written in CSV and JSON.
-    #[must_use]
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::Idle => "idle",
-            Self::Approach => "approach",
-            Self::Descend => "descend",
-            Self::Grasp => "grasp",
-            Self::Carry => "carry",
-            Self::Release => "release",
-            Self::Recover => "recover",
-        }
-    }
-}
-
-/// Gripper command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Gripper {
-    /// Open (release, or approach).
-    Open,
-    /// Closed (grasp or carry).
-    Closed,
 }
 
 /// The sub-goal this hand publishes for its peers.

@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, TypedPublisher, WireGripper,
-    WirePhase, WirePose, WorldSnapshot,
+    HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, TypedPublisher, WirePose,
+    WorldSnapshot,
 };
 use clap::Parser;
 use world_state::{ArmId, ArmSpec, ComponentId, ComponentState, RuntimeParams, Scenario};
@@ -48,20 +48,6 @@ pub struct Args {
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
-}
-
-/// Map a planner phase to the wire.
-#[must_use]
-pub fn wire_phase(p: Phase) -> WirePhase {
-    match p {
-        Phase::Idle => WirePhase::Idle,
-        Phase::Approach => WirePhase::Approach,
-        Phase::Descend => WirePhase::Descend,
-        Phase::Grasp => WirePhase::Grasp,
-        Phase::Carry => WirePhase::Carry,
-        Phase::Release => WirePhase::Release,
-        Phase::Recover => WirePhase::Recover,
-    }
 }
 
 /// Component views from a snapshot, or `None` when it is unusable for
@@ -274,26 +260,22 @@ impl Agent {
                     out.sub_goal.component.map(|c| c.0),
                     out.sub_goal.energy,
                     out.sub_goal.holding,
-                    wire_phase(out.sub_goal.phase),
+                    out.sub_goal.phase,
                 );
-                let gripper = match out.command.gripper {
-                    Gripper::Closed => WireGripper::Closed,
-                    Gripper::Open => WireGripper::Open,
-                };
-                (sub, Some((out.command.target, gripper)))
+                (sub, Some((out.command.target, out.command.gripper)))
             }
             (pose, h, _) => {
                 // Inputs stale: hold still where the hand is.
                 self.node.count("hold");
                 let hold = pose.zip(h).map(|(p, h)| {
                     let gripper = if h.gripper_closed {
-                        WireGripper::Closed
+                        Gripper::Closed
                     } else {
-                        WireGripper::Open
+                        Gripper::Open
                     };
                     (p, gripper)
                 });
-                ((None, 0.0, false, WirePhase::Hold), hold)
+                ((None, 0.0, false, Phase::Hold), hold)
             }
         };
         let (component, energy, holding, phase) = sub;
@@ -337,7 +319,7 @@ impl Agent {
             "sub_goal",
             serde_json::json!({
                 "component": component,
-                "phase": format!("{:?}", sub.phase).to_lowercase(),
+                "phase": sub.phase.as_str(),
                 "energy": sub.energy,
                 "holding": sub.holding,
             }),

@@ -126,7 +126,7 @@ pub fn peek_kind(bytes: &[u8]) -> Option<u16> {
 mod tests {
     use super::*;
     use crate::messages::{
-        Detections, HandTarget, SubGoalMsg, TagDetection, WireGripper, WirePhase, WirePose,
+        Detections, Gripper, HandTarget, Phase, SubGoalMsg, TagDetection, WirePose,
     };
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     use proptest::prelude::*;
@@ -146,7 +146,7 @@ mod tests {
             component: Some(3),
             energy: 0.25,
             holding: false,
-            phase: WirePhase::Approach,
+            phase: Phase::Approach,
             snapshot_seq: 7,
         }
     }
@@ -206,7 +206,7 @@ mod tests {
                 x: f64::INFINITY,
                 ..WirePose::from_isometry(&table_pose(0.0, 0.0, 0.0, 0.0))
             },
-            gripper: WireGripper::Open,
+            gripper: Gripper::Open,
         };
         assert!(matches!(
             decode::<HandTarget>(&encode(&target).expect("encode")),

@@ -180,25 +180,46 @@ impl Message for Progress {
     }
 }
 
-/// Planner phase on the wire (mirrors `agent_arm::Phase`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum WirePhase {
-    /// Idle.
+/// What an arm's hand is doing this tick: the planner's phase (`agent_arm::Planner::tick`), or
+/// [`Phase::Hold`] when its process did not plan. The one definition, used by the planner, the
+/// sub-goal message and every report; bincode writes the variant's index, so the order is part of
+/// the wire format (`SubGoal.v1`): append new phases, never reorder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Phase {
+    /// Nothing to do: returning to the home pose.
     Idle,
-    /// Approach.
+    /// Moving toward the pre-grasp above the sub-goal component.
     Approach,
-    /// Descend.
+    /// Aligned above it: descending to the grasp.
     Descend,
-    /// Grasp.
+    /// In contact (`P = 1`): closing the gripper.
     Grasp,
-    /// Carry.
+    /// Carrying the component down its goal-loss gradient.
     Carry,
-    /// Release.
+    /// Opening the gripper: placed, or improved as far as this set allows.
     Release,
-    /// Recover.
+    /// The hand is outside its set: moving back in (feasibility restoration).
     Recover,
-    /// Holding still: inputs stale or missing.
+    /// Not planned: the agent's inputs are stale or missing, and its hand holds still. The planner
+    /// never returns it.
     Hold,
+}
+
+impl Phase {
+    /// Lower-case name, as written in CSV files and JSON status.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Idle => "idle",
+            Self::Approach => "approach",
+            Self::Descend => "descend",
+            Self::Grasp => "grasp",
+            Self::Carry => "carry",
+            Self::Release => "release",
+            Self::Recover => "recover",
+            Self::Hold => "hold",
+        }
+    }
 }
 
 /// `<prefix>/arm/<arm>/subgoal`: what an arm works on, for its peers.
@@ -217,7 +238,7 @@ pub struct SubGoalMsg {
     /// Holding it.
     pub holding: bool,
     /// Phase.
-    pub phase: WirePhase,
+    pub phase: Phase,
     /// The world snapshot this decision was made on.
     pub snapshot_seq: u64,
 }
@@ -233,12 +254,12 @@ impl Message for SubGoalMsg {
     }
 }
 
-/// Gripper command or state on the wire.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum WireGripper {
-    /// Open.
+/// Gripper command: the planner's output and the hand target's field (the one definition).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Gripper {
+    /// Open (release, or approach).
     Open,
-    /// Closed.
+    /// Closed (grasp or carry).
     Closed,
 }
 
@@ -254,7 +275,7 @@ pub struct HandTarget {
     /// Target hand pose `h_{t+1}`.
     pub pose: WirePose,
     /// Gripper command.
-    pub gripper: WireGripper,
+    pub gripper: Gripper,
 }
 
 impl Message for HandTarget {

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use bus::{decode, encode, encoding_of, BusConfig, Keys, SubGoalMsg, WirePhase};
+use bus::{decode, encode, encoding_of, BusConfig, Keys, Phase, SubGoalMsg};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -38,7 +38,7 @@ async fn a_sub_goal_crosses_the_bus() {
         component: Some(2),
         energy: 0.5,
         holding: false,
-        phase: WirePhase::Approach,
+        phase: Phase::Approach,
         snapshot_seq: 3,
     };
     let payload = encode(&msg).expect("encode");

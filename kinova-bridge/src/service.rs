@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{HandStateMsg, HandTarget, Node, Role, Stream, WireGripper, WirePose};
+use bus::{Gripper, HandStateMsg, HandTarget, Node, Role, Stream, WirePose};
 use clap::{Parser, ValueEnum};
 use world_state::Scenario;
 use zenoh::handlers::FifoChannel;
@@ -138,7 +138,7 @@ pub async fn run(args: Args) -> Result<()> {
                 continue;
             };
             if bridge
-                .on_target(now, &pose, target.gripper == WireGripper::Closed)
+                .on_target(now, &pose, target.gripper == Gripper::Closed)
                 .is_err()
             {
                 node.count("refused_target");

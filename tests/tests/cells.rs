@@ -608,7 +608,7 @@ fn a_stopped_arm_is_treated_as_gone_and_its_hand_stops_then_it_resumes_on_fresh_
             let Ok(m) = bus::decode::<bus::SubGoalMsg>(&sample.payload().to_bytes()) else {
                 continue;
             };
-            if m.phase == bus::WirePhase::Hold {
+            if m.phase == bus::Phase::Hold {
                 holds += 1;
                 continue;
             }
