@@ -549,6 +549,70 @@ impl Checker<'_> {
         Ok(())
     }
 
+    /// Settings that are each valid but cannot work together; the error names both fields.
+    fn together(
+        &self,
+        p: &PlannerParams,
+        s: &SimParams,
+        r: &RuntimeParams,
+    ) -> Result<(), ScenarioError> {
+        if p.contact_threshold > s.grasp_threshold {
+            // The planner closes the gripper at P = 1 (eq:contact_dynamics) and waits in the
+            // grasp phase; a simulator that grants grasps only closer would never grant it.
+            return Err(self.fail(
+                "planner.contact_threshold",
+                format!(
+                    "({}) must not exceed sim.grasp_threshold ({}): the planner would close the \
+                     gripper where the simulator grants no grasp, and wait there",
+                    p.contact_threshold, s.grasp_threshold
+                ),
+            ));
+        }
+        // Each staleness limit must outlast the period of the stream it watches, or every
+        // input would count as stale between two messages.
+        for (field, limit_ms, rate_field, hz) in [
+            (
+                "runtime.watchdog_ms",
+                r.watchdog_ms,
+                "runtime.tick_hz",
+                r.tick_hz,
+            ),
+            (
+                "runtime.peer_stale_ms",
+                r.peer_stale_ms,
+                "runtime.tick_hz",
+                r.tick_hz,
+            ),
+            (
+                "runtime.input_stale_ms",
+                r.input_stale_ms,
+                "runtime.snapshot_hz",
+                r.snapshot_hz,
+            ),
+            (
+                "runtime.perception_stale_ms",
+                r.perception_stale_ms,
+                "runtime.camera_hz",
+                r.camera_hz,
+            ),
+        ] {
+            let period_ms = 1000.0 / hz;
+            // Limits are whole milliseconds; the cast is exact for any sane value.
+            #[allow(clippy::cast_precision_loss)]
+            let limit = limit_ms as f64;
+            if limit <= period_ms {
+                return Err(self.fail(
+                    field,
+                    format!(
+                        "({limit_ms} ms) must be longer than one period of {rate_field} \
+                         ({period_ms:.1} ms at {hz} Hz): every message would be stale before the next"
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn perception(
         &self,
         raw: &RawPerception,
@@ -792,6 +856,7 @@ impl Scenario {
         }
         disturbances.sort_by_key(|d| d.step);
         ck.runtime(&raw.runtime)?;
+        ck.together(&raw.planner, &raw.sim, &raw.runtime)?;
         let perception = ck.perception(&raw.perception, &components)?;
 
         Ok(Self {
@@ -911,6 +976,39 @@ max = [1.0, 1.0, 0.6]
                 "{MINIMAL}\n[[disturbance]]\nstep = 3\ncomponent = \"nope\"\npose = [0.0, 0.0, 0.0, 0.0]\n"
             )),
             "disturbance[0].component"
+        );
+    }
+
+    #[test]
+    fn settings_that_cannot_work_together_are_rejected_naming_both_fields() {
+        let err = |extra: &str| {
+            Scenario::parse(&format!("{MINIMAL}\n{extra}"), "<test>")
+                .expect_err("incompatible settings")
+                .to_string()
+        };
+        // The planner would close where the simulator grants no grasp.
+        let e = err("[planner]\ncontact_threshold = 2e-4\n[sim]\ngrasp_threshold = 1e-4\n");
+        assert!(
+            e.contains("planner.contact_threshold") && e.contains("sim.grasp_threshold"),
+            "{e}"
+        );
+        // Equal thresholds work together, and so does a tighter planner.
+        for planner in ["1e-4", "5e-5"] {
+            let ok = format!(
+                "{MINIMAL}\n[planner]\ncontact_threshold = {planner}\n[sim]\ngrasp_threshold = 1e-4\n"
+            );
+            assert!(Scenario::parse(&ok, "<test>").is_ok(), "{planner}");
+        }
+        // A watchdog shorter than the interval between targets halts the hand between any two.
+        let e = err("[runtime]\ntick_hz = 5.0\nwatchdog_ms = 150\n");
+        assert!(
+            e.contains("runtime.watchdog_ms") && e.contains("runtime.tick_hz"),
+            "{e}"
+        );
+        let e = err("[runtime]\ncamera_hz = 0.5\n");
+        assert!(
+            e.contains("runtime.perception_stale_ms") && e.contains("runtime.camera_hz"),
+            "{e}"
         );
     }
 
