@@ -70,6 +70,9 @@ pub struct Episode {
     pub components: usize,
     /// Every component placed and released at the end.
     pub assembled: bool,
+    /// Grasps the simulator granted on a part another hand already held
+    /// (`sim::MotionReport::contested`): the planner's conflict rule failed.
+    pub contested_grasps: u32,
 }
 
 impl Episode {
@@ -103,6 +106,50 @@ impl Episode {
     #[must_use]
     pub fn converged(&self) -> bool {
         self.final_loss() < CONVERGENCE_THRESHOLD
+    }
+
+    /// First step at which every component is placed and none is held:
+    /// **assembled**, the headline criterion (the paper's normalised-loss
+    /// criterion passes runs with a part still far from its goal).
+    #[must_use]
+    pub fn steps_to_assemble(&self) -> Option<u32> {
+        self.records
+            .iter()
+            .find(|r| r.placed == self.components && r.held_by.iter().all(Option::is_none))
+            .map(|r| r.step)
+    }
+
+    /// At the end of the run, the component farthest from its goal: its
+    /// index, position error (m) and yaw error (degrees). `goals` are the
+    /// scenario's goal poses by component id.
+    #[must_use]
+    pub fn farthest_from_goal(
+        &self,
+        goals: &[nalgebra::Isometry3<f64>],
+    ) -> Option<(usize, f64, f64)> {
+        let last = self.records.last()?;
+        last.poses
+            .iter()
+            .zip(goals)
+            .map(|(pose, goal)| {
+                let d = (pose.translation.vector - goal.translation.vector).norm();
+                let yaw = world_state::wrap_angle(world_state::yaw_of(pose) - world_state::yaw_of(goal));
+                (d, yaw.abs().to_degrees())
+            })
+            .enumerate()
+            .max_by(|a, b| a.1 .0.total_cmp(&b.1 .0))
+            .map(|(i, (d, yaw))| (i, d, yaw))
+    }
+
+    /// `Σ_n g_n` after `step` steps: the last row at or before it (a run
+    /// stopped when assembled stays as it ended).
+    #[must_use]
+    pub fn total_loss_at(&self, step: u32) -> f64 {
+        self.records
+            .iter()
+            .take_while(|r| r.step <= step)
+            .last()
+            .map_or(0.0, |r| r.total_loss)
     }
 }
 
@@ -155,6 +202,7 @@ pub fn run_episode(
     let mut tick_times = Vec::with_capacity(scenario.steps as usize * planners.len());
     let mut planner_time = Duration::ZERO;
     let mut sim_time = Duration::ZERO;
+    let mut contested_grasps = 0;
 
     let idle_arms = vec![
         ArmStep {
@@ -210,7 +258,8 @@ pub fn run_episode(
         let sim_start = Instant::now();
         for (planner, out) in planners.iter().zip(&outputs) {
             let close = out.command.gripper == Gripper::Closed;
-            table.command(planner.arm(), &out.command.target, close)?;
+            let report = table.command(planner.arm(), &out.command.target, close)?;
+            contested_grasps += u32::from(report.contested.is_some());
             published[usize::from(planner.arm().0)] = Some(PeerSubGoal {
                 arm: planner.arm(),
                 component: out.sub_goal.component,
@@ -256,6 +305,7 @@ pub fn run_episode(
         sim_time,
         components: scenario.components.len(),
         assembled,
+        contested_grasps,
     })
 }
 

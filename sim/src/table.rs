@@ -97,9 +97,10 @@ pub struct MotionReport {
     /// The carried part was held back more than `sim.slip_distance` and
     /// slipped out of the gripper.
     pub slipped: Option<ComponentId>,
-    /// The gripper closed on a component another hand holds (it grasps
-    /// nothing: a part has one holder). Never happens when the arms keep
-    /// to the paper's rule; the cell tests count it.
+    /// The gripper closed on a component another hand already holds: the
+    /// simulator grants it (the part is then held by both, and moves with
+    /// either hand), as a real gripper would. Planners must never cause it;
+    /// the assembly and cell tests count it and require zero.
     pub contested: Option<ComponentId>,
 }
 
@@ -306,10 +307,7 @@ impl Table {
             // closed on nothing, and the hand is where the arm put it.
             let lag = (self.hands[h].pose.translation.vector - target.translation.vector).norm();
             if lag > self.params.slip_distance {
-                if let Some((id, _)) = self.hands[h].holding.take() {
-                    self.held_by[usize::from(id.0)] = None;
-                    report.slipped = Some(id);
-                }
+                report.slipped = self.let_go(h);
                 self.hands[h].pose = *target;
             }
         }
@@ -320,35 +318,43 @@ impl Table {
         let hand = self.hands[h];
         if close && !hand.gripper_closed {
             let hand_f = pose_feature(&hand.pose);
-            let within = |i: usize| {
-                let d2 = feature_distance_sq(&hand_f, &pose_feature(&self.poses[i]));
-                (d2 < self.params.grasp_threshold).then_some((i, d2))
-            };
+            // The nearest part within reach of the fingers, held or not: a real gripper closes
+            // on whatever is there, and a part another hand already holds is then held by two.
             let nearest = (0..self.poses.len())
-                .filter(|&i| self.held_by[i].is_none())
-                .filter_map(within)
+                .filter_map(|i| {
+                    let d2 = feature_distance_sq(&hand_f, &pose_feature(&self.poses[i]));
+                    (d2 < self.params.grasp_threshold).then_some((i, d2))
+                })
                 .min_by(|a, b| a.1.total_cmp(&b.1));
-            let hand = &mut self.hands[h];
-            hand.gripper_closed = true;
+            let pose = hand.pose;
+            self.hands[h].gripper_closed = true;
             if let Some((i, _)) = nearest {
                 let id = self.specs[i].id;
-                hand.holding = Some((id, hand.pose.inverse() * self.poses[i]));
-                self.held_by[i] = Some(arm);
+                self.hands[h].holding = Some((id, pose.inverse() * self.poses[i]));
                 report.grasped = Some(id);
-            } else {
-                report.contested = (0..self.poses.len())
-                    .filter(|&i| self.held_by[i].is_some())
-                    .find_map(within)
-                    .map(|(i, _)| self.specs[i].id);
+                match self.held_by[i] {
+                    None => self.held_by[i] = Some(arm),
+                    Some(_) => report.contested = Some(id),
+                }
             }
         } else if !close && hand.gripper_closed {
-            let hand = &mut self.hands[h];
-            hand.gripper_closed = false;
-            if let Some((id, _)) = hand.holding.take() {
-                self.held_by[usize::from(id.0)] = None;
-                report.released = Some(id);
-            }
+            self.hands[h].gripper_closed = false;
+            report.released = self.let_go(h);
         }
+    }
+
+    /// Hand `h` lets go of what it holds. A part another hand also holds
+    /// (a contested grasp) stays held by that hand.
+    fn let_go(&mut self, h: usize) -> Option<ComponentId> {
+        let (id, _) = self.hands[h].holding.take()?;
+        let c = usize::from(id.0);
+        self.held_by[c] = self
+            .hands
+            .iter()
+            .position(|other| other.holding.is_some_and(|(o, _)| o == id))
+            .and_then(|other| u16::try_from(other).ok())
+            .map(ArmId);
+        Some(id)
     }
 
     fn move_hand(&mut self, h: usize, target: &Isometry3<f64>, report: &mut MotionReport) {
@@ -390,7 +396,7 @@ impl Table {
             }
             let saved = self.poses.clone();
             self.poses[c] = comp_pose;
-            match self.resolve_pushes(c) {
+            match self.resolve_pushes(c, Some(h)) {
                 Some(pushes) => {
                     report.pushes += pushes;
                     self.hands[h].pose = hand_pose;
@@ -410,7 +416,7 @@ impl Table {
     /// of pushes, or `None` when the overlap cannot be resolved (the chain
     /// pushes back into the moving component, or parts are pinned against
     /// the table).
-    fn resolve_pushes(&mut self, moved: usize) -> Option<u32> {
+    fn resolve_pushes(&mut self, moved: usize, mover: Option<usize>) -> Option<u32> {
         let slop = self.params.contact_slop;
         let n = self.poses.len();
         let mut active = vec![moved];
@@ -439,7 +445,7 @@ impl Table {
                 }
             }
             if next.is_empty() {
-                self.sync_held_hands(moved);
+                self.sync_held_hands(mover);
                 return Some(pushes);
             }
             active = next;
@@ -447,7 +453,7 @@ impl Table {
         let clear = (0..n)
             .all(|a| ((a + 1)..n).all(|b| self.penetration(a, b).is_none_or(|(d, _)| d <= slop)));
         if clear {
-            self.sync_held_hands(moved);
+            self.sync_held_hands(mover);
         }
         clear.then_some(pushes)
     }
@@ -524,13 +530,13 @@ impl Table {
     /// A component held by another hand that was pushed moves that hand with
     /// it: the arms are compliant (impedance control), so a carried part
     /// shoved by another carried part deflects the hand holding it.
-    fn sync_held_hands(&mut self, moved: usize) {
-        for hand in &mut self.hands {
+    fn sync_held_hands(&mut self, mover: Option<usize>) {
+        for (i, hand) in self.hands.iter_mut().enumerate() {
+            if Some(i) == mover {
+                continue;
+            }
             if let Some((id, grasp)) = hand.holding {
-                let c = usize::from(id.0);
-                if c != moved {
-                    hand.pose = self.poses[c] * grasp.inverse();
-                }
+                hand.pose = self.poses[usize::from(id.0)] * grasp.inverse();
             }
         }
     }
@@ -550,8 +556,9 @@ impl Table {
             return Err(SimError::NonFinitePose);
         }
         let saved = (self.poses.clone(), self.held_by.clone(), self.hands.clone());
-        if let Some(arm) = self.held_by[c].take() {
-            if let Some(hand) = self.hands.get_mut(usize::from(arm.0)) {
+        self.held_by[c] = None;
+        for hand in &mut self.hands {
+            if hand.holding.is_some_and(|(held, _)| held == id) {
                 hand.holding = None;
             }
         }
@@ -559,7 +566,7 @@ impl Table {
         let rest = self.rest_height(c, &pose);
         pose.translation.vector.z = pose.translation.vector.z.max(rest);
         self.poses[c] = pose;
-        if self.resolve_pushes(c).is_none() {
+        if self.resolve_pushes(c, None).is_none() {
             (self.poses, self.held_by, self.hands) = saved;
             return Err(SimError::Blocked(id));
         }
@@ -725,7 +732,7 @@ max = [1.0, 1.0, 0.6]
     }
 
     #[test]
-    fn closing_on_a_part_another_hand_holds_grasps_nothing_and_is_reported() {
+    fn closing_on_a_part_another_hand_holds_is_granted_and_reported_as_contested() {
         let a = table_pose(0.0, 0.0, 0.021, 0.0);
         let mut t = table(a, table_pose(0.0, 0.6, 0.021, 0.0));
         t.place_hand(ArmId(0), &a).expect("hand");
@@ -734,10 +741,23 @@ max = [1.0, 1.0, 0.6]
         assert_eq!(first.grasped, Some(ComponentId(0)));
         assert_eq!(first.contested, None);
         let second = t.command(ArmId(1), &a, true).expect("second grasp");
-        assert_eq!(second.grasped, None);
+        assert_eq!(second.grasped, Some(ComponentId(0)));
         assert_eq!(second.contested, Some(ComponentId(0)));
         assert_eq!(t.held_by()[0], Some(ArmId(0)));
-        assert_eq!(t.hands()[1].holding, None);
+        assert_eq!(t.hands()[1].holding.map(|(id, _)| id), Some(ComponentId(0)));
+        // Either hand moves the part; the other (compliant) hand goes with it.
+        let lifted = table_pose(0.0, 0.0, 0.1, 0.0);
+        t.command(ArmId(0), &lifted, true).expect("lift");
+        for hand in t.hands() {
+            assert!((hand.pose.translation.vector.z - 0.1).abs() < 1e-9);
+        }
+        // The first holder lets go: the second still holds it.
+        let r = t.command(ArmId(0), &lifted, false).expect("release");
+        assert_eq!(r.released, Some(ComponentId(0)));
+        assert_eq!(t.held_by()[0], Some(ArmId(1)));
+        let r = t.command(ArmId(1), &lifted, false).expect("release");
+        assert_eq!(r.released, Some(ComponentId(0)));
+        assert_eq!(t.held_by()[0], None);
     }
 
     #[test]

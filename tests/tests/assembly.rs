@@ -20,10 +20,18 @@ fn component_loss(s: &Scenario, e: &Episode, row: usize, c: usize) -> f64 {
 }
 
 #[test]
-fn square_converges_on_every_seed_of_a_sample() {
+fn square_assembles_on_every_seed_of_a_sample() {
+    // Assembled (every part within ε_g of its goal, none held), not only the
+    // paper's normalised-loss criterion, which passes a run with one part
+    // still far from its goal.
     let s = scenario("square");
-    let failed: Vec<u64> = (0..24).filter(|&seed| !run(&s, seed).converged()).collect();
-    assert!(failed.is_empty(), "seeds that did not converge: {failed:?}");
+    let failed: Vec<u64> = (0..24)
+        .filter(|&seed| {
+            let e = run(&s, seed);
+            !(e.assembled && e.converged())
+        })
+        .collect();
+    assert!(failed.is_empty(), "seeds that did not assemble: {failed:?}");
 }
 
 #[test]
@@ -76,6 +84,10 @@ fn two_arms_never_hold_the_same_component_and_parts_never_interpenetrate() {
         let s = scenario(name);
         for seed in 0..6 {
             let e = run(&s, seed);
+            // The simulator grants a grasp on a part another hand holds
+            // (sim's `closing_on_a_part_another_hand_holds_is_granted...`),
+            // so only the planner's conflict rule keeps this at zero.
+            assert_eq!(e.contested_grasps, 0, "{name} seed {seed}");
             for row in &e.records {
                 let held: Vec<ComponentId> = row.arms.iter().filter_map(|a| a.holding).collect();
                 let mut unique = held.clone();
