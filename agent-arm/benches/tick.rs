@@ -1,28 +1,32 @@
-//! One planner tick of one hand for 8, 32 and 128 components.
+//! One planner tick of one hand for 8, 32 and 128 components, in each
+//! situation a tick meets: approaching, carrying, releasing, and carrying a
+//! part toward the set's edge for a handover.
 //! `cargo bench -p agent-arm --bench tick`
 
-use agent_arm::fixture::Fixture;
+use agent_arm::fixture::{Fixture, Situation};
 use agent_arm::{Planner, PlannerParams, TickInput};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 fn tick(c: &mut Criterion) {
-    let mut group = c.benchmark_group("planner_tick");
-    for n in [8u16, 32, 128] {
-        let f = Fixture::new(n);
-        let planner = Planner::new(&f.arm, PlannerParams::default());
-        group.throughput(Throughput::Elements(u64::from(n)));
-        group.bench_with_input(BenchmarkId::from_parameter(n), &f, |b, f| {
-            b.iter(|| {
-                planner.tick(std::hint::black_box(&TickInput {
-                    hand: &f.hand,
-                    components: &f.components,
-                    peers: &f.peers,
-                    published: None,
-                }))
+    for situation in Situation::ALL {
+        let mut group = c.benchmark_group(format!("planner_tick/{}", situation.name()));
+        for n in [8u16, 32, 128] {
+            let f = Fixture::with(n, situation);
+            let planner = Planner::new(&f.arm, PlannerParams::default());
+            group.throughput(Throughput::Elements(u64::from(n)));
+            group.bench_with_input(BenchmarkId::from_parameter(n), &f, |b, f| {
+                b.iter(|| {
+                    planner.tick(std::hint::black_box(&TickInput {
+                        hand: &f.hand,
+                        components: &f.components,
+                        peers: &f.peers,
+                        published: None,
+                    }))
+                });
             });
-        });
+        }
+        group.finish();
     }
-    group.finish();
 }
 
 criterion_group!(benches, tick);

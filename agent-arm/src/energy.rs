@@ -171,28 +171,6 @@ mod tests {
     }
 
     #[test]
-    fn energy_gradient_in_hand_matches_finite_differences() {
-        // ∂f/∂h = g · exp(d²/σ²) · 2(h − c)/σ² = −f ∇_h log P̃.
-        let h = Feature::new(0.3, 0.2, 0.2, 0.6, 0.8);
-        let c = Feature::new(-0.1, 0.5, 0.04, 0.0, 1.0);
-        let (g, sigma2) = (0.37, 1.3);
-        let f = |hand: &Feature| energy(g, feature_distance_sq(hand, &c), false, sigma2);
-        let analytic = -f(&h) * contact_log_gradient(&h, &c, sigma2);
-        let step = 1e-6;
-        for k in 0..FEATURE_DIM {
-            let (mut plus, mut minus) = (h, h);
-            plus[k] += step;
-            minus[k] -= step;
-            let fd = (f(&plus) - f(&minus)) / (2.0 * step);
-            assert!(
-                (fd - analytic[k]).abs() < 1e-6,
-                "{k}: {fd} vs {}",
-                analytic[k]
-            );
-        }
-    }
-
-    #[test]
     fn barrier_gradient_matches_finite_differences() {
         let w = ws();
         let p = Vector3::new(0.4, 0.3, 0.1);

@@ -667,6 +667,57 @@ mod tests {
     }
 
     #[test]
+    fn selection_weighs_goal_loss_against_hand_distance_as_g_over_p() {
+        // f = g · exp(d²/σ²) with σ² = 1 m² (energy::energy): neither the
+        // smallest goal loss nor the nearest part wins on its own.
+        let p = planner();
+        let h = hand(-0.8, -0.8, 0.021);
+        // 10 cm from its goal but 2.3 m from the hand: f = 0.01 · e^5.12 ≈ 1.7.
+        let near_goal_far_from_hand = view(
+            0,
+            table_pose(0.8, 0.8, 0.021, 0.0),
+            table_pose(0.9, 0.8, 0.021, 0.0),
+            None,
+        );
+        // 30 cm from its goal, 10 cm from the hand: f = 0.09 · e^0.01 ≈ 0.091.
+        let far_goal_near_hand = view(
+            1,
+            table_pose(-0.7, -0.8, 0.021, 0.0),
+            table_pose(-0.7, -0.5, 0.021, 0.0),
+            None,
+        );
+        let out = tick(&p, &h, &[near_goal_far_from_hand, far_goal_near_hand], &[]);
+        assert_eq!(
+            out.sub_goal.component,
+            Some(ComponentId(1)),
+            "not the smallest g"
+        );
+        assert!((out.sub_goal.energy - 0.09 * 0.01f64.exp()).abs() < 1e-9);
+
+        // 50 cm from its goal, 5 cm from the hand: f = 0.25 · e^0.0025 ≈ 0.25.
+        let nearest = view(
+            2,
+            table_pose(-0.75, -0.8, 0.021, 0.0),
+            table_pose(-0.25, -0.8, 0.021, 0.0),
+            None,
+        );
+        // 20 cm from its goal, 50 cm from the hand: f = 0.04 · e^0.25 ≈ 0.051.
+        let closer_to_goal = view(
+            3,
+            table_pose(-0.3, -0.8, 0.021, 0.0),
+            table_pose(-0.3, -0.6, 0.021, 0.0),
+            None,
+        );
+        let out = tick(&p, &h, &[nearest, closer_to_goal], &[]);
+        assert_eq!(
+            out.sub_goal.component,
+            Some(ComponentId(3)),
+            "not the nearest part"
+        );
+        assert!((out.sub_goal.energy - 0.04 * 0.25f64.exp()).abs() < 1e-9);
+    }
+
+    #[test]
     fn a_part_hovering_at_the_placed_threshold_stays_mine_once_chosen() {
         let p = planner();
         let goal = table_pose(0.0, 0.0, 0.021, 0.0);

@@ -4,8 +4,8 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use agent_arm::fixture::Fixture;
-use agent_arm::{Planner, PlannerParams, TickInput};
+use agent_arm::fixture::{Fixture, Situation};
+use agent_arm::{Phase, Planner, PlannerParams, TickInput};
 
 struct Counting;
 
@@ -32,31 +32,54 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// The phases a tick in each situation must produce: the allocation count is
+/// only meaningful if the ticks took the path the situation names.
+fn expected(situation: Situation) -> &'static [Phase] {
+    match situation {
+        Situation::Approach => &[Phase::Approach, Phase::Descend, Phase::Grasp],
+        Situation::Carry | Situation::Handover => &[Phase::Carry],
+        Situation::Release => &[Phase::Release],
+    }
+}
+
 #[test]
-fn a_tick_does_not_allocate() {
-    for n in [8u16, 32, 128] {
-        let f = Fixture::new(n);
-        let planner = Planner::new(&f.arm, PlannerParams::default());
-        let mut hand = f.hand;
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
-        let mut phases = 0usize;
-        for _ in 0..200 {
-            let out = planner.tick(&TickInput {
-                hand: &hand,
-                components: &f.components,
-                peers: &f.peers,
-                published: None,
-            });
-            hand.pose = out.command.target;
-            phases += out.sub_goal.phase as usize;
+fn a_tick_does_not_allocate_in_any_situation() {
+    for situation in Situation::ALL {
+        for n in [8u16, 32, 128] {
+            let f = Fixture::with(n, situation);
+            let planner = Planner::new(&f.arm, PlannerParams::default());
+            let mut hand = f.hand;
+            let before = ALLOCATIONS.load(Ordering::SeqCst);
+            let mut wrong = None;
+            for _ in 0..200 {
+                let out = planner.tick(&TickInput {
+                    hand: &hand,
+                    components: &f.components,
+                    peers: &f.peers,
+                    published: None,
+                });
+                if !expected(situation).contains(&out.sub_goal.phase) && wrong.is_none() {
+                    wrong = Some(out.sub_goal.phase);
+                }
+                // Approaching, close the loop: the hand goes where commanded
+                // (toward the pre-grasp, then down). Holding, the same tick
+                // again: a carried part reaches its goal and is released.
+                if situation == Situation::Approach {
+                    hand.pose = out.command.target;
+                }
+            }
+            let after = ALLOCATIONS.load(Ordering::SeqCst);
+            let name = situation.name();
+            assert_eq!(
+                wrong, None,
+                "{name}, {n} components: a tick left the situation"
+            );
+            assert_eq!(
+                after - before,
+                0,
+                "{name}, {n} components: {} allocations",
+                after - before
+            );
         }
-        let after = ALLOCATIONS.load(Ordering::SeqCst);
-        assert_eq!(
-            after - before,
-            0,
-            "{n} components: {} allocations",
-            after - before
-        );
-        assert!(phases > 0, "the ticks did real work");
     }
 }
