@@ -99,6 +99,9 @@ pub struct ConvergenceArgs {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    /// Step budget of the `within_budget` counts (the authors' setting: 180).
+    #[arg(long, default_value_t = crate::bench::AUTHORS_BUDGET, value_parser = clap::value_parser!(u32).range(1..))]
+    pub budget: u32,
 }
 
 /// `bgbg bench timing`.
@@ -183,10 +186,19 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     );
     println!("seed          {}", args.seed);
     println!("steps         {last} of {}", scenario.steps);
+    let placed = episode.records.last().map_or(0, |r| r.placed);
     println!(
-        "assembled     {}",
-        if episode.assembled { "yes" } else { "no" }
+        "assembled     {} (placed {placed}/{})",
+        if episode.assembled { "yes" } else { "no" },
+        scenario.components.len()
     );
+    let goals: Vec<_> = scenario.components.iter().map(|c| c.goal).collect();
+    if let Some((c, d, yaw)) = episode.farthest_from_goal(&goals) {
+        println!(
+            "farthest      {} {d:.3} m and {yaw:.1} deg from its goal",
+            scenario.components[c].name
+        );
+    }
     println!(
         "final loss    {:.5} (normalised; converged below {CONVERGENCE_THRESHOLD})",
         episode.final_loss()
@@ -242,7 +254,7 @@ fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
     })?;
     bar.finish_and_clear();
     ensure_dir(&args.out)?;
-    let summary = convergence_summary(&scenario, args.seed, &episodes);
+    let summary = convergence_summary(&scenario, args.seed, args.budget, &episodes);
     write_json(&args.out.join("summary.json"), &summary)?;
     let curves: Vec<Vec<f64>> = episodes
         .iter()
@@ -253,15 +265,25 @@ fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
         &format!("{}: {} runs from seed {}", scenario.name, runs, args.seed),
         &curves,
     )?;
-    if let Some(m) = summary.steps_to_converge_median {
+    let n = summary.runs;
+    if let Some(m) = summary.steps_to_assemble_median {
         println!(
-            "steps to converge median={m:.0} max={}",
-            summary.steps_to_converge_max.unwrap_or(0)
+            "steps to assemble median={m:.0} max={}",
+            summary.steps_to_assemble_max.unwrap_or(0)
         );
     }
-    println!("assembled {}/{}", summary.assembled, summary.runs);
+    println!(
+        "paper's criterion (normalised loss < {}): converged {}/{n} (each run's own maximum), {}/{n} (one normaliser for all runs)",
+        summary.threshold, summary.converged, summary.converged_common
+    );
+    let b = &summary.within_budget;
+    println!(
+        "within {} steps: assembled {}/{n}, converged {}/{n} (own maximum), {}/{n} (one normaliser)",
+        summary.budget_steps, b.assembled, b.converged, b.converged_common
+    );
+    println!("contested grasps {}", summary.contested_grasps);
     println!("wrote {}", args.out.join("summary.json").display());
-    println!("converged {}/{}", summary.converged, summary.runs);
+    println!("assembled {}/{n}", summary.assembled);
     Ok(ExitCode::SUCCESS)
 }
 

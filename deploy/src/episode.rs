@@ -133,7 +133,8 @@ impl Episode {
             .zip(goals)
             .map(|(pose, goal)| {
                 let d = (pose.translation.vector - goal.translation.vector).norm();
-                let yaw = world_state::wrap_angle(world_state::yaw_of(pose) - world_state::yaw_of(goal));
+                let yaw =
+                    world_state::wrap_angle(world_state::yaw_of(pose) - world_state::yaw_of(goal));
                 (d, yaw.abs().to_degrees())
             })
             .enumerate()

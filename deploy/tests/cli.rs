@@ -34,7 +34,11 @@ fn run_writes_the_trajectory_and_the_loss_plot() {
     ]);
     assert!(o.status.success(), "{}", text(&o.stderr));
     let stdout = text(&o.stdout);
-    assert!(stdout.contains("assembled     yes"), "{stdout}");
+    assert!(
+        stdout.contains("assembled     yes (placed 2/2)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("farthest      "), "{stdout}");
     let csv = std::fs::read_to_string(dir.path().join("trajectory.csv")).expect("csv");
     let mut lines = csv.lines();
     let header = lines.next().expect("header");
@@ -103,7 +107,7 @@ fn invalid_arguments_are_rejected() {
 }
 
 #[test]
-fn bench_convergence_writes_the_summary_and_ends_with_the_count() {
+fn bench_convergence_writes_the_summary_and_ends_with_the_assembled_count() {
     let dir = tempfile::tempdir().expect("tempdir");
     let out = dir.path().to_str().expect("utf-8 path");
     let o = bgbg(&[
@@ -122,7 +126,7 @@ fn bench_convergence_writes_the_summary_and_ends_with_the_count() {
     let stdout = text(&o.stdout);
     let last = stdout.lines().last().expect("output");
     assert!(
-        last.starts_with("converged ") && last.ends_with("/3"),
+        last.starts_with("assembled ") && last.ends_with("/3"),
         "{last}"
     );
     let summary: serde_json::Value = serde_json::from_str(
@@ -141,7 +145,28 @@ fn bench_convergence_writes_the_summary_and_ends_with_the_count() {
         .filter(|r| r["final_loss"].as_f64().is_some_and(|l| l < 0.05))
         .count();
     assert_eq!(summary["converged"], converged);
-    assert!(last == format!("converged {converged}/3"));
+    let assembled = per_run.iter().filter(|r| r["assembled"] == true).count();
+    assert_eq!(summary["assembled"], assembled);
+    assert!(last == format!("assembled {assembled}/3"), "{last}");
+    // The authors' setting beside the headline: a 180-step budget, and one
+    // normaliser for all runs (the largest total loss of any run).
+    assert_eq!(summary["budget_steps"], 180);
+    let within = per_run
+        .iter()
+        .filter(|r| r["steps_to_assemble"].as_u64().is_some_and(|s| s <= 180))
+        .count();
+    assert_eq!(summary["within_budget"]["assembled"], within);
+    let common = summary["common_normaliser"].as_f64().expect("normaliser");
+    assert!(common > 0.0);
+    for r in per_run {
+        // The common normaliser is at least each run's own maximum.
+        assert!(
+            r["final_loss_common"].as_f64() <= r["final_loss"].as_f64(),
+            "{r}"
+        );
+    }
+    assert_eq!(summary["contested_grasps"], 0);
+    assert!(stdout.contains("within 180 steps: assembled "), "{stdout}");
     assert!(dir.path().join("loss_curves.png").exists());
 }
 
