@@ -12,5 +12,6 @@ pub mod clearance;
 pub mod gen3;
 pub mod ik;
 pub mod joint_motion;
+pub mod ros2;
 pub mod service;
 pub mod tracking;

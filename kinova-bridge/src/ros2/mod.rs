@@ -1,0 +1,15 @@
+//! ROS 2's wire format as rmw_zenoh puts it on zenoh, for talking to
+//! ros2_kortex's controllers without a ROS install: the message types the
+//! bridge exchanges, their CDR encoding, the 33-byte attachment every sample
+//! carries, and the key expressions (`../shared/hardware/ros2-zenoh.md`).
+//! Pure: bytes in, bytes out.
+
+pub mod attachment;
+pub mod cdr;
+pub mod keys;
+pub mod msgs;
+pub mod type_hash;
+
+pub use attachment::Attachment;
+pub use cdr::{decode, encode, CdrError};
+pub use msgs::{Duration, Header, JointState, JointTrajectory, JointTrajectoryPoint, Time};

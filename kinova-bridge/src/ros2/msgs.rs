@@ -1,0 +1,105 @@
+//! The ROS 2 message types the bridge exchanges with ros2_kortex, field for
+//! field as their `.msg` files define them (ROS 2 Jazzy), so that serde and
+//! CDR lay them out as rosidl does. One definition each.
+
+use serde::{Deserialize, Serialize};
+
+/// `builtin_interfaces/msg/Time`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Time {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds, 0..1e9.
+    pub nanosec: u32,
+}
+
+/// `builtin_interfaces/msg/Duration`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Duration {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds, 0..1e9.
+    pub nanosec: u32,
+}
+
+impl Duration {
+    /// From seconds (finite, non-negative, below 2³¹ s); `None` otherwise.
+    #[must_use]
+    pub fn from_secs(s: f64) -> Option<Self> {
+        if !(s.is_finite() && (0.0..2_147_483_647.0).contains(&s)) {
+            return None;
+        }
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let (sec, nanosec) = (s.floor() as i32, ((s - s.floor()) * 1e9).round() as u32);
+        Some(if nanosec >= 1_000_000_000 {
+            Self {
+                sec: sec + 1,
+                nanosec: 0,
+            }
+        } else {
+            Self { sec, nanosec }
+        })
+    }
+}
+
+impl Time {
+    /// From nanoseconds since the epoch; `None` past the year 2038.
+    #[must_use]
+    pub fn from_nanos(ns: u64) -> Option<Self> {
+        let sec = i32::try_from(ns / 1_000_000_000).ok()?;
+        let nanosec = u32::try_from(ns % 1_000_000_000).ok()?;
+        Some(Self { sec, nanosec })
+    }
+}
+
+/// `std_msgs/msg/Header`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    /// Stamp.
+    pub stamp: Time,
+    /// Frame.
+    pub frame_id: String,
+}
+
+/// `trajectory_msgs/msg/JointTrajectoryPoint`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointTrajectoryPoint {
+    /// Positions, rad.
+    pub positions: Vec<f64>,
+    /// Velocities, rad/s (empty or one per joint).
+    pub velocities: Vec<f64>,
+    /// Accelerations, rad/s².
+    pub accelerations: Vec<f64>,
+    /// Efforts.
+    pub effort: Vec<f64>,
+    /// When to be there, from the trajectory's start.
+    pub time_from_start: Duration,
+}
+
+/// `trajectory_msgs/msg/JointTrajectory`: what
+/// `joint_trajectory_controller/joint_trajectory` subscribes to.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointTrajectory {
+    /// Header (a zero stamp means "start now").
+    pub header: Header,
+    /// Joint names, in the order of every point's arrays.
+    pub joint_names: Vec<String>,
+    /// Points.
+    pub points: Vec<JointTrajectoryPoint>,
+}
+
+/// `sensor_msgs/msg/JointState`: what `joint_state_broadcaster` publishes on
+/// `joint_states`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct JointState {
+    /// Header.
+    pub header: Header,
+    /// Joint names.
+    pub name: Vec<String>,
+    /// Positions, rad.
+    pub position: Vec<f64>,
+    /// Velocities, rad/s.
+    pub velocity: Vec<f64>,
+    /// Efforts.
+    pub effort: Vec<f64>,
+}
