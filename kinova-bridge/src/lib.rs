@@ -10,6 +10,7 @@
 pub mod bridge;
 pub mod clearance;
 pub mod gen3;
+pub mod gen3_arm;
 pub mod ik;
 pub mod joint_motion;
 pub mod ros2;

@@ -1,0 +1,232 @@
+//! A simulated Gen3 in joint space, driven through the same path a real arm
+//! will be: each control cycle the bridge's Cartesian set point becomes a
+//! tool pose (gripper down), inverse kinematics warm-started from the
+//! current joints gives the joints, and the joint-space limits move the arm
+//! toward them; the measured hand pose is the forward kinematics. Pure
+//! state machine: time is an argument. Also: which points of a workspace set
+//! an arm at a given base pose cannot reach.
+
+use nalgebra::{Isometry3, Vector3};
+use world_state::{table_pose, Workspace};
+
+use crate::bridge::ArmBackend;
+use crate::gen3::{ArmModel, Joints, HOME};
+use crate::ik::{hand_target_in_base, solve, IkParams, IkSolution};
+use crate::joint_motion::{step, JointState};
+use crate::tracking::SetPoint;
+
+/// The hand pose (x, y, z, yaw; table frame, z up) of a tool pointing down:
+/// the bridge's and the planner's convention.
+#[must_use]
+pub fn hand_pose_of_tool(base: &Isometry3<f64>, tool_in_base: &Isometry3<f64>) -> Isometry3<f64> {
+    let tool = base * tool_in_base;
+    let x = tool.rotation * Vector3::x();
+    let p = tool.translation.vector;
+    table_pose(p.x, p.y, p.z, x.y.atan2(x.x))
+}
+
+/// A simulated Gen3: joints integrated within their limits.
+#[derive(Debug, Clone)]
+pub struct Gen3Arm {
+    model: ArmModel,
+    base: Isometry3<f64>,
+    state: JointState,
+    posture: Joints,
+    ik: IkParams,
+    gripper_closed: bool,
+    last: Option<IkSolution>,
+}
+
+impl Gen3Arm {
+    /// At rest at joints `q` (clamped into range), gripper open. `base` is
+    /// the arm's base pose in the table frame.
+    #[must_use]
+    pub fn new(model: ArmModel, base: Isometry3<f64>, q: &Joints) -> Self {
+        let q = model.clamp(q);
+        Self {
+            model,
+            base,
+            state: JointState::at_rest(q),
+            posture: Joints::from(HOME),
+            ik: IkParams::default(),
+            gripper_closed: false,
+            last: None,
+        }
+    }
+
+    /// The commanded (and, simulated, measured) joints.
+    #[must_use]
+    pub fn joints(&self) -> &JointState {
+        &self.state
+    }
+
+    /// Whether the last set point's pose was reachable; `None` before the
+    /// first command.
+    #[must_use]
+    pub fn reached(&self) -> Option<bool> {
+        self.last.map(|s| s.reached)
+    }
+
+    /// The last inverse-kinematics result.
+    #[must_use]
+    pub fn last_solution(&self) -> Option<&IkSolution> {
+        self.last.as_ref()
+    }
+}
+
+impl ArmBackend for Gen3Arm {
+    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), String> {
+        if !sp.q.iter().all(|v| v.is_finite()) {
+            return Err("non-finite set point".into());
+        }
+        let target = hand_target_in_base(&self.base, sp.q[0], sp.q[1], sp.q[2], sp.q[3]);
+        let s = solve(&self.model, &target, &self.state.q, &self.posture, &self.ik);
+        // Unreachable: the nearest joints the solver found, still moved
+        // within the limits; the bridge reports it.
+        self.state = step(&self.model, &self.state, &s.q, dt);
+        self.last = Some(s);
+        self.gripper_closed = close_gripper;
+        Ok(())
+    }
+
+    fn measured(&self) -> (Isometry3<f64>, bool) {
+        (
+            hand_pose_of_tool(&self.base, &self.model.fk(&self.state.q)),
+            self.gripper_closed,
+        )
+    }
+}
+
+/// Points of `workspace` (a grid of `n` per axis over its box, corners
+/// included, inside its reach ball if it has one) that an arm at `base`
+/// cannot reach with the gripper pointing down, tried from Home and from
+/// Retract. Empty when the whole grid is reachable.
+#[must_use]
+pub fn unreachable_points(
+    model: &ArmModel,
+    base: &Isometry3<f64>,
+    workspace: &Workspace,
+    n: usize,
+) -> Vec<Vector3<f64>> {
+    let n = n.max(2);
+    let seeds = [Joints::from(HOME), Joints::from(crate::gen3::RETRACT)];
+    let params = IkParams::default();
+    let mut out = Vec::new();
+    #[allow(clippy::cast_precision_loss)]
+    let at = |k: usize, lo: f64, hi: f64| lo + (hi - lo) * k as f64 / (n - 1) as f64;
+    for i in 0..n {
+        for j in 0..n {
+            for k in 0..n {
+                let p = Vector3::new(
+                    at(i, workspace.min.x, workspace.max.x),
+                    at(j, workspace.min.y, workspace.max.y),
+                    at(k, workspace.min.z, workspace.max.z),
+                );
+                if workspace
+                    .reach
+                    .is_some_and(|r| (p - r.base).norm() > r.radius)
+                {
+                    continue;
+                }
+                let target = hand_target_in_base(base, p.x, p.y, p.z, 0.0);
+                let reached = seeds
+                    .iter()
+                    .any(|seed| solve(model, &target, seed, seed, &params).reached);
+                if !reached {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bridge::Bridge;
+    use crate::gen3::DOF;
+    use crate::tracking::Limits;
+
+    fn model() -> ArmModel {
+        ArmModel::gen3().expect("shipped model")
+    }
+
+    fn limits(ws: Workspace) -> Limits {
+        Limits {
+            max_speed: 0.25,
+            max_accel: 1.0,
+            max_yaw_rate: 1.0,
+            workspace: ws,
+        }
+    }
+
+    #[test]
+    fn the_bridge_drives_the_joint_space_arm_to_a_target_within_the_joint_limits() {
+        let m = model();
+        let base = Isometry3::translation(0.0, 0.3, 0.0);
+        let mut arm = Gen3Arm::new(m.clone(), base, &Joints::from(HOME));
+        let (start, _) = arm.measured();
+        let ws = Workspace::boxed(Vector3::new(0.2, -0.4, 0.0), Vector3::new(0.8, 0.8, 0.6));
+        let mut bridge = Bridge::new(&start, limits(ws), 0.3, 0.1);
+        let target = table_pose(0.55, 0.0, 0.1, 0.5);
+        let dt = 0.01;
+        let mut previous = *arm.joints();
+        for k in 0..800 {
+            let now = f64::from(k) * dt;
+            if k % 10 == 0 {
+                bridge.on_target(now, &target, false).expect("finite");
+            }
+            let sp = bridge.set_point(now);
+            arm.command(&sp, bridge.close_gripper(), dt)
+                .expect("finite");
+            let j = arm.joints();
+            assert!(m.within_limits(&j.q));
+            for i in 0..DOF {
+                let joint = &m.joints[i];
+                assert!(j.dq[i].abs() <= joint.planning_speed * (1.0 + 1e-9));
+                assert!(
+                    (j.dq[i] - previous.dq[i]).abs() <= joint.planning_accel * dt * (1.0 + 1e-6)
+                );
+            }
+            previous = *j;
+        }
+        let (end, _) = arm.measured();
+        let err = (end.translation.vector - target.translation.vector).norm();
+        assert!(err < 2e-3, "hand {err} m from the target");
+        assert!(arm.reached() == Some(true));
+        let yaw = world_state::yaw_of(&end);
+        assert!((yaw - 0.5).abs() < 1e-2, "{yaw}");
+    }
+
+    #[test]
+    fn an_out_of_reach_set_point_is_flagged_and_the_joints_stay_in_range() {
+        let m = model();
+        let mut arm = Gen3Arm::new(m.clone(), Isometry3::identity(), &Joints::from(HOME));
+        let far = SetPoint::at_rest(&table_pose(2.0, 0.0, 0.2, 0.0));
+        for _ in 0..200 {
+            arm.command(&far, false, 0.01).expect("finite");
+            assert!(m.within_limits(&arm.joints().q));
+        }
+        assert_eq!(arm.reached(), Some(false));
+        let nan = SetPoint::at_rest(&table_pose(f64::NAN, 0.0, 0.2, 0.0));
+        assert!(arm.command(&nan, false, 0.01).is_err());
+    }
+
+    #[test]
+    fn a_set_larger_than_the_arm_reaches_names_the_points_it_cannot_reach() {
+        let m = model();
+        let base = Isometry3::identity();
+        let near = Workspace::boxed(
+            Vector3::new(0.3, -0.25, 0.05),
+            Vector3::new(0.55, 0.25, 0.3),
+        );
+        let missed = unreachable_points(&m, &base, &near, 3);
+        assert!(missed.is_empty(), "{missed:?}");
+        let table = Workspace::boxed(Vector3::new(-1.6, -1.2, 0.0), Vector3::new(1.6, 1.8, 0.6));
+        let out = unreachable_points(&m, &base, &table, 3);
+        assert!(out
+            .iter()
+            .any(|p| (p - Vector3::new(1.6, 1.8, 0.6)).norm() < 1e-9));
+    }
+}
