@@ -7,6 +7,7 @@
 pub mod attachment;
 pub mod cdr;
 pub mod keys;
+pub mod liveliness;
 pub mod msgs;
 pub mod type_hash;
 
