@@ -229,4 +229,37 @@ mod tests {
             .iter()
             .any(|p| (p - Vector3::new(1.6, 1.8, 0.6)).norm() < 1e-9));
     }
+
+    /// The tool point's reach with the gripper down, by height above the
+    /// base and distance from its axis (three directions each, from Home or
+    /// Retract): printed as a map, and its shape checked. A table-mounted
+    /// Gen3 reaches parts on the table only in an annulus.
+    #[test]
+    fn the_gripper_down_reach_at_table_level_is_an_annulus() {
+        let m = model();
+        let base = Isometry3::identity();
+        let reach = |r: f64, z: f64| {
+            [0.0f64, 1.0, 2.0].iter().all(|a| {
+                let t = hand_target_in_base(&base, r * a.cos(), r * a.sin(), z, 0.3);
+                [Joints::from(HOME), Joints::from(crate::gen3::RETRACT)]
+                    .iter()
+                    .any(|s| solve(&m, &t, s, s, &IkParams::default()).reached)
+            })
+        };
+        for z in [-0.28, -0.1, 0.02, 0.2, 0.35] {
+            let line: String = (0..20)
+                .map(|i| {
+                    if reach(f64::from(i) * 0.05, z) {
+                        '#'
+                    } else {
+                        '.'
+                    }
+                })
+                .collect();
+            println!("z {z:+.2} m: {line}  (r = 0.00 .. 0.95 m, step 0.05)");
+        }
+        assert!(!reach(0.1, 0.02), "too close to the base");
+        assert!(reach(0.3, 0.02) && reach(0.65, 0.02));
+        assert!(!reach(0.8, 0.02), "beyond the arm");
+    }
 }
