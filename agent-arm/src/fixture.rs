@@ -81,6 +81,7 @@ impl Fixture {
             home: table_pose(0.0, 0.0, 0.3, 0.0),
             workspace: ws,
             reachable: ws,
+            mount: None,
         };
         let mut components: Vec<ComponentView> = (0..n)
             .map(|i| {

@@ -557,6 +557,7 @@ mod tests {
             home: table_pose(0.0, 0.0, 0.3, 0.0),
             workspace: ws,
             reachable: ws,
+            mount: None,
         }
     }
 
@@ -1083,7 +1084,7 @@ mod tests {
             if let Some(r) = reach {
                 ws.reach = Some(world_state::Reach { base: centre, radius: r });
             }
-            let spec = ArmSpec { id: ArmId(0), name: "a".into(), home: table_pose(centre.x, centre.y, centre.z, 0.0), workspace: ws, reachable: ws };
+            let spec = ArmSpec { id: ArmId(0), name: "a".into(), home: table_pose(centre.x, centre.y, centre.z, 0.0), workspace: ws, reachable: ws, mount: None };
             let p = Planner::new(&spec, PlannerParams::default());
             let s = Vector3::from(start);
             let mut pos = min + (max - min).component_mul(&s);

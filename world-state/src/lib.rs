@@ -14,7 +14,8 @@ pub use feature::{
     pose_feature, table_pose, wrap_angle, yaw_of, Feature, FEATURE_DIM,
 };
 pub use model::{
-    pose_is_finite, ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec, ComponentState,
+    pose_is_finite, ArmId, ArmMount, ArmSpec, ComponentId, ComponentKind, ComponentSpec,
+    ComponentState,
 };
 pub use scenario::{
     CameraSpec, DetectionNoise, Disturbance, Perception, PlannerParams, Randomise, RuntimeParams,

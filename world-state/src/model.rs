@@ -82,6 +82,17 @@ impl ComponentSpec {
     }
 }
 
+/// How an arm is mounted, for a bridge that drives it in joint space: the
+/// arm model and the pose of its base in the table frame (scenario
+/// `[arm.mount]`, `docs/kinova.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ArmMount {
+    /// The arm model's name; `gen3-robotiq-2f85` is the one built in.
+    pub model: String,
+    /// Base pose in the table frame.
+    pub base: Isometry3<f64>,
+}
+
 /// An arm (one hand) of the cell.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ArmSpec {
@@ -96,6 +107,9 @@ pub struct ArmSpec {
     /// Everything the hand can physically reach (a superset of
     /// `workspace`); what an arm may grow into when its peers are gone.
     pub reachable: Workspace,
+    /// The arm's model and base pose; `None`: the hand is an abstract point
+    /// (the paper's simulation), driven in Cartesian space.
+    pub mount: Option<ArmMount>,
 }
 
 /// Live state of one component, as world-state publishes it.

@@ -13,7 +13,7 @@ use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::feature::table_pose;
-use crate::model::{ArmId, ArmSpec, ComponentId, ComponentKind, ComponentSpec};
+use crate::model::{ArmId, ArmMount, ArmSpec, ComponentId, ComponentKind, ComponentSpec};
 use crate::workspace::{Reach, Workspace};
 
 /// Why a scenario could not be loaded.
@@ -412,7 +412,18 @@ struct RawArm {
     home: [f64; 4],
     workspace: RawWorkspace,
     reachable: Option<RawWorkspace>,
+    mount: Option<RawMount>,
 }
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMount {
+    model: String,
+    base: [f64; 4],
+}
+
+/// The arm models a mount may name.
+pub const ARM_MODELS: &[&str] = &["gen3-robotiq-2f85"];
 
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -827,12 +838,32 @@ impl Scenario {
             if !workspace.contains(&home.translation.vector, 0.0) {
                 return Err(ck.fail(field("home"), "must lie inside the arm's workspace"));
             }
+            let mount = match &a.mount {
+                None => None,
+                Some(m) => {
+                    if !ARM_MODELS.contains(&m.model.as_str()) {
+                        return Err(ck.fail(
+                            field("mount.model"),
+                            format!(
+                                "names no known arm model: `{}` (known: {})",
+                                m.model,
+                                ARM_MODELS.join(", ")
+                            ),
+                        ));
+                    }
+                    Some(ArmMount {
+                        model: m.model.clone(),
+                        base: ck.pose(&field("mount.base"), m.base)?,
+                    })
+                }
+            };
             arms.push(ArmSpec {
                 id: ArmId(u16::try_from(i).map_err(|_| ck.fail("arm", "too many"))?),
                 name: a.name.clone(),
                 home,
                 workspace,
                 reachable,
+                mount,
             });
         }
 
@@ -1009,6 +1040,30 @@ max = [1.0, 1.0, 0.6]
         assert!(
             e.contains("runtime.perception_stale_ms") && e.contains("runtime.camera_hz"),
             "{e}"
+        );
+    }
+
+    #[test]
+    fn an_arm_mount_names_a_known_model_and_a_finite_base() {
+        let mounted = MINIMAL.replace(
+            "[arm.workspace]",
+            "[arm.mount]\nmodel = \"gen3-robotiq-2f85\"\nbase = [-0.7, 0.0, 0.3, 90.0]\n[arm.workspace]",
+        );
+        let s = Scenario::parse(&mounted, "<test>").expect("valid");
+        let mount = s.arms[0].mount.as_ref().expect("mount");
+        assert_eq!(mount.model, "gen3-robotiq-2f85");
+        assert!((mount.base.translation.vector.x + 0.7).abs() < 1e-12);
+        assert_eq!(
+            Scenario::parse(MINIMAL, "<test>").expect("valid").arms[0].mount,
+            None
+        );
+        assert_eq!(
+            field_of(&mounted.replace("gen3-robotiq-2f85", "ur5")),
+            "arm[0].mount.model"
+        );
+        assert_eq!(
+            field_of(&mounted.replace("[-0.7, 0.0, 0.3, 90.0]", "[nan, 0.0, 0.3, 90.0]")),
+            "arm[0].mount.base"
         );
     }
 
