@@ -158,6 +158,19 @@ impl Keys {
         format!("{}/arm/*/state", self.prefix)
     }
 
+    /// `<prefix>/arm/<arm>/joints`: the joints of an arm driven in joint
+    /// space, from its bridge (for the other bridges' clearance checks).
+    #[must_use]
+    pub fn arm_joints(&self, arm: &str) -> String {
+        format!("{}/arm/{arm}/joints", self.prefix)
+    }
+
+    /// `<prefix>/arm/*/joints`: every arm's joints.
+    #[must_use]
+    pub fn all_arm_joints(&self) -> String {
+        format!("{}/arm/*/joints", self.prefix)
+    }
+
     /// `<prefix>/camera/<camera>/detections`: raw tag detections.
     #[must_use]
     pub fn camera_detections(&self, camera: &str) -> String {
@@ -220,6 +233,7 @@ mod tests {
         assert_eq!(k.arm_subgoal("left"), "bgbg/arm/left/subgoal");
         assert_eq!(k.arm_target("left"), "bgbg/arm/left/target");
         assert_eq!(k.arm_state("left"), "bgbg/arm/left/state");
+        assert_eq!(k.arm_joints("left"), "bgbg/arm/left/joints");
         assert_eq!(k.camera_detections("top"), "bgbg/camera/top/detections");
         assert_eq!(k.tags_components(), "bgbg/tags/components");
         assert_eq!(k.alive(Role::Arm, "left"), "bgbg/alive/arm/left");

@@ -311,6 +311,39 @@ impl Message for HandStateMsg {
     }
 }
 
+/// Largest number of joints a [`JointStateMsg`] carries.
+pub const MAX_JOINTS: usize = 16;
+
+/// `<prefix>/arm/<arm>/joints`: an arm's commanded joints, from a bridge
+/// that drives it in joint space.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointStateMsg {
+    /// The arm.
+    pub arm: u16,
+    /// Per-process sequence number.
+    pub seq: u64,
+    /// Wall-clock stamp, µs.
+    pub stamp_us: u64,
+    /// Joint positions, rad, `joint_1` first.
+    pub position: Vec<f64>,
+    /// Joint velocities, rad/s (simulated time), one per position.
+    pub velocity: Vec<f64>,
+}
+
+impl Message for JointStateMsg {
+    const KIND: u16 = 8;
+    const NAME: &'static str = "bgbg.JointState";
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.position.len() > MAX_JOINTS || self.velocity.len() != self.position.len() {
+            return Err(Invalid::OutOfRange("joint count"));
+        }
+        for v in self.position.iter().chain(&self.velocity) {
+            finite("joint", *v)?;
+        }
+        Ok(())
+    }
+}
+
 /// One AprilTag detection in the camera frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TagDetection {

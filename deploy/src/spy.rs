@@ -5,8 +5,8 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use bus::codec::peek_kind;
 use bus::{
-    decode, BusConfig, ComponentPoses, Detections, HandStateMsg, HandTarget, Keys, Message, Node,
-    Progress, Role, SubGoalMsg, WorldSnapshot,
+    decode, BusConfig, ComponentPoses, Detections, HandStateMsg, HandTarget, JointStateMsg, Keys,
+    Message, Node, Progress, Role, SubGoalMsg, WorldSnapshot,
 };
 use serde::Serialize;
 
@@ -49,6 +49,7 @@ pub fn describe(bytes: &[u8], json: bool) -> String {
         Some(SubGoalMsg::KIND) => render::<SubGoalMsg>(bytes, json),
         Some(HandTarget::KIND) => render::<HandTarget>(bytes, json),
         Some(HandStateMsg::KIND) => render::<HandStateMsg>(bytes, json),
+        Some(JointStateMsg::KIND) => render::<JointStateMsg>(bytes, json),
         Some(Detections::KIND) => render::<Detections>(bytes, json),
         Some(ComponentPoses::KIND) => render::<ComponentPoses>(bytes, json),
         _ => match std::str::from_utf8(bytes) {
