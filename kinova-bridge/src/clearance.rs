@@ -132,17 +132,24 @@ pub fn capsules(
     std::array::from_fn(|k| Capsule::new(points[k], points[k + 1], radii[k]))
 }
 
-/// Least distance between two sets of capsules, m (0 when they touch).
+/// Least signed distance between two sets of capsules, m: the gap when
+/// apart, minus the penetration depth when they overlap (so an arm caught
+/// overlapping another can still tell backing out from pushing in).
 #[must_use]
 pub fn distance(a: &[Capsule], b: &[Capsule]) -> f64 {
     let id = Isometry3::identity();
     let mut least = f64::INFINITY;
     for ca in a {
         for cb in b {
-            // Capsule-capsule distance is supported by parry's dispatcher.
-            if let Ok(d) = query::distance(&id, ca, &id, cb) {
-                least = least.min(d);
-            }
+            // Capsule-capsule queries are supported by parry's dispatcher.
+            let d = match query::distance(&id, ca, &id, cb) {
+                Ok(d) if d > 0.0 => d,
+                _ => match query::contact(&id, ca, &id, cb, 0.0) {
+                    Ok(Some(c)) => c.dist,
+                    _ => 0.0,
+                },
+            };
+            least = least.min(d);
         }
     }
     least
@@ -347,6 +354,25 @@ mod tests {
             "left hand at {:?}",
             tool.translation.vector
         );
+    }
+
+    #[test]
+    fn overlapping_capsules_have_a_negative_distance() {
+        let a = Capsule::new(Point3::new(0.0, 0.0, 0.0), Point3::new(1.0, 0.0, 0.0), 0.1);
+        let apart = Capsule::new(Point3::new(0.0, 0.5, 0.0), Point3::new(1.0, 0.5, 0.0), 0.1);
+        let deep = Capsule::new(
+            Point3::new(0.0, 0.05, 0.0),
+            Point3::new(1.0, 0.05, 0.0),
+            0.1,
+        );
+        let shallow = Capsule::new(
+            Point3::new(0.0, 0.15, 0.0),
+            Point3::new(1.0, 0.15, 0.0),
+            0.1,
+        );
+        assert!((distance(&[a], &[apart]) - 0.3).abs() < 1e-9);
+        assert!((distance(&[a], &[deep]) + 0.15).abs() < 1e-9);
+        assert!(distance(&[a], &[deep]) < distance(&[a], &[shallow]));
     }
 
     #[test]

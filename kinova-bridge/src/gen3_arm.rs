@@ -10,10 +10,22 @@ use nalgebra::{Isometry3, Vector3};
 use world_state::{table_pose, Workspace};
 
 use crate::bridge::ArmBackend;
+use crate::clearance::{capsules, check_motion, ClearanceLimits, Violation, GEN3_RADII, LINKS};
 use crate::gen3::{ArmModel, Joints, HOME};
 use crate::ik::{hand_target_in_base, solve, IkParams, IkSolution};
-use crate::joint_motion::{step, JointState};
+use crate::joint_motion::{brake, step, stopping_configuration, JointState};
 use crate::tracking::SetPoint;
+
+/// Another arm as this bridge last heard of it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PeerArm {
+    /// Its base pose in the table frame.
+    pub base: Isometry3<f64>,
+    /// Its last measured joints.
+    pub state: JointState,
+    /// How old that measurement is, s (simulated time).
+    pub age: f64,
+}
 
 /// The hand pose (x, y, z, yaw; table frame, z up) of a tool pointing down:
 /// the bridge's and the planner's convention.
@@ -35,6 +47,12 @@ pub struct Gen3Arm {
     ik: IkParams,
     gripper_closed: bool,
     last: Option<IkSolution>,
+    /// The other arms, updated by the bridge before each command.
+    pub peers: Vec<PeerArm>,
+    /// Clearance limits of every motion.
+    pub clearance: ClearanceLimits,
+    violation: Option<Violation>,
+    peer_capsules: Vec<[parry3d_f64::shape::Capsule; LINKS]>,
 }
 
 impl Gen3Arm {
@@ -51,7 +69,48 @@ impl Gen3Arm {
             ik: IkParams::default(),
             gripper_closed: false,
             last: None,
+            peers: Vec::new(),
+            clearance: ClearanceLimits::default(),
+            violation: None,
+            peer_capsules: Vec::new(),
         }
+    }
+
+    /// Why the last command held the arm instead of moving it, if it did.
+    #[must_use]
+    pub fn violation(&self) -> Option<Violation> {
+        self.violation
+    }
+
+    /// Whether moving from the current state to `next` keeps clear of the
+    /// table and the other arms, judged at `next` and where the arm would
+    /// stop from it (`clearance` module).
+    fn motion_violation(&mut self, next: &JointState) -> Option<Violation> {
+        let m = &self.model;
+        self.peer_capsules.clear();
+        for p in &self.peers {
+            let q = stopping_configuration(m, &p.state);
+            self.peer_capsules
+                .push(capsules(m, &p.base, &q, &GEN3_RADII));
+        }
+        let from = capsules(
+            m,
+            &self.base,
+            &stopping_configuration(m, &self.state),
+            &GEN3_RADII,
+        );
+        let peers: Vec<(&[parry3d_f64::shape::Capsule; LINKS], f64)> = self
+            .peer_capsules
+            .iter()
+            .zip(&self.peers)
+            .map(|(c, p)| (c, p.age))
+            .collect();
+        [next.q, stopping_configuration(m, next)]
+            .iter()
+            .find_map(|q| {
+                let to = capsules(m, &self.base, q, &GEN3_RADII);
+                check_motion(&from, &to, &peers, &self.clearance)
+            })
     }
 
     /// The commanded (and, simulated, measured) joints.
@@ -83,7 +142,14 @@ impl ArmBackend for Gen3Arm {
         let s = solve(&self.model, &target, &self.state.q, &self.posture, &self.ik);
         // Unreachable: the nearest joints the solver found, still moved
         // within the limits; the bridge reports it.
-        self.state = step(&self.model, &self.state, &s.q, dt);
+        let next = step(&self.model, &self.state, &s.q, dt);
+        self.violation = self.motion_violation(&next);
+        self.state = if self.violation.is_some() {
+            // Too close to the table or another arm: brake to rest instead.
+            brake(&self.model, &self.state, dt)
+        } else {
+            next
+        };
         self.last = Some(s);
         self.gripper_closed = close_gripper;
         Ok(())
@@ -197,6 +263,57 @@ mod tests {
         assert!(arm.reached() == Some(true));
         let yaw = world_state::yaw_of(&end);
         assert!((yaw - 0.5).abs() < 1e-2, "{yaw}");
+    }
+
+    #[test]
+    fn an_arm_in_the_way_holds_the_joint_space_arm_with_the_reason() {
+        let m = model();
+        let base = Isometry3::translation(0.0, 0.3, 0.0);
+        let mut arm = Gen3Arm::new(m.clone(), base, &Joints::from(crate::gen3::RETRACT));
+        // Another Gen3 across the table, its gripper parked where this arm
+        // is sent, measured just now.
+        let other_base = Isometry3::from_parts(
+            nalgebra::Translation3::new(1.1, 0.3, 0.0),
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI),
+        );
+        let parked = hand_target_in_base(&other_base, 0.52, 0.3, 0.22, 0.0);
+        let q = solve(
+            &m,
+            &parked,
+            &Joints::from(HOME),
+            &Joints::from(HOME),
+            &IkParams::default(),
+        );
+        assert!(q.reached);
+        let other = JointState::at_rest(q.q);
+        arm.peers.push(PeerArm {
+            base: other_base,
+            state: other,
+            age: 0.01,
+        });
+        let goal = SetPoint::at_rest(&table_pose(0.5, 0.3, 0.2, 0.0));
+        let start = capsules(&m, &base, &arm.joints().q, &GEN3_RADII);
+        let theirs = capsules(&m, &other_base, &other.q, &GEN3_RADII);
+        assert!(
+            crate::clearance::distance(&start, &theirs) > 0.1,
+            "starts clear"
+        );
+        let mut held = false;
+        for _ in 0..400 {
+            arm.command(&goal, false, 0.01).expect("finite");
+            held |= matches!(arm.violation(), Some(Violation::Arm { .. }));
+        }
+        assert!(held, "never held");
+        let mine = capsules(&m, &base, &arm.joints().q, &GEN3_RADII);
+        assert!(crate::clearance::distance(&mine, &theirs) >= 0.05 - 0.005);
+        // The other arm goes: the motion resumes.
+        arm.peers.clear();
+        for _ in 0..400 {
+            arm.command(&goal, false, 0.01).expect("finite");
+        }
+        assert_eq!(arm.violation(), None);
+        let (end, _) = arm.measured();
+        assert!((end.translation.vector - goal.pose().translation.vector).norm() < 0.01);
     }
 
     #[test]

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{Gripper, HandStateMsg, HandTarget, Node, Role, Stream, WirePose};
+use bus::{Gripper, HandStateMsg, HandTarget, JointStateMsg, Node, Role, Stream, WirePose};
 use clap::{Parser, ValueEnum};
 use world_state::Scenario;
 use zenoh::handlers::FifoChannel;
@@ -14,13 +14,68 @@ use zenoh::handlers::RingChannel;
 use zenoh::sample::SampleKind;
 
 use crate::bridge::{ArmBackend, Bridge, SimArm};
+use crate::clearance::ClearanceLimits;
+use crate::gen3::{ArmModel, Joints, DOF, HOME};
+use crate::gen3_arm::{unreachable_points, Gen3Arm, PeerArm};
+use crate::ik::{hand_target_in_base, solve, IkParams};
+use crate::joint_motion::JointState;
 use crate::tracking::Limits;
 
 /// Which arm backend drives the hand.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Backend {
-    /// A simulated arm: first-order tracking with speed and acceleration limits.
+    /// A simulated arm: a joint-space Gen3 (IK, joint limits, clearance)
+    /// when the scenario gives the arm a `[arm.mount]`, else a point hand
+    /// with first-order tracking and Cartesian speed and acceleration limits.
     Sim,
+}
+
+/// The simulated arm in use.
+enum SimBackend {
+    Point(SimArm),
+    Gen3(Box<Gen3Arm>),
+}
+
+impl SimBackend {
+    fn arm(&mut self) -> &mut dyn ArmBackend {
+        match self {
+            Self::Point(a) => a,
+            Self::Gen3(a) => a.as_mut(),
+        }
+    }
+}
+
+/// A joint-space Gen3 for `arm`: refuses a mount whose arm cannot reach its
+/// reachable set or its home pose, naming the arm and the points.
+fn gen3_for(arm: &world_state::ArmSpec, mount: &world_state::ArmMount) -> Result<Gen3Arm> {
+    let model = ArmModel::gen3()?;
+    let missed = unreachable_points(&model, &mount.base, &arm.reachable, 3);
+    if !missed.is_empty() {
+        let points: Vec<String> = missed
+            .iter()
+            .take(4)
+            .map(|p| format!("({:.2}, {:.2}, {:.2})", p.x, p.y, p.z))
+            .collect();
+        anyhow::bail!(
+            "arm `{}`: a {} at its mount cannot reach {} point(s) of its reachable set with the \
+             gripper down, e.g. {}; shrink the set or move the mount (docs/kinova.md)",
+            arm.name,
+            mount.model,
+            missed.len(),
+            points.join(", ")
+        );
+    }
+    let h = arm.home.translation.vector;
+    let target = hand_target_in_base(&mount.base, h.x, h.y, h.z, world_state::yaw_of(&arm.home));
+    let home = Joints::from(HOME);
+    let start = solve(&model, &target, &home, &home, &IkParams::default());
+    if !start.reached {
+        anyhow::bail!(
+            "arm `{}`: its home pose is out of the arm's reach",
+            arm.name
+        );
+    }
+    Ok(Gen3Arm::new(model, mount.base, &start.q))
 }
 
 /// kinova-bridge: turns an arm's hand targets into smooth, limited set points.
@@ -56,6 +111,21 @@ pub async fn run(args: Args) -> Result<()> {
         max_yaw_rate: rt.max_yaw_rate,
         workspace: arm.reachable,
     };
+    // The arm first: a mount that cannot reach its set fails before the bus.
+    let mut backend = match (args.backend, &arm.mount) {
+        (Backend::Sim, None) => SimBackend::Point(SimArm::new(&arm.home, limits)),
+        (Backend::Sim, Some(mount)) => {
+            let mut gen3 = gen3_for(&arm, mount)?;
+            gen3.clearance = ClearanceLimits {
+                table_height: scenario.sim.table_height,
+                floor: scenario.sim.table_height,
+                // Wall-clock staleness, as every timeout; ages are simulated.
+                max_peer_age: rt.peer_stale_ms as f64 / 1000.0 * k,
+                ..ClearanceLimits::default()
+            };
+            SimBackend::Gen3(Box::new(gen3))
+        }
+    };
     let keys = args.bus.keys()?;
     let node = Node::open(&args.bus.member(), keys.clone(), Role::Bridge, &arm.name)
         .await
@@ -86,9 +156,23 @@ pub async fn run(args: Args) -> Result<()> {
     let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
     let min_segment_s = 1.0 / rt.tick_hz;
     let mut bridge = Bridge::new(&arm.home, limits, watchdog_s, min_segment_s);
-    let mut backend: Box<dyn ArmBackend + Send> = match args.backend {
-        Backend::Sim => Box::new(SimArm::new(&arm.home, limits)),
-    };
+    // Joint-space arms publish their joints and watch the other mounted arms'.
+    let mounted: Vec<(u16, nalgebra::Isometry3<f64>)> = scenario
+        .arms
+        .iter()
+        .filter(|a| a.id != arm.id)
+        .filter_map(|a| a.mount.as_ref().map(|m| (a.id.0, m.base)))
+        .collect();
+    let joints_pub = node
+        .publisher::<JointStateMsg>(keys.arm_joints(&arm.name), Stream::HandState)
+        .await?;
+    let peer_joints = node
+        .session()
+        .declare_subscriber(keys.all_arm_joints())
+        .with(FifoChannel::new(64))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let mut heard: Vec<Option<(JointState, Instant)>> = vec![None; scenario.arms.len()];
     let start = Instant::now();
     let mut last = 0.0;
     let mut seq = 0u64;
@@ -97,7 +181,13 @@ pub async fn run(args: Args) -> Result<()> {
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
     tokio::pin!(gone);
-    node.set_field("backend", serde_json::json!("sim"));
+    node.set_field(
+        "backend",
+        serde_json::json!(match backend {
+            SimBackend::Point(_) => "sim-point",
+            SimBackend::Gen3(_) => "sim-gen3",
+        }),
+    );
     tracing::info!(arm = %arm.name, "bridge running");
     loop {
         tokio::select! {
@@ -149,13 +239,68 @@ pub async fn run(args: Args) -> Result<()> {
         // Command where the hand should be at the next cycle: a segment that
         // was just (re)planned at `now` still advances, however often new
         // targets arrive.
+        while let Ok(Some(sample)) = peer_joints.try_recv() {
+            let Some(msg) = node.decode_sample::<JointStateMsg>(&sample) else {
+                continue;
+            };
+            let (Ok(q), Ok(dq)) = (
+                <[f64; DOF]>::try_from(msg.position.as_slice()),
+                <[f64; DOF]>::try_from(msg.velocity.as_slice()),
+            ) else {
+                node.set_error(format!("joints of arm {} are not {DOF}", msg.arm));
+                continue;
+            };
+            if let Some(slot) = heard.get_mut(usize::from(msg.arm)) {
+                let state = JointState {
+                    q: Joints::from(q),
+                    dq: Joints::from(dq),
+                };
+                *slot = Some((state, Instant::now()));
+            }
+        }
+        if let SimBackend::Gen3(gen3) = &mut backend {
+            gen3.peers.clear();
+            for (id, base) in &mounted {
+                // Never heard of: cannot be judged, so it holds this arm.
+                let (state, age) = heard[usize::from(*id)].map_or(
+                    (JointState::at_rest(Joints::from(HOME)), f64::INFINITY),
+                    |(s, at)| (s, at.elapsed().as_secs_f64() * k),
+                );
+                gen3.peers.push(PeerArm {
+                    base: *base,
+                    state,
+                    age,
+                });
+            }
+        }
         let dt = (now - last).max(nominal_dt);
         let sp = bridge.set_point(now + dt);
-        if let Err(e) = backend.command(&sp, bridge.close_gripper(), now - last) {
+        if let Err(e) = backend
+            .arm()
+            .command(&sp, bridge.close_gripper(), now - last)
+        {
             node.set_error(format!("backend: {e}"));
         }
         last = now;
-        let (pose, closed) = backend.measured();
+        let (pose, closed) = backend.arm().measured();
+        if let SimBackend::Gen3(gen3) = &backend {
+            let j = gen3.joints();
+            let msg = JointStateMsg {
+                arm: arm.id.0,
+                seq,
+                stamp_us: bus::now_us(),
+                position: j.q.iter().copied().collect(),
+                velocity: j.dq.iter().copied().collect(),
+            };
+            if let Err(e) = joints_pub.put(&msg).await {
+                node.set_error(format!("publish joints: {e}"));
+            }
+            node.set_field("ik_reached", serde_json::json!(gen3.reached()));
+            node.set_field(
+                "clearance",
+                serde_json::json!(gen3.violation().map(|v| v.to_string())),
+            );
+        }
         seq += 1;
         let msg = HandStateMsg {
             arm: arm.id.0,

@@ -418,6 +418,28 @@ fn the_default_scenario_assembles_across_processes() {
 }
 
 #[test]
+fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
+    let _serial = one_cell_at_a_time();
+    let cell = Cell::start("gen3-pair", 3, &[]);
+    let prefix = cell.prefix.clone();
+    let (ok, result, dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(result["placed"], 4);
+    let statuses: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
+    )
+    .expect("status json");
+    for arm in ["left", "right"] {
+        let bridge = &statuses[format!("{prefix}/status/bridge/{arm}")];
+        // The joint-space path ran: IK, joint limits and the clearance check
+        // against the other arm's published joints.
+        assert_eq!(bridge["backend"], "sim-gen3", "{statuses}");
+        assert_eq!(bridge["ik_reached"], true, "{bridge}");
+        assert!(bridge["clearance"].is_null(), "{bridge}");
+    }
+}
+
+#[test]
 fn an_arm_killed_while_carrying_is_seen_gone_within_a_second_and_the_survivor_finishes() {
     let _serial = one_cell_at_a_time();
     for seed in [2, 5, 7] {
