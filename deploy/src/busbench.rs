@@ -363,9 +363,12 @@ async fn replanning(
 }
 
 fn line(name: &str, s: &Spread) {
-    println!(
+    out!(
         "{name} median={:.0} p90={:.0} p99={:.0} max={:.0}",
-        s.median, s.p90, s.p99, s.max
+        s.median,
+        s.p90,
+        s.p99,
+        s.max
     );
 }
 
@@ -439,7 +442,7 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
     let rtt = Spread::of(&paced).context("no ping-pong samples")?;
     let latency = Spread::of(&measured.latency).context("no latency samples")?;
     let to_target = Spread::of(&measured.round_trip_to_target).context("no latency samples")?;
-    println!(
+    out!(
         "samples={} arms={arms} spacing_us={:.0}",
         args.samples,
         spacing.as_secs_f64() * 1e6
@@ -449,12 +452,12 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
         "one_way_bus_back_to_back_us",
         &Spread::of(&hot_half).context("no ping-pong samples")?,
     );
-    println!("planner_tick_us median={tick_us:.1}");
+    out!("planner_tick_us median={tick_us:.1}");
     line("replanning_latency_us", &latency);
     line("ping_pong_round_trip_us", &rtt);
     line("round_trip_to_target_us", &to_target);
     let bound = 1.2 * one_way.median + tick_us;
-    println!(
+    out!(
         "target: median replanning latency {:.0} us <= 1.2 x {:.0} + {:.1} = {bound:.0} us: {}",
         latency.median,
         one_way.median,

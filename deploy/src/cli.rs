@@ -178,50 +178,52 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     )?;
 
     let last = episode.records.last().map_or(0, |r| r.step);
-    println!(
+    out!(
         "scenario      {} ({} components, {} arms)",
         scenario.name,
         scenario.components.len(),
         scenario.arms.len()
     );
-    println!("seed          {}", args.seed);
-    println!("steps         {last} of {}", scenario.steps);
+    out!("seed          {}", args.seed);
+    out!("steps         {last} of {}", scenario.steps);
     let placed = episode.records.last().map_or(0, |r| r.placed);
-    println!(
+    out!(
         "assembled     {} (placed {placed}/{})",
         if episode.assembled { "yes" } else { "no" },
         scenario.components.len()
     );
     let goals: Vec<_> = scenario.components.iter().map(|c| c.goal).collect();
     if let Some((c, d, yaw)) = episode.farthest_from_goal(&goals) {
-        println!(
+        out!(
             "farthest      {} {d:.3} m and {yaw:.1} deg from its goal",
             scenario.components[c].name
         );
     }
-    println!(
+    out!(
         "final loss    {:.5} (normalised; converged below {CONVERGENCE_THRESHOLD})",
         episode.final_loss()
     );
     match episode.steps_to_converge() {
-        Some(s) => println!("converged at  step {s}"),
-        None => println!("converged at  never"),
+        Some(s) => out!("converged at  step {s}"),
+        None => out!("converged at  never"),
     }
     for arm in arm_summaries(&scenario, &episode) {
-        println!(
+        out!(
             "arm {:<9} placed {} handed over {}",
-            arm.arm, arm.placed, arm.handed_over
+            arm.arm,
+            arm.placed,
+            arm.handed_over
         );
     }
     let shared = holders(&episode).iter().filter(|h| h.len() > 1).count();
-    println!("shared parts  {shared} (held by more than one arm)");
+    out!("shared parts  {shared} (held by more than one arm)");
     #[allow(clippy::cast_precision_loss)]
     let per_component = episode.planner_time.as_secs_f64() * 1e6 / scenario.components.len() as f64;
-    println!(
+    out!(
         "planner time  {:.1} us total, {per_component:.1} us per component",
         episode.planner_time.as_secs_f64() * 1e6
     );
-    println!("wrote         {} and {}", csv.display(), png.display());
+    out!("wrote         {} and {}", csv.display(), png.display());
     Ok(if episode.assembled {
         ExitCode::SUCCESS
     } else {
@@ -267,23 +269,23 @@ fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
     )?;
     let n = summary.runs;
     if let Some(m) = summary.steps_to_assemble_median {
-        println!(
+        out!(
             "steps to assemble median={m:.0} max={}",
             summary.steps_to_assemble_max.unwrap_or(0)
         );
     }
-    println!(
+    out!(
         "paper's criterion (normalised loss < {}): converged {}/{n} (each run's own maximum), {}/{n} (one normaliser for all runs)",
         summary.threshold, summary.converged, summary.converged_common
     );
     let b = &summary.within_budget;
-    println!(
+    out!(
         "within {} steps: assembled {}/{n}, converged {}/{n} (own maximum), {}/{n} (one normaliser)",
         summary.budget_steps, b.assembled, b.converged, b.converged_common
     );
-    println!("contested grasps {}", summary.contested_grasps);
-    println!("wrote {}", args.out.join("summary.json").display());
-    println!("assembled {}/{n}", summary.assembled);
+    out!("contested grasps {}", summary.contested_grasps);
+    out!("wrote {}", args.out.join("summary.json").display());
+    out!("assembled {}/{n}", summary.assembled);
     Ok(ExitCode::SUCCESS)
 }
 
@@ -295,25 +297,35 @@ fn timing(args: &TimingArgs) -> Result<ExitCode> {
     let episodes = run_many(&scenario, args.seed, runs, 1, &|| bar.inc(1))?;
     bar.finish_and_clear();
     let t = timing_summary(&episodes).context("no runs")?;
-    println!(
+    out!(
         "runs={} components={} assembled={}",
-        t.runs, t.components, t.assembled
+        t.runs,
+        t.components,
+        t.assembled
     );
-    println!(
+    out!(
         "ticks_per_run median={:.0} p90={:.0} max={:.0}",
-        t.ticks_per_run.median, t.ticks_per_run.p90, t.ticks_per_run.max
+        t.ticks_per_run.median,
+        t.ticks_per_run.p90,
+        t.ticks_per_run.max
     );
-    println!(
+    out!(
         "per_tick_ns median={:.0} p90={:.0} max={:.0}",
-        t.per_tick_ns.median, t.per_tick_ns.p90, t.per_tick_ns.max
+        t.per_tick_ns.median,
+        t.per_tick_ns.p90,
+        t.per_tick_ns.max
     );
-    println!(
+    out!(
         "sim_per_run_ms median={:.2} p90={:.2} max={:.2} (excluded)",
-        t.sim_per_run_ms.median, t.sim_per_run_ms.p90, t.sim_per_run_ms.max
+        t.sim_per_run_ms.median,
+        t.sim_per_run_ms.p90,
+        t.sim_per_run_ms.max
     );
-    println!(
+    out!(
         "per_component_us median={:.2} p90={:.2} max={:.2}",
-        t.per_component_us.median, t.per_component_us.p90, t.per_component_us.max
+        t.per_component_us.median,
+        t.per_component_us.p90,
+        t.per_component_us.max
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -69,7 +69,7 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
         if fresh.len() == scenario.components.len() {
             world_state::goals::save(&args.out, &scenario, &fresh)
                 .context("writing the goal set")?;
-            println!("recorded {} goals to {}", fresh.len(), args.out.display());
+            out!("recorded {} goals to {}", fresh.len(), args.out.display());
             return Ok(());
         }
     }

@@ -326,7 +326,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     std::fs::write(args.run_dir.join("result.json"), &text).context("writing result.json")?;
     let text = serde_json::to_string_pretty(&statuses)? + "\n";
     std::fs::write(args.run_dir.join("status.json"), &text).context("writing status.json")?;
-    println!(
+    out!(
         "{} after {:.1} s: placed {}/{}, normalised loss {}",
         if result.assembled {
             "assembled"
@@ -341,7 +341,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             .map_or("?".into(), |l| format!("{l:.4}")),
     );
     for d in &result.died {
-        println!("died: {} ({}) at {:.1} s", d.name, d.status, d.at_s);
+        out!("died: {} ({}) at {:.1} s", d.name, d.status, d.at_s);
     }
     Ok(if result.assembled {
         std::process::ExitCode::SUCCESS

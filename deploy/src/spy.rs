@@ -168,7 +168,7 @@ pub async fn status(args: &StatusArgs) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("cannot reach the cell at {}: {e}", args.hub))?;
     for (key, text) in statuses(&session, &keys, Duration::from_secs(2)).await? {
-        println!("{key} {text}");
+        out!("{key} {text}");
     }
     Ok(())
 }

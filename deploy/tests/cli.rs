@@ -186,3 +186,22 @@ fn bench_timing_ends_with_the_per_component_median() {
     assert!(last.starts_with("per_component_us median="), "{last}");
     assert!(stdout.contains("per_tick_ns median="));
 }
+
+#[test]
+fn a_closed_stdout_ends_the_program_quietly_instead_of_a_panic() {
+    // `bgbg run … | head -0`: the reader is gone before the first line.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_bgbg"))
+        .args(["run", "--scenario", "scenarios/handover.toml", "--out"])
+        .arg(dir.path())
+        .current_dir(workspace_root())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("bgbg runs");
+    drop(child.stdout.take());
+    let out = child.wait_with_output().expect("wait");
+    let err = text(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(0), "{err}");
+}
