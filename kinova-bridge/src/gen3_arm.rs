@@ -53,6 +53,23 @@ pub struct Gen3Arm {
     pub clearance: ClearanceLimits,
     violation: Option<Violation>,
     peer_capsules: Vec<[parry3d_f64::shape::Capsule; LINKS]>,
+    /// A real arm's measured joints and their age (s), when the joints are
+    /// measured rather than simulated ([`Self::follow_measurements`]).
+    measured: Option<Measured>,
+    /// Measured joints older than this, s, hold the arm.
+    pub measurement_stale_after: f64,
+    /// Fastest self-motion toward the preferred posture, rad/s: well below
+    /// the joint speed limits, so the drift never lags the tool off target.
+    pub self_motion_speed: f64,
+    /// The joints to send to the arm's controller this cycle, if any.
+    command_out: Option<JointState>,
+}
+
+/// The latest measurement of a real arm's joints.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Measured {
+    q: Option<Joints>,
+    age: f64,
 }
 
 impl Gen3Arm {
@@ -73,7 +90,41 @@ impl Gen3Arm {
             clearance: ClearanceLimits::default(),
             violation: None,
             peer_capsules: Vec::new(),
+            measured: None,
+            measurement_stale_after: 0.2,
+            self_motion_speed: 0.05,
+            command_out: None,
         }
+    }
+
+    /// Drive a real arm: its joints are measured ([`Self::set_measured`]),
+    /// every command starts from the measurement, and no command is made
+    /// while the measurement is missing or stale (the arm holds).
+    pub fn follow_measurements(&mut self) {
+        self.measured = Some(Measured {
+            q: None,
+            age: f64::INFINITY,
+        });
+    }
+
+    /// The arm's measured joints and how old they are, s.
+    pub fn set_measured(&mut self, q: Joints, age: f64) {
+        self.measured = Some(Measured { q: Some(q), age });
+    }
+
+    /// Whether the measured joints are missing or too old to plan from
+    /// (always `false` for a simulated arm).
+    #[must_use]
+    pub fn measurement_stale(&self) -> bool {
+        self.measured.is_some_and(|m| {
+            m.q.is_none() || !(m.age.is_finite() && m.age <= self.measurement_stale_after)
+        })
+    }
+
+    /// The joint set point this cycle's command produced for the arm's
+    /// controller; `None` when the arm holds (stale measurement).
+    pub fn take_command(&mut self) -> Option<JointState> {
+        self.command_out.take()
     }
 
     /// Why the last command held the arm instead of moving it, if it did.
@@ -138,7 +189,24 @@ impl ArmBackend for Gen3Arm {
         if !sp.q.iter().all(|v| v.is_finite()) {
             return Err("non-finite set point".into());
         }
+        self.gripper_closed = close_gripper;
+        if let Some(m) = self.measured {
+            if self.measurement_stale() {
+                // Never command from stale joints: hold, and start again at
+                // rest from the next fresh measurement.
+                self.command_out = None;
+                if let Some(q) = m.q {
+                    self.state = JointState::at_rest(self.model.clamp(&q));
+                }
+                return Ok(());
+            }
+            if let Some(q) = m.q {
+                // Follow the arm: plan from where it is, keep the velocity.
+                self.state.q = self.model.clamp(&q);
+            }
+        }
         let target = hand_target_in_base(&self.base, sp.q[0], sp.q[1], sp.q[2], sp.q[3]);
+        self.ik.max_null_step = self.self_motion_speed * dt.max(0.0);
         let s = solve(&self.model, &target, &self.state.q, &self.posture, &self.ik);
         // Unreachable: the nearest joints the solver found, still moved
         // within the limits; the bridge reports it.
@@ -151,13 +219,14 @@ impl ArmBackend for Gen3Arm {
             next
         };
         self.last = Some(s);
-        self.gripper_closed = close_gripper;
+        self.command_out = Some(self.state);
         Ok(())
     }
 
     fn measured(&self) -> (Isometry3<f64>, bool) {
+        let q = self.measured.and_then(|m| m.q).unwrap_or(self.state.q);
         (
-            hand_pose_of_tool(&self.base, &self.model.fk(&self.state.q)),
+            hand_pose_of_tool(&self.base, &self.model.fk(&q)),
             self.gripper_closed,
         )
     }
@@ -314,6 +383,35 @@ mod tests {
         assert_eq!(arm.violation(), None);
         let (end, _) = arm.measured();
         assert!((end.translation.vector - goal.pose().translation.vector).norm() < 0.01);
+    }
+
+    #[test]
+    fn a_real_arm_is_commanded_only_from_fresh_measurements() {
+        let m = model();
+        let mut arm = Gen3Arm::new(m.clone(), Isometry3::identity(), &Joints::from(HOME));
+        arm.follow_measurements();
+        let goal = SetPoint::at_rest(&table_pose(0.5, 0.1, 0.2, 0.0));
+        // No measurement yet: hold.
+        arm.command(&goal, false, 0.01).expect("finite");
+        assert!(arm.measurement_stale());
+        assert_eq!(arm.take_command(), None);
+        // The arm follows what is commanded (mock hardware), 10 ms old.
+        let mut q = Joints::from(HOME);
+        for _ in 0..500 {
+            arm.set_measured(q, 0.01);
+            arm.command(&goal, false, 0.01).expect("finite");
+            let sent = arm.take_command().expect("fresh: a command");
+            assert!(m.within_limits(&sent.q));
+            q = sent.q;
+        }
+        let (pose, _) = arm.measured();
+        let err = (pose.translation.vector - goal.pose().translation.vector).norm();
+        assert!(err < 0.005, "{err} m, reached {:?}", arm.reached());
+        // The measurements stop: nothing more is sent.
+        arm.set_measured(q, 0.5);
+        arm.command(&goal, false, 0.01).expect("finite");
+        assert!(arm.measurement_stale());
+        assert_eq!(arm.take_command(), None);
     }
 
     #[test]
