@@ -14,5 +14,6 @@ pub mod gen3_arm;
 pub mod ik;
 pub mod joint_motion;
 pub mod ros2;
+pub mod ros2_link;
 pub mod service;
 pub mod tracking;

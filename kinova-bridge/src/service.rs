@@ -19,6 +19,7 @@ use crate::gen3::{ArmModel, Joints, DOF, HOME};
 use crate::gen3_arm::{unreachable_points, Gen3Arm, PeerArm};
 use crate::ik::{hand_target_in_base, solve, IkParams};
 use crate::joint_motion::JointState;
+use crate::ros2_link::{Ros2Link, Ros2Options};
 use crate::tracking::Limits;
 
 /// Which arm backend drives the hand.
@@ -28,19 +29,24 @@ pub enum Backend {
     /// when the scenario gives the arm a `[arm.mount]`, else a point hand
     /// with first-order tracking and Cartesian speed and acceleration limits.
     Sim,
+    /// A real (or mock) Gen3 under ros2_kortex, spoken to in rmw_zenoh's
+    /// wire format: joint trajectories out, joint states in (`docs/kinova.md`).
+    /// Needs `[arm.mount]`.
+    Ros2,
 }
 
 /// The simulated arm in use.
 enum SimBackend {
     Point(SimArm),
     Gen3(Box<Gen3Arm>),
+    Ros2(Box<Gen3Arm>, Box<Ros2Link>),
 }
 
 impl SimBackend {
     fn arm(&mut self) -> &mut dyn ArmBackend {
         match self {
             Self::Point(a) => a,
-            Self::Gen3(a) => a.as_mut(),
+            Self::Gen3(a) | Self::Ros2(a, _) => a.as_mut(),
         }
     }
 }
@@ -91,6 +97,19 @@ pub struct Args {
     /// Arm backend.
     #[arg(long, value_enum, default_value = "sim")]
     pub backend: Backend,
+    /// `ros2`: the ROS side's zenoh router (rmw_zenohd). Its default port is
+    /// bgbg's hub's too: on one host move one of them.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub ros_router: String,
+    /// `ros2`: the ROS domain id.
+    #[arg(long, default_value_t = 0)]
+    pub ros_domain: u32,
+    /// `ros2`: the arm's namespace (default: the arm's name).
+    #[arg(long)]
+    pub ros_namespace: Option<String>,
+    /// `ros2`: prefix of the arm's joint names, e.g. `left_`.
+    #[arg(long, default_value = "")]
+    pub joint_prefix: String,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -112,18 +131,42 @@ pub async fn run(args: Args) -> Result<()> {
         workspace: arm.reachable,
     };
     // The arm first: a mount that cannot reach its set fails before the bus.
+    let clearance = ClearanceLimits {
+        table_height: scenario.sim.table_height,
+        floor: scenario.sim.table_height,
+        // Wall-clock staleness, as every timeout; ages are simulated.
+        max_peer_age: rt.peer_stale_ms as f64 / 1000.0 * k,
+        ..ClearanceLimits::default()
+    };
     let mut backend = match (args.backend, &arm.mount) {
         (Backend::Sim, None) => SimBackend::Point(SimArm::new(&arm.home, limits)),
         (Backend::Sim, Some(mount)) => {
             let mut gen3 = gen3_for(&arm, mount)?;
-            gen3.clearance = ClearanceLimits {
-                table_height: scenario.sim.table_height,
-                floor: scenario.sim.table_height,
-                // Wall-clock staleness, as every timeout; ages are simulated.
-                max_peer_age: rt.peer_stale_ms as f64 / 1000.0 * k,
-                ..ClearanceLimits::default()
-            };
+            gen3.clearance = clearance;
             SimBackend::Gen3(Box::new(gen3))
+        }
+        (Backend::Ros2, None) => anyhow::bail!(
+            "arm `{}`: the ros2 backend needs the arm's [arm.mount] (model and base pose)",
+            arm.name
+        ),
+        (Backend::Ros2, Some(mount)) => {
+            let mut gen3 = gen3_for(&arm, mount)?;
+            gen3.clearance = clearance;
+            gen3.follow_measurements();
+            gen3.measurement_stale_after = rt.input_stale_ms as f64 / 1000.0 * k;
+            let options = Ros2Options {
+                router: args.ros_router.clone(),
+                domain: args.ros_domain,
+                namespace: args
+                    .ros_namespace
+                    .clone()
+                    .unwrap_or_else(|| arm.name.clone()),
+                joint_prefix: args.joint_prefix.clone(),
+                node_name: format!("bgbg_bridge_{}", arm.name.replace('-', "_")),
+            };
+            let model = ArmModel::gen3()?;
+            let link = Ros2Link::open(&options, &model).await?;
+            SimBackend::Ros2(Box::new(gen3), Box::new(link))
         }
     };
     let keys = args.bus.keys()?;
@@ -186,6 +229,7 @@ pub async fn run(args: Args) -> Result<()> {
         serde_json::json!(match backend {
             SimBackend::Point(_) => "sim-point",
             SimBackend::Gen3(_) => "sim-gen3",
+            SimBackend::Ros2(..) => "ros2",
         }),
     );
     tracing::info!(arm = %arm.name, "bridge running");
@@ -258,7 +302,12 @@ pub async fn run(args: Args) -> Result<()> {
                 *slot = Some((state, Instant::now()));
             }
         }
-        if let SimBackend::Gen3(gen3) = &mut backend {
+        if let SimBackend::Ros2(gen3, link) = &mut backend {
+            if let Some((q, at)) = link.poll() {
+                gen3.set_measured(q, at.elapsed().as_secs_f64() * k);
+            }
+        }
+        if let SimBackend::Gen3(gen3) | SimBackend::Ros2(gen3, _) = &mut backend {
             gen3.peers.clear();
             for (id, base) in &mounted {
                 // Never heard of: cannot be judged, so it holds this arm.
@@ -282,8 +331,30 @@ pub async fn run(args: Args) -> Result<()> {
             node.set_error(format!("backend: {e}"));
         }
         last = now;
+        if let SimBackend::Ros2(gen3, link) = &mut backend {
+            // Stream the joints only when planned from fresh measurements.
+            match gen3.take_command() {
+                Some(cmd) => {
+                    // Where to be two control cycles from now (wall clock).
+                    let ahead = 2.0 * nominal_dt / k;
+                    if let Err(e) = link.send(&cmd, ahead).await {
+                        node.set_error(format!("ros2: {e}"));
+                    }
+                }
+                None => node.count("held_stale_joints"),
+            }
+            node.set_field("joints_stale", serde_json::json!(gen3.measurement_stale()));
+            node.set_field(
+                "ros2",
+                serde_json::json!({
+                    "sent": link.counters.sent,
+                    "joint_states": link.counters.joint_states,
+                    "refused": link.counters.refused,
+                }),
+            );
+        }
         let (pose, closed) = backend.arm().measured();
-        if let SimBackend::Gen3(gen3) = &backend {
+        if let SimBackend::Gen3(gen3) | SimBackend::Ros2(gen3, _) = &backend {
             let j = gen3.joints();
             let msg = JointStateMsg {
                 arm: arm.id.0,
