@@ -34,7 +34,8 @@ fn the_ros2_backend_streams_valid_trajectories_follows_joint_states_and_holds_wh
     // mount here, so no unheard-of peer holds the left one (it would: a
     // mounted peer never heard from cannot be judged).
     let pair = std::fs::read_to_string(tests::scenario_path("gen3-pair")).expect("gen3-pair");
-    let right_mount = "[arm.mount]\nmodel = \"gen3-robotiq-2f85\"\nbase = [0.75, 0.0, 0.3, 180.0]\n";
+    let right_mount =
+        "[arm.mount]\nmodel = \"gen3-robotiq-2f85\"\nbase = [0.75, 0.0, 0.3, 180.0]\n";
     assert!(pair.contains(right_mount));
     let scenario = dir.path().join("left-only.toml");
     std::fs::write(&scenario, pair.replace(right_mount, "")).expect("write");
