@@ -74,6 +74,9 @@ pub enum BenchCommand {
     Convergence(ConvergenceArgs),
     /// Planning time per component and per tick.
     Timing(TimingArgs),
+    /// Assembly over a family of scenario variants (a directory of scenario
+    /// files), one summary line each.
+    Variants(VariantsArgs),
     /// Replanning latency across processes beside the bus's own latency.
     Bus(crate::busbench::BusBenchArgs),
     /// The echo process of `bench bus`'s baseline (started by it).
@@ -104,6 +107,29 @@ pub struct ConvergenceArgs {
     pub budget: u32,
 }
 
+/// `bgbg bench variants`.
+#[derive(Debug, Args)]
+pub struct VariantsArgs {
+    /// Directory of scenario files (every `*.toml`, in name order).
+    #[arg(long, default_value = "scenarios/variants")]
+    pub dir: PathBuf,
+    /// Runs per variant (seeds S..S+N-1).
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    pub runs: u32,
+    /// First seed S.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Step budget of the `within_budget` counts.
+    #[arg(long, default_value_t = crate::bench::AUTHORS_BUDGET, value_parser = clap::value_parser!(u32).range(1..))]
+    pub budget: u32,
+    /// Output directory: one `<variant>.json` summary each and `variants.json`.
+    #[arg(long, default_value = "runs/variants")]
+    pub out: PathBuf,
+    /// Worker threads (default: all cores). Results do not depend on it.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
 /// `bgbg bench timing`.
 #[derive(Debug, Args)]
 pub struct TimingArgs {
@@ -131,6 +157,7 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         Command::Run(args) => run(&args),
         Command::Bench(BenchCommand::Convergence(args)) => convergence(&args),
         Command::Bench(BenchCommand::Timing(args)) => timing(&args),
+        Command::Bench(BenchCommand::Variants(args)) => variants(&args),
         Command::Bench(BenchCommand::Bus(args)) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::busbench::bench_bus(&args))?;
@@ -286,6 +313,84 @@ fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
     out!("contested grasps {}", summary.contested_grasps);
     out!("wrote {}", args.out.join("summary.json").display());
     out!("assembled {}/{n}", summary.assembled);
+    Ok(ExitCode::SUCCESS)
+}
+
+fn variants(args: &VariantsArgs) -> Result<ExitCode> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&args.dir)
+        .with_context(|| format!("reading {}", args.dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "toml"))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        anyhow::bail!("no scenario files (*.toml) in {}", args.dir.display());
+    }
+    ensure_dir(&args.out)?;
+    let runs = args.runs as usize;
+    let mut rows = Vec::new();
+    out!(
+        "{:<28} {:>6} {:>9} {:>9} {:>8} {:>10} {:>12}",
+        "variant",
+        "parts",
+        "assembled",
+        "converged",
+        "<=budget",
+        "steps med",
+        "max placed/n"
+    );
+    for file in &files {
+        let scenario = load(file)?;
+        let bar = progress(u64::from(args.runs));
+        let episodes = run_many(&scenario, args.seed, runs, threads(args.threads), &|| {
+            bar.inc(1)
+        })?;
+        bar.finish_and_clear();
+        let summary = convergence_summary(&scenario, args.seed, args.budget, &episodes);
+        let n = scenario.components.len();
+        // Placements per run: releases of a part at its goal, by any arm.
+        let placements: Vec<usize> = episodes
+            .iter()
+            .map(|e| arm_summaries(&scenario, e).iter().map(|a| a.placed).sum())
+            .collect();
+        let worst = placements.iter().copied().max().unwrap_or(0);
+        #[allow(clippy::cast_precision_loss)]
+        let worst_ratio = worst as f64 / n.max(1) as f64;
+        out!(
+            "{:<28} {:>6} {:>9} {:>9} {:>8} {:>10} {:>12.2}",
+            scenario.name,
+            n,
+            format!("{}/{runs}", summary.assembled),
+            format!("{}/{runs}", summary.converged),
+            format!("{}/{runs}", summary.within_budget.assembled),
+            summary
+                .steps_to_assemble_median
+                .map_or("-".to_owned(), |m| format!("{m:.0}")),
+            worst_ratio
+        );
+        let failed: Vec<u64> = summary
+            .per_run
+            .iter()
+            .filter(|r| !r.assembled)
+            .map(|r| r.seed)
+            .collect();
+        rows.push(serde_json::json!({
+            "variant": scenario.name,
+            "file": file.display().to_string(),
+            "parts": n,
+            "runs": runs,
+            "assembled": summary.assembled,
+            "converged": summary.converged,
+            "assembled_within_budget": summary.within_budget.assembled,
+            "steps_to_assemble_median": summary.steps_to_assemble_median,
+            "max_placements_per_part": worst_ratio,
+            "contested_grasps": summary.contested_grasps,
+            "not_assembled_seeds": failed,
+        }));
+        write_json(&args.out.join(format!("{}.json", scenario.name)), &summary)?;
+    }
+    write_json(&args.out.join("variants.json"), &rows)?;
+    out!("wrote {}", args.out.join("variants.json").display());
     Ok(ExitCode::SUCCESS)
 }
 

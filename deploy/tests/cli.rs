@@ -205,3 +205,51 @@ fn a_closed_stdout_ends_the_program_quietly_instead_of_a_panic() {
     assert!(!err.contains("panicked"), "{err}");
     assert_eq!(out.status.code(), Some(0), "{err}");
 }
+
+#[test]
+fn bench_variants_summarises_every_scenario_of_a_directory() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let variants = dir.path().join("variants");
+    std::fs::create_dir(&variants).expect("dir");
+    for name in ["handover", "square"] {
+        std::fs::copy(
+            workspace_root().join(format!("scenarios/{name}.toml")),
+            variants.join(format!("{name}.toml")),
+        )
+        .expect("copy");
+    }
+    std::fs::write(variants.join("notes.txt"), "not a scenario").expect("write");
+    let out = dir.path().join("out");
+    let o = bgbg(&[
+        "bench",
+        "variants",
+        "--dir",
+        variants.to_str().expect("utf-8"),
+        "--runs",
+        "2",
+        "--out",
+        out.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    assert!(
+        stdout
+            .lines()
+            .any(|l| l.starts_with("handover ") && l.contains(" 2/2 ")),
+        "{stdout}"
+    );
+    let rows: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("variants.json")).expect("variants.json"),
+    )
+    .expect("json");
+    let rows = rows.as_array().expect("rows");
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["variant"], "handover");
+    assert_eq!(rows[1]["parts"], 8);
+    assert!(out.join("square.json").exists());
+    // An empty directory is an error, not an empty table.
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).expect("dir");
+    let o = bgbg(&["bench", "variants", "--dir", empty.to_str().expect("utf-8")]);
+    assert_eq!(o.status.code(), Some(1));
+}
