@@ -110,6 +110,11 @@ pub struct Args {
     /// `ros2`: prefix of the arm's joint names, e.g. `left_`.
     #[arg(long, default_value = "")]
     pub joint_prefix: String,
+    /// `ros2`: joint states older than this (wall clock, ms) stop the stream:
+    /// joint_state_broadcaster publishes at the controller rate, so a few of
+    /// its periods without one mean the measurement is gone.
+    #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..=10_000))]
+    pub joint_state_stale_ms: u64,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -153,7 +158,7 @@ pub async fn run(args: Args) -> Result<()> {
             let mut gen3 = gen3_for(&arm, mount)?;
             gen3.clearance = clearance;
             gen3.follow_measurements();
-            gen3.measurement_stale_after = rt.input_stale_ms as f64 / 1000.0 * k;
+            gen3.measurement_stale_after = args.joint_state_stale_ms as f64 / 1000.0 * k;
             let options = Ros2Options {
                 router: args.ros_router.clone(),
                 domain: args.ros_domain,

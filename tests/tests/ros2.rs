@@ -145,16 +145,22 @@ fn the_ros2_backend_streams_valid_trajectories_follows_joint_states_and_holds_wh
         .expect("pose");
     let err = (pose.translation.vector - target.translation.vector).norm();
     assert!(err < 0.01, "hand {err} m from the target\n{log}");
-    // Joint states stopped at 5 s: within the staleness limit (0.5 s) the
-    // bridge stopped streaming, and said so in its status.
+    // Joint states stopped at 5 s: within the staleness limit (50 ms) and a
+    // control cycle or two the bridge stopped streaming, and said so.
     let late: Vec<f64> = r["after_stop_s"]
         .as_array()
         .expect("after_stop_s")
         .iter()
         .filter_map(serde_json::Value::as_f64)
         .collect();
+    // The hold latency: from the last joint state to the last trajectory.
+    let hold = late.iter().copied().fold(0.0f64, f64::max);
+    println!(
+        "hold latency after losing joint states: {hold:.3} s ({} trajectories after)",
+        late.len()
+    );
     assert!(
-        late.iter().all(|t| *t < 0.7),
+        late.iter().all(|t| *t < 0.2),
         "streamed {late:?} s after the joint states stopped"
     );
     assert!(stale_seen, "the bridge never reported stale joints\n{log}");
