@@ -51,6 +51,23 @@ pub struct LaunchArgs {
     /// signal (to inspect or disturb a finished cell).
     #[arg(long)]
     pub linger: bool,
+    /// How the bridges drive the arms: `sim` (simulated arms), or `ros2`
+    /// (every arm needs `[arm.mount]`): each bridge on its `ros2` backend,
+    /// speaking rmw_zenoh to a ros2_kortex stand-in with mock hardware
+    /// started per arm (domain 0, the arm's name as namespace). The
+    /// stand-in has no gripper: the table grants grasps from the commanded
+    /// gripper, as with `sim` (docs/kinova.md).
+    #[arg(long, value_enum, default_value = "sim")]
+    pub arm_backend: ArmBackendChoice,
+}
+
+/// `bgbg launch --arm-backend`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ArmBackendChoice {
+    /// Simulated arms.
+    Sim,
+    /// ros2_kortex stand-ins over rmw_zenoh.
+    Ros2,
 }
 
 /// `result.json`.
@@ -145,10 +162,45 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
         },
     ];
     for arm in &scenario.arms {
+        let bridge = match args.arm_backend {
+            ArmBackendChoice::Sim => common(&["--arm", &arm.name, "--backend", "sim"]),
+            ArmBackendChoice::Ros2 => {
+                if arm.mount.is_none() {
+                    bail!(
+                        "--arm-backend ros2: arm `{}` has no [arm.mount] in {}",
+                        arm.name,
+                        args.scenario.display()
+                    );
+                }
+                let port = std::net::TcpListener::bind("127.0.0.1:0")
+                    .and_then(|l| l.local_addr())
+                    .context("a free port for a ros2_kortex stand-in")?
+                    .port();
+                let router = format!("tcp/127.0.0.1:{port}");
+                out.push(Spec {
+                    name: format!("ros2-kortex-standin-{}", arm.name),
+                    program: binary("ros2-kortex-standin")?,
+                    args: vec![
+                        "--listen".into(),
+                        router.clone(),
+                        "--namespace".into(),
+                        arm.name.clone(),
+                    ],
+                });
+                common(&[
+                    "--arm",
+                    &arm.name,
+                    "--backend",
+                    "ros2",
+                    "--ros-router",
+                    &router,
+                ])
+            }
+        };
         out.push(Spec {
             name: format!("kinova-bridge-{}", arm.name),
             program: binary("kinova-bridge")?,
-            args: common(&["--arm", &arm.name, "--backend", "sim"]),
+            args: bridge,
         });
         out.push(Spec {
             name: format!("agent-arm-{}", arm.name),

@@ -440,6 +440,41 @@ fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
 }
 
 #[test]
+fn with_the_ros2_backend_the_bridges_drive_ros2_kortex_stand_ins_and_the_pins_are_placed() {
+    let _serial = one_cell_at_a_time();
+    let cell = Cell::start("gen3-pair", 3, &["--arm-backend", "ros2"]);
+    let prefix = cell.prefix.clone();
+    let (ok, result, dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(result["placed"], 4);
+    let statuses: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
+    )
+    .expect("status json");
+    for arm in ["left", "right"] {
+        let bridge = &statuses[format!("{prefix}/status/bridge/{arm}")];
+        assert_eq!(bridge["backend"], "ros2", "{statuses}");
+        // Joint states came back from the stand-in and none was refused.
+        assert!(
+            bridge["ros2"]["sent"].as_u64().is_some_and(|n| n > 100),
+            "{bridge}"
+        );
+        assert!(
+            bridge["ros2"]["joint_states"]
+                .as_u64()
+                .is_some_and(|n| n > 100),
+            "{bridge}"
+        );
+        assert_eq!(bridge["ros2"]["refused"], 0, "{bridge}");
+        assert!(dir
+            .path()
+            .join("logs")
+            .join(format!("ros2-kortex-standin-{arm}.log"))
+            .exists());
+    }
+}
+
+#[test]
 fn an_arm_killed_while_carrying_is_seen_gone_within_a_second_and_the_survivor_finishes() {
     let _serial = one_cell_at_a_time();
     for seed in [2, 5, 7] {

@@ -6,7 +6,8 @@
 //! the last command as `mock_components/GenericSystem` does, and publishes
 //! `sensor_msgs/JointState` at `--rate-hz` with attachments. It can stop
 //! publishing joint states after `--joint-states-for-s` (a fault), and writes
-//! what it saw to `--report` (JSON) when it ends after `--duration-s`.
+//! what it saw to `--report` (JSON) when it ends after `--duration-s`;
+//! without one it runs until stopped (`bgbg launch --arm-backend ros2`).
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -38,12 +39,12 @@ struct Args {
     /// Stop publishing joint states after this long, s (a fault).
     #[arg(long)]
     joint_states_for_s: Option<f64>,
-    /// End after this long, s.
+    /// End after this long, s (default: run until stopped).
     #[arg(long)]
-    duration_s: f64,
-    /// Where to write the report.
+    duration_s: Option<f64>,
+    /// Where to write the report at the end (`--duration-s`).
     #[arg(long)]
-    report: PathBuf,
+    report: Option<PathBuf>,
 }
 
 fn check(sample: &zenoh::sample::Sample, names: &[String]) -> Result<Vec<f64>, String> {
@@ -111,7 +112,8 @@ async fn main() -> Result<()> {
     let mut reasons: Vec<String> = Vec::new();
     let mut after_stop: Vec<f64> = Vec::new();
     let mut interval = tokio::time::interval(Duration::from_secs_f64(1.0 / args.rate_hz));
-    while start.elapsed() < Duration::from_secs_f64(args.duration_s) {
+    let end = args.duration_s.map(Duration::from_secs_f64);
+    while end.is_none_or(|end| start.elapsed() < end) {
         interval.tick().await;
         while let Ok(Some(sample)) = trajectories.try_recv() {
             match check(&sample, &names) {
@@ -159,6 +161,9 @@ async fn main() -> Result<()> {
             .await
             .map_err(|e| anyhow::anyhow!("{e}"))?;
     }
+    let Some(report_path) = &args.report else {
+        return Ok(());
+    };
     let mut tokens = Vec::new();
     let replies = session
         .liveliness()
@@ -178,6 +183,6 @@ async fn main() -> Result<()> {
         "last_position": position,
         "tokens": tokens,
     });
-    std::fs::write(&args.report, report.to_string()).context("writing the report")?;
+    std::fs::write(report_path, report.to_string()).context("writing the report")?;
     Ok(())
 }
