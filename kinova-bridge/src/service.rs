@@ -221,6 +221,7 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut heard: Vec<Option<(JointState, Instant)>> = vec![None; scenario.arms.len()];
+    let mut last_sent: Option<Instant> = None;
     let start = Instant::now();
     let mut last = 0.0;
     let mut seq = 0u64;
@@ -338,14 +339,21 @@ pub async fn run(args: Args) -> Result<()> {
         last = now;
         if let SimBackend::Ros2(gen3, link) = &mut backend {
             // Stream the joints only when planned from fresh measurements.
+            // At most `runtime.control_hz` of wall time: a real arm moves in
+            // real time whatever `--speed` the simulation runs at.
+            let send_period = 1.0 / rt.control_hz;
             match gen3.take_command() {
-                Some(cmd) => {
-                    // Where to be two control cycles from now (wall clock).
-                    let ahead = 2.0 * nominal_dt / k;
-                    if let Err(e) = link.send(&cmd, ahead).await {
+                Some(cmd)
+                    if last_sent
+                        .is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= send_period) =>
+                {
+                    last_sent = Some(Instant::now());
+                    // Where to be two stream periods from now.
+                    if let Err(e) = link.send(&cmd, 2.0 * send_period).await {
                         node.set_error(format!("ros2: {e}"));
                     }
                 }
+                Some(_) => {}
                 None => node.count("held_stale_joints"),
             }
             node.set_field("joints_stale", serde_json::json!(gen3.measurement_stale()));
