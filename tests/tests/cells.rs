@@ -417,10 +417,11 @@ fn the_default_scenario_assembles_across_processes() {
     }
 }
 
-#[test]
-fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
-    let _serial = one_cell_at_a_time();
-    let cell = Cell::start("gen3-pair", 3, &[]);
+/// Run `scenarios/gen3-pair.toml` (seed 3) to completion, require its four
+/// pins placed, and return the final statuses of the left and right bridges
+/// with the run directory.
+fn gen3_pair_bridges(extra: &[&str]) -> ([serde_json::Value; 2], tempfile::TempDir) {
+    let cell = Cell::start("gen3-pair", 3, extra);
     let prefix = cell.prefix.clone();
     let (ok, result, dir) = cell.finish();
     assert!(ok, "{result}");
@@ -429,11 +430,18 @@ fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
         &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
     )
     .expect("status json");
-    for arm in ["left", "right"] {
-        let bridge = &statuses[format!("{prefix}/status/bridge/{arm}")];
+    let bridge = |arm: &str| statuses[format!("{prefix}/status/bridge/{arm}")].clone();
+    ([bridge("left"), bridge("right")], dir)
+}
+
+#[test]
+fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
+    let _serial = one_cell_at_a_time();
+    let (bridges, _dir) = gen3_pair_bridges(&[]);
+    for bridge in &bridges {
         // The joint-space path ran: IK, joint limits and the clearance check
         // against the other arm's published joints.
-        assert_eq!(bridge["backend"], "sim-gen3", "{statuses}");
+        assert_eq!(bridge["backend"], "sim-gen3", "{bridge}");
         assert_eq!(bridge["ik_reached"], true, "{bridge}");
         assert!(bridge["clearance"].is_null(), "{bridge}");
     }
@@ -442,18 +450,9 @@ fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
 #[test]
 fn with_the_ros2_backend_the_bridges_drive_ros2_kortex_stand_ins_and_the_pins_are_placed() {
     let _serial = one_cell_at_a_time();
-    let cell = Cell::start("gen3-pair", 3, &["--arm-backend", "ros2"]);
-    let prefix = cell.prefix.clone();
-    let (ok, result, dir) = cell.finish();
-    assert!(ok, "{result}");
-    assert_eq!(result["placed"], 4);
-    let statuses: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
-    )
-    .expect("status json");
-    for arm in ["left", "right"] {
-        let bridge = &statuses[format!("{prefix}/status/bridge/{arm}")];
-        assert_eq!(bridge["backend"], "ros2", "{statuses}");
+    let (bridges, dir) = gen3_pair_bridges(&["--arm-backend", "ros2"]);
+    for (arm, bridge) in ["left", "right"].iter().zip(&bridges) {
+        assert_eq!(bridge["backend"], "ros2", "{bridge}");
         // Joint states came back from the stand-in and none was refused.
         assert!(
             bridge["ros2"]["sent"].as_u64().is_some_and(|n| n > 100),
