@@ -1,5 +1,8 @@
-//! rmw_zenoh's key expressions for topic data:
-//! `<domain>/<fully qualified topic, no leading or trailing '/'>/<pkg>::msg::dds_::<Type>_/RIHS01_<type hash>`.
+//! rmw_zenoh's key expressions for topic data and services:
+//! `<domain>/<fully qualified name, no leading or trailing '/'>/<pkg>::<kind>::dds_::<Type>_/RIHS01_<type hash>`.
+//! A service's type and hash are the service's own (what rmw_zenoh gets by
+//! dropping `Response_` from the response type's name, and from the service
+//! type support's hash), not its request's.
 
 /// A ROS 2 message type as rmw_zenoh names it on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,6 +25,40 @@ pub const JOINT_STATE: RosType = RosType {
     name: "sensor_msgs/msg/JointState",
     hash: "a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e",
 };
+
+/// `control_msgs/action/ParallelGripperCommand`'s `send_goal` service.
+pub const PARALLEL_GRIPPER_SEND_GOAL: RosType = RosType {
+    name: "control_msgs/action/ParallelGripperCommand_SendGoal",
+    hash: "567c37373fed1260adbe047415688c73e4f3e94b2e3982761ecc71fd63d710a7",
+};
+
+/// `control_msgs/action/ParallelGripperCommand`'s `get_result` service.
+pub const PARALLEL_GRIPPER_GET_RESULT: RosType = RosType {
+    name: "control_msgs/action/ParallelGripperCommand_GetResult",
+    hash: "e4c7f0e8a831ce5625ed20abcd13796406d945f92ebc7ad5972e0b0d29b381bd",
+};
+
+/// `control_msgs/action/GripperCommand`'s `send_goal` service.
+pub const GRIPPER_COMMAND_SEND_GOAL: RosType = RosType {
+    name: "control_msgs/action/GripperCommand_SendGoal",
+    hash: "6bf8cc4ce80cd499e7dd3258c03c50c3fa6672b469ff8355339ef1df77fcd212",
+};
+
+/// `control_msgs/action/GripperCommand`'s `get_result` service.
+pub const GRIPPER_COMMAND_GET_RESULT: RosType = RosType {
+    name: "control_msgs/action/GripperCommand_GetResult",
+    hash: "7e60a7606063d4a2728d21badac099e68b734a196ac3ab42d1d4c668eb0bb3cd",
+};
+
+/// Every type in this module, for the test against [`super::type_hash`].
+pub const ALL: &[RosType] = &[
+    JOINT_TRAJECTORY,
+    JOINT_STATE,
+    PARALLEL_GRIPPER_SEND_GOAL,
+    PARALLEL_GRIPPER_GET_RESULT,
+    GRIPPER_COMMAND_SEND_GOAL,
+    GRIPPER_COMMAND_GET_RESULT,
+];
 
 impl RosType {
     /// `pkg::msg::dds_::Name_`, the DDS-mangled name in keys and tokens.
@@ -62,6 +99,23 @@ pub fn topic_key(domain: u32, topic: &str, ty: &RosType) -> String {
     )
 }
 
+/// The key of the service `service` (fully qualified) of type `ty`: laid
+/// out as a topic's (rmw_zenoh's `TopicInfo` serves both).
+#[must_use]
+pub fn service_key(domain: u32, service: &str, ty: &RosType) -> String {
+    topic_key(domain, service, ty)
+}
+
+/// The fully qualified name of one of an action's services or topics
+/// (`send_goal`, `get_result`, `cancel_goal`, `feedback`, `status`).
+#[must_use]
+pub fn action_part(namespace: &str, action: &str, part: &str) -> String {
+    qualified(
+        namespace,
+        &format!("{}/_action/{part}", action.trim_matches('/')),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -84,5 +138,13 @@ mod tests {
             "0/left/joint_trajectory_controller/joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e"
         );
         assert_eq!(qualified("", "/joint_states"), "joint_states");
+        assert_eq!(
+            service_key(
+                0,
+                &action_part("/right", "robotiq_gripper_controller/gripper_cmd", "send_goal"),
+                &PARALLEL_GRIPPER_SEND_GOAL
+            ),
+            "0/right/robotiq_gripper_controller/gripper_cmd/_action/send_goal/control_msgs::action::dds_::ParallelGripperCommand_SendGoal_/RIHS01_567c37373fed1260adbe047415688c73e4f3e94b2e3982761ecc71fd63d710a7"
+        );
     }
 }
