@@ -6,6 +6,7 @@
 
 pub mod attachment;
 pub mod cdr;
+pub mod gripper;
 pub mod keys;
 pub mod liveliness;
 pub mod msgs;

@@ -103,3 +103,110 @@ pub struct JointState {
     /// Efforts.
     pub effort: Vec<f64>,
 }
+
+/// `unique_identifier_msgs/msg/UUID`: an action goal's id (`uint8[16]`, a
+/// fixed array: sixteen bytes, no length).
+pub type Uuid = [u8; 16];
+
+/// An action's `_SendGoal` request: the goal and the id the client gave it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SendGoalRequest<G> {
+    /// Goal id.
+    pub goal_id: Uuid,
+    /// Goal.
+    pub goal: G,
+}
+
+/// An action's `_SendGoal` response.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SendGoalResponse {
+    /// Whether the server took the goal.
+    pub accepted: bool,
+    /// When it did.
+    pub stamp: Time,
+}
+
+/// An action's `_GetResult` request.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct GetResultRequest {
+    /// Goal id.
+    pub goal_id: Uuid,
+}
+
+/// An action's `_GetResult` response: the goal's final status
+/// ([`goal_status`]) and its result.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct GetResultResponse<R> {
+    /// Final status.
+    pub status: i8,
+    /// Result.
+    pub result: R,
+}
+
+/// `action_msgs/msg/GoalStatus` values.
+pub mod goal_status {
+    /// Unknown (also: no such goal).
+    pub const UNKNOWN: i8 = 0;
+    /// Accepted, not yet executing.
+    pub const ACCEPTED: i8 = 1;
+    /// Executing.
+    pub const EXECUTING: i8 = 2;
+    /// Being canceled.
+    pub const CANCELING: i8 = 3;
+    /// Done.
+    pub const SUCCEEDED: i8 = 4;
+    /// Canceled.
+    pub const CANCELED: i8 = 5;
+    /// Aborted by the server (e.g. preempted, or stalled where stalling is
+    /// not allowed).
+    pub const ABORTED: i8 = 6;
+}
+
+/// `control_msgs/action/ParallelGripperCommand` goal (ROS 2 Jazzy and
+/// later): the gripper joint's name and position.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParallelGripperGoal {
+    /// Command: `name` the gripper joint(s), `position` where to go;
+    /// velocity and effort optional (empty).
+    pub command: JointState,
+}
+
+/// `control_msgs/action/ParallelGripperCommand` result.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ParallelGripperResult {
+    /// The gripper's state at the end.
+    pub state: JointState,
+    /// Exerting its effort limit without moving (holding a part).
+    pub stalled: bool,
+    /// At the commanded position.
+    pub reached_goal: bool,
+}
+
+/// `control_msgs/msg/GripperCommand`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct GripperCommand {
+    /// Where to go.
+    pub position: f64,
+    /// Effort limit; 0 or negative: none.
+    pub max_effort: f64,
+}
+
+/// `control_msgs/action/GripperCommand` goal (ROS 2 Humble's gripper action).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct GripperCommandGoal {
+    /// Command.
+    pub command: GripperCommand,
+}
+
+/// `control_msgs/action/GripperCommand` result.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct GripperCommandResult {
+    /// Position at the end.
+    pub position: f64,
+    /// Effort at the end.
+    pub effort: f64,
+    /// Exerting its effort limit without moving (holding a part).
+    pub stalled: bool,
+    /// At the commanded position.
+    pub reached_goal: bool,
+}
