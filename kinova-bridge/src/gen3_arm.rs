@@ -46,6 +46,9 @@ pub struct Gen3Arm {
     posture: Joints,
     ik: IkParams,
     gripper_closed: bool,
+    /// A real gripper's reported state, when it is measured rather than
+    /// simulated ([`Self::set_gripper_measured`]).
+    gripper_measured: Option<bool>,
     last: Option<IkSolution>,
     /// The other arms, updated by the bridge before each command.
     pub peers: Vec<PeerArm>,
@@ -85,6 +88,7 @@ impl Gen3Arm {
             posture: Joints::from(HOME),
             ik: IkParams::default(),
             gripper_closed: false,
+            gripper_measured: None,
             last: None,
             peers: Vec::new(),
             clearance: ClearanceLimits::default(),
@@ -110,6 +114,12 @@ impl Gen3Arm {
     /// The arm's measured joints and how old they are, s.
     pub fn set_measured(&mut self, q: Joints, age: f64) {
         self.measured = Some(Measured { q: Some(q), age });
+    }
+
+    /// The gripper as the real one reports itself (closed or not): from now
+    /// on [`ArmBackend::measured`] says this, not what was commanded.
+    pub fn set_gripper_measured(&mut self, closed: bool) {
+        self.gripper_measured = Some(closed);
     }
 
     /// Whether the measured joints are missing or too old to plan from
@@ -227,7 +237,7 @@ impl ArmBackend for Gen3Arm {
         let q = self.measured.and_then(|m| m.q).unwrap_or(self.state.q);
         (
             hand_pose_of_tool(&self.base, &self.model.fk(&q)),
-            self.gripper_closed,
+            self.gripper_measured.unwrap_or(self.gripper_closed),
         )
     }
 }

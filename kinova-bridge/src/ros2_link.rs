@@ -2,10 +2,12 @@
 //! rmw_zenoh's wire format (`ros2` module): a zenoh session to the ROS side's
 //! router (`rmw_zenohd`), a one-point `JointTrajectory` stream to
 //! `<namespace>/joint_trajectory_controller/joint_trajectory`, the arm's
-//! `<namespace>/joint_states`, and liveliness tokens so `ros2 node list` and
-//! `ros2 topic list` show the bridge. The gripper action is not spoken yet.
+//! `<namespace>/joint_states`, the gripper's action
+//! `<namespace>/robotiq_gripper_controller/gripper_cmd` ([`GripperLink`]),
+//! and liveliness tokens so `ros2 node list`, `ros2 topic list` and
+//! `ros2 service list` show the bridge.
 
-use std::time::Instant;
+use std::time::{Duration as WallDuration, Instant};
 
 use anyhow::{Context, Result};
 use sha2::{Digest, Sha256};
@@ -16,7 +18,10 @@ use zenoh::sample::Sample;
 
 use crate::gen3::{ArmModel, Joints, DOF};
 use crate::joint_motion::JointState;
-use crate::ros2::keys::{qualified, topic_key, JOINT_STATE, JOINT_TRAJECTORY};
+use crate::ros2::gripper::{self, GripperAction, GripperOutcome};
+use crate::ros2::keys::{
+    action_part, qualified, service_key, topic_key, RosType, JOINT_STATE, JOINT_TRAJECTORY,
+};
 use crate::ros2::liveliness::{entity_token, node_token, zid_text, EntityKind, NodeId, Qos};
 use crate::ros2::msgs::{Duration, JointTrajectory, JointTrajectoryPoint};
 use crate::ros2::{decode, encode, Attachment};
@@ -34,6 +39,10 @@ pub struct Ros2Options {
     pub joint_prefix: String,
     /// The ROS node name the bridge announces.
     pub node_name: String,
+    /// Which action the gripper controller serves.
+    pub gripper_action: GripperAction,
+    /// How long a gripper goal may take, from sending it to its result.
+    pub gripper_timeout: WallDuration,
 }
 
 /// What the link has seen, for status.
@@ -59,6 +68,8 @@ pub struct Ros2Link {
     latest: Option<(Joints, Instant)>,
     /// Counts, for status.
     pub counters: LinkCounters,
+    /// The gripper's action client.
+    pub gripper: GripperLink,
 }
 
 /// The 16-byte GID of the bridge's publisher: stable for a given session,
@@ -125,11 +136,14 @@ impl Ros2Link {
             &JOINT_STATE,
             &Qos::default(),
         );
+        let gripper = GripperLink::new(&session, options, &node);
         let mut tokens = Vec::new();
         for key in [
             node_token(&node),
             publisher_token.clone(),
             subscription_token,
+            gripper.send_goal.token.clone(),
+            gripper.get_result.token.clone(),
         ] {
             tokens.push(
                 session
@@ -149,6 +163,7 @@ impl Ros2Link {
             seq: 0,
             latest: None,
             counters: LinkCounters::default(),
+            gripper,
         })
     }
 
@@ -221,4 +236,313 @@ impl Ros2Link {
         }
         Some(q)
     }
+}
+
+/// One service client: its key, its liveliness token, the GID its requests
+/// carry and its sequence numbers.
+#[derive(Debug, Clone)]
+struct ServiceClient {
+    key: String,
+    token: String,
+    gid: [u8; 16],
+    seq: i64,
+}
+
+impl ServiceClient {
+    fn new(options: &Ros2Options, node: &NodeId, entity: u64, part: &str, ty: &RosType) -> Self {
+        let name = action_part(&options.namespace, gripper::ACTION, part);
+        let token = entity_token(
+            node,
+            entity,
+            EntityKind::Client,
+            &format!("/{name}"),
+            ty,
+            &Qos::default(),
+        );
+        Self {
+            key: service_key(options.domain, &name, ty),
+            gid: gid_of(&token),
+            token,
+            seq: 0,
+        }
+    }
+
+    /// The next request's key, attachment and sequence number.
+    fn next(&mut self) -> (String, Attachment) {
+        self.seq += 1;
+        (
+            self.key.clone(),
+            Attachment {
+                sequence: self.seq,
+                stamp_ns: now_ns(),
+                gid: self.gid,
+            },
+        )
+    }
+}
+
+/// Why a gripper goal did not end in a result.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum GoalError {
+    /// The server answered `accepted = false`.
+    #[error("the gripper controller refused the goal")]
+    Refused,
+    /// No answer in time: no server, or it went away.
+    #[error("no answer from {0} in time")]
+    NoAnswer(String),
+    /// An answer that is not rmw_zenoh's or not the action's.
+    #[error("bad answer from {service}: {why}")]
+    Bad {
+        /// Which service answered.
+        service: String,
+        /// What was wrong.
+        why: String,
+    },
+}
+
+/// What the gripper link has done, for status.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GripperCounters {
+    /// Goals sent.
+    pub goals: u64,
+    /// Goals that ended with the gripper where it was asked to be (or
+    /// stalled on a part).
+    pub done: u64,
+    /// Goals the controller refused.
+    pub refused: u64,
+    /// Goals that failed: aborted, no answer, or a bad one.
+    pub failed: u64,
+}
+
+type GoalOutcome = Result<GripperOutcome, GoalError>;
+
+/// The gripper through its action: a goal whenever the commanded state
+/// changes (a newer goal supersedes one in flight, as the controller
+/// preempts), and the state the gripper *reports* — closed only once a
+/// close goal has ended with the gripper closed or stalled on a part, open
+/// once an open goal has ended — rather than the state commanded. A refused,
+/// failed or unanswered goal is counted, said in [`Self::last_error`], and
+/// sent again after [`Self::retry_after`].
+pub struct GripperLink {
+    session: zenoh::Session,
+    action: GripperAction,
+    joint: String,
+    send_goal: ServiceClient,
+    get_result: ServiceClient,
+    timeout: WallDuration,
+    goals_made: u64,
+    asked: Option<bool>,
+    pending: Option<tokio::sync::oneshot::Receiver<GoalOutcome>>,
+    retry_at: Option<Instant>,
+    reported: Option<bool>,
+    /// Wait this long after a goal went wrong before sending it again.
+    pub retry_after: WallDuration,
+    /// Counts, for status.
+    pub counters: GripperCounters,
+    /// The last goal that went wrong, and why.
+    pub last_error: Option<String>,
+}
+
+impl GripperLink {
+    fn new(session: &zenoh::Session, options: &Ros2Options, node: &NodeId) -> Self {
+        let action = options.gripper_action;
+        Self {
+            session: session.clone(),
+            action,
+            joint: format!("{}{}", options.joint_prefix, gripper::GRIPPER_JOINT),
+            send_goal: ServiceClient::new(options, node, 3, "send_goal", &action.send_goal_type()),
+            get_result: ServiceClient::new(
+                options,
+                node,
+                4,
+                "get_result",
+                &action.get_result_type(),
+            ),
+            timeout: options.gripper_timeout,
+            goals_made: 0,
+            asked: None,
+            pending: None,
+            retry_at: None,
+            reported: None,
+            retry_after: WallDuration::from_secs(1),
+            counters: GripperCounters::default(),
+            last_error: None,
+        }
+    }
+
+    /// Whether the gripper reports itself closed; `None` before any goal
+    /// ended.
+    #[must_use]
+    pub fn reported_closed(&self) -> Option<bool> {
+        self.reported
+    }
+
+    /// Whether a goal is in flight.
+    #[must_use]
+    pub fn busy(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// One control cycle: take in a goal's end if it came, and send a goal
+    /// if the gripper should be `close` and no goal for that is in flight
+    /// or done. No goal is sent while the driver is not `heard` (its joint
+    /// states missing or stale): a goal then would wait out its timeout.
+    /// Never blocks.
+    pub fn update(&mut self, close: bool, heard: bool) {
+        if let Some(rx) = &mut self.pending {
+            match rx.try_recv() {
+                Err(tokio::sync::oneshot::error::TryRecvError::Empty) => {}
+                Err(tokio::sync::oneshot::error::TryRecvError::Closed) => {
+                    self.went_wrong("the goal's task ended without an answer".into(), false);
+                }
+                Ok(Ok(outcome)) if outcome.done() => {
+                    self.pending = None;
+                    self.counters.done += 1;
+                    self.reported = self.asked;
+                }
+                Ok(Ok(outcome)) => self.went_wrong(
+                    format!(
+                        "goal ended with status {} at {:.3} (not reached, not stalled)",
+                        outcome.status, outcome.position
+                    ),
+                    false,
+                ),
+                Ok(Err(e)) => {
+                    let refused = e == GoalError::Refused;
+                    self.went_wrong(e.to_string(), refused);
+                }
+            }
+        }
+        let waiting = self.retry_at.is_some_and(|t| Instant::now() < t);
+        if heard && self.asked != Some(close) && !waiting {
+            self.send(close);
+        }
+    }
+
+    fn went_wrong(&mut self, why: String, refused: bool) {
+        tracing::warn!(gripper = %self.joint, "{why}");
+        if refused {
+            self.counters.refused += 1;
+        } else {
+            self.counters.failed += 1;
+        }
+        self.last_error = Some(why);
+        self.pending = None;
+        self.asked = None;
+        self.retry_at = Some(Instant::now() + self.retry_after);
+    }
+
+    fn send(&mut self, close: bool) {
+        self.goals_made += 1;
+        let mut id_seed = Sha256::new();
+        id_seed.update(self.send_goal.gid);
+        id_seed.update(self.goals_made.to_le_bytes());
+        let mut goal_id = [0u8; 16];
+        goal_id.copy_from_slice(&id_seed.finalize()[..16]);
+        let position = if close {
+            gripper::CLOSED
+        } else {
+            gripper::OPEN
+        };
+        let (Ok(goal), Ok(result)) = (
+            self.action.goal_request(goal_id, &self.joint, position),
+            self.action.result_request(goal_id),
+        ) else {
+            self.went_wrong("encoding the goal failed".into(), false);
+            return;
+        };
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let session = self.session.clone();
+        let send_goal = self.send_goal.next();
+        let get_result = self.get_result.next();
+        let (action, timeout) = (self.action, self.timeout);
+        tokio::spawn(async move {
+            let outcome = run_goal(
+                &session,
+                action,
+                (send_goal, goal),
+                (get_result, result),
+                timeout,
+            )
+            .await;
+            let _ = tx.send(outcome);
+        });
+        self.counters.goals += 1;
+        self.asked = Some(close);
+        self.retry_at = None;
+        self.pending = Some(rx);
+    }
+}
+
+/// Send a goal, then wait for its result (the server answers `get_result`
+/// when the goal ends), all within `timeout`.
+async fn run_goal(
+    session: &zenoh::Session,
+    action: GripperAction,
+    send_goal: ((String, Attachment), Vec<u8>),
+    get_result: ((String, Attachment), Vec<u8>),
+    timeout: WallDuration,
+) -> GoalOutcome {
+    let start = Instant::now();
+    let ((key, attachment), request) = send_goal;
+    let answer = call(session, &key, &attachment, request, timeout).await?;
+    let bad = |why: String| GoalError::Bad {
+        service: "send_goal".into(),
+        why,
+    };
+    if !gripper::accepted(&answer).map_err(|e| bad(e.to_string()))? {
+        return Err(GoalError::Refused);
+    }
+    let ((key, attachment), request) = get_result;
+    let left = timeout.saturating_sub(start.elapsed());
+    let answer = call(session, &key, &attachment, request, left).await?;
+    action.outcome(&answer).map_err(|e| GoalError::Bad {
+        service: "get_result".into(),
+        why: e.to_string(),
+    })
+}
+
+/// One service call as rmw_zenoh's client makes it: a get on the service's
+/// key (all complete queryables, no consolidation) with the request's CDR
+/// and attachment; the first reply whose attachment echoes the request's
+/// sequence number is the response.
+async fn call(
+    session: &zenoh::Session,
+    key: &str,
+    attachment: &Attachment,
+    request: Vec<u8>,
+    timeout: WallDuration,
+) -> Result<Vec<u8>, GoalError> {
+    let service = key.split("/_action/").nth(1).unwrap_or(key).to_owned();
+    let bad = |why: String| GoalError::Bad {
+        service: service.clone(),
+        why,
+    };
+    let replies = session
+        .get(key)
+        .payload(request)
+        .attachment(attachment.to_bytes().to_vec())
+        .target(zenoh::query::QueryTarget::AllComplete)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout)
+        .await
+        .map_err(|e| bad(e.to_string()))?;
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else {
+            continue;
+        };
+        let echoed = sample
+            .attachment()
+            .map(|a| Attachment::from_bytes(&a.to_bytes()))
+            .ok_or_else(|| bad("reply without an attachment".into()))?
+            .map_err(|e| bad(e.to_string()))?;
+        if echoed.sequence != attachment.sequence {
+            return Err(bad(format!(
+                "reply for request {}, not {}",
+                echoed.sequence, attachment.sequence
+            )));
+        }
+        return Ok(sample.payload().to_bytes().to_vec());
+    }
+    Err(GoalError::NoAnswer(service))
 }

@@ -19,6 +19,7 @@ use crate::gen3::{ArmModel, Joints, DOF, HOME};
 use crate::gen3_arm::{unreachable_points, Gen3Arm, PeerArm};
 use crate::ik::{hand_target_in_base, solve, IkParams};
 use crate::joint_motion::JointState;
+use crate::ros2::gripper::GripperAction;
 use crate::ros2_link::{Ros2Link, Ros2Options};
 use crate::tracking::Limits;
 
@@ -115,6 +116,15 @@ pub struct Args {
     /// its periods without one mean the measurement is gone.
     #[arg(long, default_value_t = 50, value_parser = clap::value_parser!(u64).range(1..=10_000))]
     pub joint_state_stale_ms: u64,
+    /// `ros2`: the gripper controller's action: `parallel`
+    /// (control_msgs/ParallelGripperCommand, Jazzy and later) or
+    /// `gripper-command` (control_msgs/GripperCommand).
+    #[arg(long, value_enum, default_value = "parallel")]
+    pub gripper_action: GripperAction,
+    /// `ros2`: how long a gripper goal may take from sending it to its
+    /// result (wall clock, ms); later, it counts as failed and is sent again.
+    #[arg(long, default_value_t = 5000, value_parser = clap::value_parser!(u64).range(100..=60_000))]
+    pub gripper_timeout_ms: u64,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -168,6 +178,8 @@ pub async fn run(args: Args) -> Result<()> {
                     .unwrap_or_else(|| arm.name.clone()),
                 joint_prefix: args.joint_prefix.clone(),
                 node_name: format!("bgbg_bridge_{}", arm.name.replace('-', "_")),
+                gripper_action: args.gripper_action,
+                gripper_timeout: std::time::Duration::from_millis(args.gripper_timeout_ms),
             };
             let model = ArmModel::gen3()?;
             let link = Ros2Link::open(&options, &model).await?;
@@ -312,6 +324,10 @@ pub async fn run(args: Args) -> Result<()> {
             if let Some((q, at)) = link.poll() {
                 gen3.set_measured(q, at.elapsed().as_secs_f64() * k);
             }
+            // The gripper the cell sees is the one the controller reports.
+            link.gripper
+                .update(bridge.close_gripper(), !gen3.measurement_stale());
+            gen3.set_gripper_measured(link.gripper.reported_closed().unwrap_or(false));
         }
         if let SimBackend::Gen3(gen3) | SimBackend::Ros2(gen3, _) = &mut backend {
             gen3.peers.clear();
@@ -363,6 +379,9 @@ pub async fn run(args: Args) -> Result<()> {
                     "sent": link.counters.sent,
                     "joint_states": link.counters.joint_states,
                     "refused": link.counters.refused,
+                    "gripper": link.gripper.counters,
+                    "gripper_busy": link.gripper.busy(),
+                    "gripper_error": link.gripper.last_error,
                 }),
             );
         }
