@@ -465,6 +465,12 @@ fn with_the_ros2_backend_the_bridges_drive_ros2_kortex_stand_ins_and_the_pins_ar
             "{bridge}"
         );
         assert_eq!(bridge["ros2"]["refused"], 0, "{bridge}");
+        // Each pin took a close and an open goal of the gripper's action
+        // (and one open at start), none refused or failed.
+        let gripper = &bridge["ros2"]["gripper"];
+        assert!(gripper["done"].as_u64().is_some_and(|n| n >= 5), "{bridge}");
+        assert_eq!(gripper["refused"], 0, "{bridge}");
+        assert_eq!(gripper["failed"], 0, "{bridge}");
         assert!(dir
             .path()
             .join("logs")

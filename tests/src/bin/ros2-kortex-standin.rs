@@ -4,19 +4,31 @@
 //! `JointTrajectory` it receives (attachment, CDR, joint names, sizes,
 //! finite values, a positive `time_from_start`), lets the joint state follow
 //! the last command as `mock_components/GenericSystem` does, and publishes
-//! `sensor_msgs/JointState` at `--rate-hz` with attachments. It can stop
-//! publishing joint states after `--joint-states-for-s` (a fault), and writes
-//! what it saw to `--report` (JSON) when it ends after `--duration-s`;
-//! without one it runs until stopped (`bgbg launch --arm-backend ros2`).
+//! `sensor_msgs/JointState` at `--rate-hz` with attachments (the arm's joints
+//! and the gripper's knuckle). It serves the gripper's action as
+//! `robotiq_gripper_controller` does (`send_goal` and `get_result` as
+//! rmw_zenoh services: attachment checked and echoed, the goal decoded and
+//! checked, the knuckle moved to it in `--gripper-stroke-s`, a newer goal
+//! aborting the one in flight, the result answered when the goal ends).
+//! Faults: it can stop publishing joint states after `--joint-states-for-s`
+//! and refuse every gripper goal (`--refuse-gripper-goals`). It writes what
+//! it saw to `--report` (JSON) when it ends after `--duration-s`; without
+//! one it runs until stopped (`bgbg launch --arm-backend ros2`).
 
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use kinova_bridge::gen3::{ArmModel, DOF};
-use kinova_bridge::ros2::keys::{qualified, topic_key, JOINT_STATE, JOINT_TRAJECTORY};
+use kinova_bridge::ros2::gripper::{self, GripperAction, GripperOutcome};
+use kinova_bridge::ros2::keys::{
+    action_part, qualified, service_key, topic_key, RosType, JOINT_STATE, JOINT_TRAJECTORY,
+};
+use kinova_bridge::ros2::msgs::{goal_status, Time, Uuid};
 use kinova_bridge::ros2::{decode, encode, Attachment, JointState, JointTrajectory};
+use zenoh::query::Query;
 
 #[derive(Debug, Parser)]
 #[command(name = "ros2-kortex-standin")]
@@ -45,6 +57,168 @@ struct Args {
     /// Where to write the report at the end (`--duration-s`).
     #[arg(long)]
     report: Option<PathBuf>,
+    /// The gripper controller's action.
+    #[arg(long, value_enum, default_value = "parallel")]
+    gripper_action: GripperAction,
+    /// Refuse every gripper goal (a fault).
+    #[arg(long)]
+    refuse_gripper_goals: bool,
+    /// Time for the knuckle to go from open to closed, s.
+    #[arg(long, default_value_t = 0.5)]
+    gripper_stroke_s: f64,
+}
+
+/// The gripper controller's side of the action.
+struct GripperServer {
+    action: GripperAction,
+    joint: String,
+    gid: [u8; 16],
+    refuse: bool,
+    position: f64,
+    speed: f64,
+    active: Option<(Uuid, f64)>,
+    ended: HashMap<Uuid, GripperOutcome>,
+    waiting: Vec<(Query, Uuid, i64)>,
+    goals: u64,
+    refused: u64,
+    bad: u64,
+    asked: Vec<f64>,
+    reasons: Vec<String>,
+}
+
+fn now_ns() -> i64 {
+    i64::try_from(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0),
+    )
+    .unwrap_or(0)
+}
+
+/// A request's payload and the sequence number its attachment carries.
+fn request_of(query: &Query) -> Result<(Vec<u8>, i64), String> {
+    let attachment = query.attachment().ok_or("request without an attachment")?;
+    let attachment = Attachment::from_bytes(&attachment.to_bytes()).map_err(|e| e.to_string())?;
+    let payload = query.payload().ok_or("request without a payload")?;
+    Ok((payload.to_bytes().to_vec(), attachment.sequence))
+}
+
+impl GripperServer {
+    async fn reply(&self, query: &Query, sequence: i64, payload: Vec<u8>) -> Result<()> {
+        let attachment = Attachment {
+            sequence,
+            stamp_ns: now_ns(),
+            gid: self.gid,
+        };
+        query
+            .reply(query.key_expr().clone(), payload)
+            .attachment(attachment.to_bytes().to_vec())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    }
+
+    fn note_bad(&mut self, why: String) {
+        self.bad += 1;
+        if self.reasons.len() < 5 {
+            self.reasons.push(why);
+        }
+    }
+
+    async fn on_send_goal(&mut self, query: Query) -> Result<()> {
+        let (payload, sequence) = match request_of(&query) {
+            Ok(r) => r,
+            Err(why) => {
+                self.note_bad(why);
+                return Ok(());
+            }
+        };
+        let goal = self
+            .action
+            .received_goal(&payload)
+            .map_err(|e| e.to_string())
+            .and_then(|g| {
+                let named_ok =
+                    self.action == GripperAction::GripperCommand || g.joint == self.joint;
+                if !named_ok {
+                    Err(format!("goal names joint {:?}", g.joint))
+                } else if !(gripper::OPEN..=gripper::CLOSED).contains(&g.position) {
+                    Err(format!("goal position {}", g.position))
+                } else {
+                    Ok(g)
+                }
+            });
+        let accepted = match &goal {
+            Ok(_) => !self.refuse,
+            Err(why) => {
+                self.note_bad(why.clone());
+                false
+            }
+        };
+        if let (true, Ok(goal)) = (accepted, goal) {
+            self.goals += 1;
+            self.asked.push(goal.position);
+            if let Some((old, _)) = self.active.take() {
+                self.ended
+                    .insert(old, self.outcome(goal_status::ABORTED, false));
+            }
+            self.active = Some((goal.goal_id, goal.position));
+        } else {
+            self.refused += 1;
+        }
+        let stamp = Time::from_nanos(u64::try_from(now_ns()).unwrap_or(0)).unwrap_or_default();
+        self.reply(&query, sequence, gripper::goal_response(accepted, stamp)?)
+            .await
+    }
+
+    fn on_get_result(&mut self, query: Query) {
+        match request_of(&query).and_then(|(payload, sequence)| {
+            gripper::result_goal_id(&payload)
+                .map(|id| (id, sequence))
+                .map_err(|e| e.to_string())
+        }) {
+            Ok((id, sequence)) => self.waiting.push((query, id, sequence)),
+            Err(why) => self.note_bad(why),
+        }
+    }
+
+    fn outcome(&self, status: i8, reached_goal: bool) -> GripperOutcome {
+        GripperOutcome {
+            status,
+            position: self.position,
+            stalled: false,
+            reached_goal,
+        }
+    }
+
+    /// Move the knuckle for `dt` s; end the goal when it is there; answer
+    /// the results of goals that ended (an unknown goal at once).
+    async fn step(&mut self, dt: f64) -> Result<()> {
+        if let Some((id, target)) = self.active {
+            let step = self.speed * dt;
+            self.position += (target - self.position).clamp(-step, step);
+            if (target - self.position).abs() < 1e-9 {
+                self.active = None;
+                self.ended
+                    .insert(id, self.outcome(goal_status::SUCCEEDED, true));
+            }
+        }
+        let mut still = Vec::new();
+        for (query, id, sequence) in std::mem::take(&mut self.waiting) {
+            let outcome = match self.ended.get(&id) {
+                Some(o) => *o,
+                None if self.active.is_some_and(|(a, _)| a == id) => {
+                    still.push((query, id, sequence));
+                    continue;
+                }
+                None => self.outcome(goal_status::UNKNOWN, false),
+            };
+            let payload = self.action.result_response(&self.joint, &outcome)?;
+            self.reply(&query, sequence, payload).await?;
+        }
+        self.waiting = still;
+        Ok(())
+    }
 }
 
 fn check(sample: &zenoh::sample::Sample, names: &[String]) -> Result<Vec<f64>, String> {
@@ -105,6 +279,41 @@ async fn main() -> Result<()> {
         .with(zenoh::handlers::FifoChannel::new(1024))
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let action = |part: &str, ty: RosType| {
+        service_key(
+            args.domain,
+            &action_part(&args.namespace, gripper::ACTION, part),
+            &ty,
+        )
+    };
+    let send_goals = session
+        .declare_queryable(action("send_goal", args.gripper_action.send_goal_type()))
+        .complete(true)
+        .with(zenoh::handlers::FifoChannel::new(64))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let get_results = session
+        .declare_queryable(action("get_result", args.gripper_action.get_result_type()))
+        .complete(true)
+        .with(zenoh::handlers::FifoChannel::new(64))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut server = GripperServer {
+        action: args.gripper_action,
+        joint: format!("{}{}", args.joint_prefix, gripper::GRIPPER_JOINT),
+        gid: [9; 16],
+        refuse: args.refuse_gripper_goals,
+        position: gripper::OPEN,
+        speed: (gripper::CLOSED - gripper::OPEN) / args.gripper_stroke_s.max(1e-3),
+        active: None,
+        ended: HashMap::new(),
+        waiting: Vec::new(),
+        goals: 0,
+        refused: 0,
+        bad: 0,
+        asked: Vec::new(),
+        reasons: Vec::new(),
+    };
     let start = Instant::now();
     let stop_states = args.joint_states_for_s.map(Duration::from_secs_f64);
     let mut position = vec![0.0; DOF]; // mock hardware starts with every joint at 0
@@ -132,27 +341,31 @@ async fn main() -> Result<()> {
                 }
             }
         }
+        while let Ok(Some(query)) = send_goals.try_recv() {
+            server.on_send_goal(query).await?;
+        }
+        while let Ok(Some(query)) = get_results.try_recv() {
+            server.on_get_result(query);
+        }
+        server.step(1.0 / args.rate_hz).await?;
         if stop_states.is_some_and(|s| start.elapsed() > s) {
             continue;
         }
         let msg = JointState {
-            name: names.clone(),
-            position: position.clone(),
-            velocity: vec![0.0; DOF],
+            name: names
+                .iter()
+                .cloned()
+                .chain([server.joint.clone()])
+                .collect(),
+            position: position.iter().copied().chain([server.position]).collect(),
+            velocity: vec![0.0; DOF + 1],
             effort: Vec::new(),
             ..JointState::default()
         };
         seq += 1;
-        let stamp = i64::try_from(
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos())
-                .unwrap_or(0),
-        )
-        .unwrap_or(0);
         let attachment = Attachment {
             sequence: seq,
-            stamp_ns: stamp,
+            stamp_ns: now_ns(),
             gid: [7; 16],
         };
         session
@@ -181,6 +394,14 @@ async fn main() -> Result<()> {
         "bad_reasons": reasons,
         "after_stop_s": after_stop,
         "last_position": position,
+        "gripper": {
+            "goals": server.goals,
+            "refused": server.refused,
+            "bad": server.bad,
+            "bad_reasons": server.reasons,
+            "asked": server.asked,
+            "position": server.position,
+        },
         "tokens": tokens,
     });
     std::fs::write(report_path, report.to_string()).context("writing the report")?;
