@@ -233,6 +233,9 @@ impl Planner {
         input: &TickInput<'a>,
     ) -> Option<(&'a ComponentView, f64)> {
         let p = &self.params;
+        if let Some(grasping) = self.grasping(hand_f, input) {
+            return Some(grasping);
+        }
         let mut best: Option<(&ComponentView, f64)> = None;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
@@ -290,6 +293,43 @@ impl Planner {
             best = Some((c, f));
         }
         best
+    }
+
+    /// The part this hand is closing its gripper on, if it is: the part of
+    /// my published sub-goal, in contact (`P = 1`), still to be worked on
+    /// (release threshold), held by nobody else and with no peer's claim
+    /// before mine. It stays selected whatever the other parts' energies:
+    /// a real gripper takes a while to close (a Robotiq 2F-85 about half a
+    /// second), and dropping a grasp midway for a placed part that
+    /// perception noise lifted over `ε_g` would make the hand flip between
+    /// the two and never close on either (`docs/method.md`).
+    fn grasping<'a>(
+        &self,
+        hand_f: &Feature,
+        input: &TickInput<'a>,
+    ) -> Option<(&'a ComponentView, f64)> {
+        let p = &self.params;
+        let mine = input.published?;
+        let c = input
+            .components
+            .iter()
+            .find(|c| Some(c.id) == mine.component)?;
+        let g = c.goal_loss();
+        let free = c.held_by.is_none_or(|arm| arm == self.arm);
+        let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
+        if !(free && touching && needs_work(g, p.release_threshold)) {
+            return None;
+        }
+        let claim = if mine.energy.is_finite() {
+            mine.energy
+        } else {
+            g
+        };
+        let outranked = input
+            .peers
+            .iter()
+            .any(|peer| peer.arm != self.arm && peer_has_priority(peer, c.id, claim, self.arm));
+        (!outranked).then_some((c, energy(g, 0.0, true, p.contact_scale)))
     }
 
     /// Whether this hand can still improve a free component with goal loss
@@ -764,6 +804,64 @@ mod tests {
             published: Some(&mine),
         });
         assert_eq!(done.sub_goal.component, Some(ComponentId(1)));
+    }
+
+    #[test]
+    fn a_hand_closing_on_its_part_keeps_it_when_a_placed_part_turns_eligible() {
+        let p = planner();
+        let goal = table_pose(0.0, 0.0, 0.021, 0.0);
+        // A placed part that noise has just lifted over ε_g (1.2 cm off):
+        // the smallest energy by far, in contact or not.
+        let hovering = view(0, table_pose(0.012, 0.0, 0.021, 0.0), goal, None);
+        // The part this hand is closing on, far from its goal.
+        let far = view(
+            1,
+            table_pose(0.4, 0.3, 0.021, 0.0),
+            table_pose(-0.4, -0.3, 0.021, 0.0),
+            None,
+        );
+        let h = hand(0.4, 0.3, 0.021);
+        let mine = PeerSubGoal {
+            arm: ArmId(0),
+            component: Some(ComponentId(1)),
+            energy: far.goal_loss(),
+            holding: false,
+        };
+        let both = [hovering, far];
+        let input = |published| TickInput {
+            hand: &h,
+            components: &both,
+            peers: &[],
+            published,
+        };
+        let closing = p.tick(&input(Some(&mine)));
+        assert_eq!(closing.sub_goal.component, Some(ComponentId(1)));
+        assert_eq!(closing.sub_goal.phase, Phase::Grasp);
+        assert_eq!(closing.command.gripper, Gripper::Closed);
+        // Not mine yet (first contact after a restart): selection as ever.
+        assert_eq!(
+            p.tick(&input(None)).sub_goal.component,
+            Some(ComponentId(0))
+        );
+        // A peer holding it, or out of contact: no commitment.
+        let held = view(
+            1,
+            table_pose(0.4, 0.3, 0.021, 0.0),
+            table_pose(-0.4, -0.3, 0.021, 0.0),
+            Some(ArmId(1)),
+        );
+        let with_held = [hovering, held];
+        let taken = p.tick(&TickInput {
+            components: &with_held,
+            ..input(Some(&mine))
+        });
+        assert_eq!(taken.sub_goal.component, Some(ComponentId(0)));
+        let away = hand(0.4, 0.3, 0.2);
+        let lifted = p.tick(&TickInput {
+            hand: &away,
+            ..input(Some(&mine))
+        });
+        assert_eq!(lifted.sub_goal.component, Some(ComponentId(0)));
     }
 
     #[test]
