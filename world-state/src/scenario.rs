@@ -86,6 +86,12 @@ pub struct PlannerParams {
     /// not flip a just-placed part back above `ε_g` and draw the arm into
     /// re-placing it forever.
     pub release_threshold: f64,
+    /// While a hand still works on its own part, another part becomes
+    /// eligible only above this goal loss (≥ `ε_g`), not above `ε_g`: a
+    /// placed part that perception noise or a neighbour's nudge lifts just
+    /// over `ε_g` waits until the hand is free, instead of drawing it away
+    /// from the part in progress and back.
+    pub reopen_threshold: f64,
     /// Height of the pre-grasp above the component, m.
     pub pregrasp_height: f64,
     /// Squared horizontal feature distance below which the hand descends
@@ -119,6 +125,7 @@ impl Default for PlannerParams {
             contact_threshold: 1e-4,
             goal_threshold: 1e-4,
             release_threshold: 2.5e-5,
+            reopen_threshold: 2e-4,
             pregrasp_height: 0.16,
             pregrasp_switch: 0.01,
             preplace_height: 0.1,
@@ -419,7 +426,7 @@ struct RawArm {
 #[serde(deny_unknown_fields)]
 struct RawMount {
     model: String,
-    base: [f64; 4],
+    base: Vec<f64>,
 }
 
 /// The arm models a mount may name.
@@ -487,6 +494,31 @@ impl Checker<'_> {
         Ok(table_pose(p[0], p[1], p[2], p[3].to_radians()))
     }
 
+    /// `[x, y, z, yaw]` (a base standing upright) or `[x, y, z, roll,
+    /// pitch, yaw]` (fixed axes, `Rz(yaw) Ry(pitch) Rx(roll)`, as URDF
+    /// writes an origin), angles in degrees.
+    fn mount_base(&self, field: &str, p: &[f64]) -> Result<Isometry3<f64>, ScenarioError> {
+        self.finite(field, p)?;
+        match *p {
+            [x, y, z, yaw] => Ok(table_pose(x, y, z, yaw.to_radians())),
+            [x, y, z, roll, pitch, yaw] => Ok(Isometry3::from_parts(
+                nalgebra::Translation3::new(x, y, z),
+                nalgebra::UnitQuaternion::from_euler_angles(
+                    roll.to_radians(),
+                    pitch.to_radians(),
+                    yaw.to_radians(),
+                ),
+            )),
+            _ => Err(self.fail(
+                field,
+                format!(
+                    "has {} values: give [x, y, z, yaw] or [x, y, z, roll, pitch, yaw]",
+                    p.len()
+                ),
+            )),
+        }
+    }
+
     fn workspace(&self, field: &str, raw: &RawWorkspace) -> Result<Workspace, ScenarioError> {
         let reach = match (raw.reach_base, raw.reach_radius) {
             (Some(base), Some(radius)) => Some(Reach {
@@ -518,6 +550,12 @@ impl Checker<'_> {
             return Err(self.fail(
                 "planner.release_threshold",
                 "must not exceed planner.goal_threshold",
+            ));
+        }
+        if !(p.reopen_threshold.is_finite() && p.reopen_threshold >= p.goal_threshold) {
+            return Err(self.fail(
+                "planner.reopen_threshold",
+                "must be finite and at least planner.goal_threshold",
             ));
         }
         self.non_negative("planner.pregrasp_height", p.pregrasp_height)?;
@@ -853,7 +891,7 @@ impl Scenario {
                     }
                     Some(ArmMount {
                         model: m.model.clone(),
-                        base: ck.pose(&field("mount.base"), m.base)?,
+                        base: ck.mount_base(&field("mount.base"), &m.base)?,
                     })
                 }
             };
@@ -1065,6 +1103,22 @@ max = [1.0, 1.0, 0.6]
             field_of(&mounted.replace("[-0.7, 0.0, 0.3, 90.0]", "[nan, 0.0, 0.3, 90.0]")),
             "arm[0].mount.base"
         );
+        assert_eq!(
+            field_of(&mounted.replace("[-0.7, 0.0, 0.3, 90.0]", "[-0.7, 0.0, 0.3]")),
+            "arm[0].mount.base"
+        );
+        // Six values: roll, pitch, yaw. A base on its side, pointing at -x.
+        let sideways = Scenario::parse(
+            &mounted.replace(
+                "[-0.7, 0.0, 0.3, 90.0]",
+                "[-0.7, 0.0, 0.3, 0.0, -90.0, 0.0]",
+            ),
+            "<test>",
+        )
+        .expect("valid");
+        let base = sideways.arms[0].mount.as_ref().expect("mount").base;
+        let z = base.rotation * Vector3::z();
+        assert!((z - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12, "{z}");
     }
 
     #[test]
