@@ -236,6 +236,22 @@ impl Planner {
         if let Some(grasping) = self.grasping(hand_f, input) {
             return Some(grasping);
         }
+        // Busy: the part of my published sub-goal still needs work from me.
+        // Other parts then need more than ε_g to draw me away from it.
+        let busy = input
+            .published
+            .and_then(|mine| {
+                input
+                    .components
+                    .iter()
+                    .find(|c| Some(c.id) == mine.component)
+            })
+            .is_some_and(|c| {
+                let g = c.goal_loss();
+                c.held_by.is_none_or(|arm| arm == self.arm)
+                    && needs_work(g, p.release_threshold)
+                    && self.improvable(g, &c.goal_feature, p.release_threshold)
+            });
         let mut best: Option<(&ComponentView, f64)> = None;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
@@ -251,6 +267,8 @@ impl Planner {
                 .is_some_and(|mine| mine.component == Some(c.id));
             let threshold = if committed {
                 p.release_threshold
+            } else if busy {
+                p.reopen_threshold
             } else {
                 p.goal_threshold
             };
@@ -297,8 +315,8 @@ impl Planner {
 
     /// The part this hand is closing its gripper on, if it is: the part of
     /// my published sub-goal, in contact (`P = 1`), still to be worked on
-    /// (release threshold), held by nobody else and with no peer's claim
-    /// before mine. It stays selected whatever the other parts' energies:
+    /// (release threshold) and improvable by this hand, held by nobody else
+    /// and with no peer's claim before mine. It stays selected whatever the other parts' energies:
     /// a real gripper takes a while to close (a Robotiq 2F-85 about half a
     /// second), and dropping a grasp midway for a placed part that
     /// perception noise lifted over `ε_g` would make the hand flip between
@@ -317,7 +335,14 @@ impl Planner {
         let g = c.goal_loss();
         let free = c.held_by.is_none_or(|arm| arm == self.arm);
         let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
-        if !(free && touching && needs_work(g, p.release_threshold)) {
+        // Only a part this hand would choose on its own: a part left at the
+        // boundary of its set for the other arm (a handover) is not kept,
+        // though the hand that just let go of it is still touching it.
+        if !(free
+            && touching
+            && needs_work(g, p.release_threshold)
+            && self.improvable(g, &c.goal_feature, p.release_threshold))
+        {
             return None;
         }
         let claim = if mine.energy.is_finite() {
@@ -856,12 +881,86 @@ mod tests {
             ..input(Some(&mine))
         });
         assert_eq!(taken.sub_goal.component, Some(ComponentId(0)));
+        // Out of contact the grasp commits nothing: a part knocked 3 cm off
+        // (over the reopen threshold too) wins; in contact it does not.
+        let knocked = view(0, table_pose(0.03, 0.0, 0.021, 0.0), goal, None);
+        let with_knocked = [knocked, far];
         let away = hand(0.4, 0.3, 0.2);
         let lifted = p.tick(&TickInput {
             hand: &away,
+            components: &with_knocked,
             ..input(Some(&mine))
         });
         assert_eq!(lifted.sub_goal.component, Some(ComponentId(0)));
+        let still_closing = p.tick(&TickInput {
+            components: &with_knocked,
+            ..input(Some(&mine))
+        });
+        assert_eq!(still_closing.sub_goal.component, Some(ComponentId(1)));
+        // A part just left at the edge of my set for the other arm, its goal
+        // beyond: still touching it, the hand does not take it back.
+        let narrow = Planner::new(
+            &arm(0, [-1.0, -1.0, 0.0], [0.1, 1.0, 0.6]),
+            PlannerParams::default(),
+        );
+        let handed = view(
+            1,
+            table_pose(0.06, 0.0, 0.021, 0.0),
+            table_pose(0.8, 0.0, 0.021, 0.0),
+            None,
+        );
+        let at_edge = hand(0.06, 0.0, 0.021);
+        let left_it = narrow.tick(&TickInput {
+            hand: &at_edge,
+            components: &[handed],
+            peers: &[],
+            published: Some(&PeerSubGoal {
+                energy: handed.goal_loss(),
+                ..mine
+            }),
+        });
+        assert_ne!(left_it.sub_goal.component, Some(ComponentId(1)));
+    }
+
+    #[test]
+    fn a_busy_hand_leaves_a_part_just_over_eps_g_until_it_is_free() {
+        let p = planner();
+        let goal = table_pose(0.0, 0.0, 0.021, 0.0);
+        // 1.2 cm off: over ε_g (1 cm²), under the reopen threshold (2 cm²).
+        let hovering = view(0, table_pose(0.012, 0.0, 0.021, 0.0), goal, None);
+        let nudged = view(0, table_pose(0.03, 0.0, 0.021, 0.0), goal, None);
+        let mine = view(
+            1,
+            table_pose(0.4, 0.3, 0.021, 0.0),
+            table_pose(-0.4, -0.3, 0.021, 0.0),
+            None,
+        );
+        // On its way to part 1, not touching it yet.
+        let h = hand(0.3, 0.2, 0.2);
+        let working = PeerSubGoal {
+            arm: ArmId(0),
+            component: Some(ComponentId(1)),
+            energy: 1.0,
+            holding: false,
+        };
+        let pick = |comps: &[ComponentView], published| {
+            p.tick(&TickInput {
+                hand: &h,
+                components: comps,
+                peers: &[],
+                published,
+            })
+            .sub_goal
+            .component
+        };
+        assert_eq!(
+            pick(&[hovering, mine], Some(&working)),
+            Some(ComponentId(1))
+        );
+        // Free (a restart, or part 1 done): the hovering part is fixed first.
+        assert_eq!(pick(&[hovering, mine], None), Some(ComponentId(0)));
+        // Knocked 3 cm off: over the reopen threshold, it wins even now.
+        assert_eq!(pick(&[nudged, mine], Some(&working)), Some(ComponentId(0)));
     }
 
     #[test]
