@@ -54,9 +54,9 @@ pub struct LaunchArgs {
     /// How the bridges drive the arms: `sim` (simulated arms), or `ros2`
     /// (every arm needs `[arm.mount]`): each bridge on its `ros2` backend,
     /// speaking rmw_zenoh to a ros2_kortex stand-in with mock hardware
-    /// started per arm (domain 0, the arm's name as namespace). The
-    /// stand-in has no gripper: the table grants grasps from the commanded
-    /// gripper, as with `sim` (docs/kinova.md).
+    /// started per arm (domain 0, the arm's name as namespace, the mock
+    /// joints starting at the arm's home, the gripper through its action;
+    /// docs/kinova.md).
     #[arg(long, value_enum, default_value = "sim")]
     pub arm_backend: ArmBackendChoice,
 }
@@ -184,6 +184,10 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
                         "--listen".into(),
                         router.clone(),
                         "--namespace".into(),
+                        arm.name.clone(),
+                        "--scenario".into(),
+                        args.scenario.display().to_string(),
+                        "--arm".into(),
                         arm.name.clone(),
                     ],
                 });

@@ -52,9 +52,13 @@ impl SimBackend {
     }
 }
 
-/// A joint-space Gen3 for `arm`: refuses a mount whose arm cannot reach its
-/// reachable set or its home pose, naming the arm and the points.
-fn gen3_for(arm: &world_state::ArmSpec, mount: &world_state::ArmMount) -> Result<Gen3Arm> {
+/// The joint-space Gen3 of a mounted arm, at rest at the joints that put
+/// its hand at the arm's `home` (what the bridge simulates or follows, and
+/// where the ros2_kortex stand-in starts its mock joints).
+///
+/// # Errors
+/// An unknown model, or an unreachable set or home.
+pub fn gen3_for(arm: &world_state::ArmSpec, mount: &world_state::ArmMount) -> Result<Gen3Arm> {
     let model = ArmModel::gen3()?;
     let missed = unreachable_points(&model, &mount.base, &arm.reachable, 3);
     if !missed.is_empty() {

@@ -447,10 +447,40 @@ fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
     }
 }
 
+/// Run `scenarios/torso.toml` (seed 2) to completion, require its five pins
+/// placed with the traveller handed over, and return the final statuses of
+/// the left and right bridges with the run directory.
+fn torso_bridges(extra: &[&str]) -> ([serde_json::Value; 2], tempfile::TempDir) {
+    let cell = Cell::start("torso", 2, extra);
+    let prefix = cell.prefix.clone();
+    let (ok, result, dir) = cell.finish();
+    assert!(ok, "{result}");
+    // All five placed: the traveller starts where only the left arm
+    // reaches and ends where only the right one does, so it was handed over.
+    assert_eq!(result["placed"], 5);
+    assert_eq!(result["placed_by_arm"]["right"], 3, "{result}");
+    let statuses: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
+    )
+    .expect("status json");
+    let bridge = |arm: &str| statuses[format!("{prefix}/status/bridge/{arm}")].clone();
+    ([bridge("left"), bridge("right")], dir)
+}
+
 #[test]
-fn with_the_ros2_backend_the_bridges_drive_ros2_kortex_stand_ins_and_the_pins_are_placed() {
+fn two_gen3_arms_on_one_torso_hand_a_pin_over_in_joint_space() {
     let _serial = one_cell_at_a_time();
-    let (bridges, dir) = gen3_pair_bridges(&["--arm-backend", "ros2"]);
+    let (bridges, _dir) = torso_bridges(&[]);
+    for bridge in &bridges {
+        assert_eq!(bridge["backend"], "sim-gen3", "{bridge}");
+        assert!(bridge["clearance"].is_null(), "{bridge}");
+    }
+}
+
+#[test]
+fn with_the_ros2_backend_the_torso_arms_drive_ros2_kortex_stand_ins_and_hand_over() {
+    let _serial = one_cell_at_a_time();
+    let (bridges, dir) = torso_bridges(&["--arm-backend", "ros2"]);
     for (arm, bridge) in ["left", "right"].iter().zip(&bridges) {
         assert_eq!(bridge["backend"], "ros2", "{bridge}");
         // Joint states came back from the stand-in and none was refused.
@@ -465,8 +495,8 @@ fn with_the_ros2_backend_the_bridges_drive_ros2_kortex_stand_ins_and_the_pins_ar
             "{bridge}"
         );
         assert_eq!(bridge["ros2"]["refused"], 0, "{bridge}");
-        // Each pin took a close and an open goal of the gripper's action
-        // (and one open at start), none refused or failed.
+        // Each placement took a close and an open goal of the gripper's
+        // action (and one open at start), none refused or failed.
         let gripper = &bridge["ros2"]["gripper"];
         assert!(gripper["done"].as_u64().is_some_and(|n| n >= 5), "{bridge}");
         assert_eq!(gripper["refused"], 0, "{bridge}");

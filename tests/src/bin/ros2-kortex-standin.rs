@@ -57,6 +57,15 @@ struct Args {
     /// Where to write the report at the end (`--duration-s`).
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Start the mock joints where the bridge starts this arm (at its home,
+    /// `--arm` in this scenario) rather than all at 0, as an arm the
+    /// operator has homed before the cell starts; a torso-mounted arm
+    /// straight out at 0 would reach into the table.
+    #[arg(long, requires = "arm")]
+    scenario: Option<PathBuf>,
+    /// The arm of `--scenario`.
+    #[arg(long)]
+    arm: Option<String>,
     /// The gripper controller's action.
     #[arg(long, value_enum, default_value = "parallel")]
     gripper_action: GripperAction,
@@ -316,7 +325,23 @@ async fn main() -> Result<()> {
     };
     let start = Instant::now();
     let stop_states = args.joint_states_for_s.map(Duration::from_secs_f64);
-    let mut position = vec![0.0; DOF]; // mock hardware starts with every joint at 0
+    // Mock hardware starts with every joint at 0, unless told the arm's home.
+    let mut position = match (&args.scenario, &args.arm) {
+        (Some(path), Some(arm)) => {
+            let (_, spec) = world_state::Scenario::load_for_arm(path, arm)?;
+            let mount = spec
+                .mount
+                .as_ref()
+                .with_context(|| format!("arm `{arm}` has no [arm.mount]"))?;
+            kinova_bridge::service::gen3_for(&spec, mount)?
+                .joints()
+                .q
+                .iter()
+                .copied()
+                .collect()
+        }
+        _ => vec![0.0; DOF],
+    };
     let (mut ok, mut bad, mut seq) = (0u64, 0u64, 0i64);
     let mut reasons: Vec<String> = Vec::new();
     let mut after_stop: Vec<f64> = Vec::new();
