@@ -13,7 +13,7 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use bus::{BusConfig, Keys, Node, Progress, Role};
+use bus::{BusConfig, Keys, Node, Progress, Role, WorldSnapshot};
 use serde::Serialize;
 use tokio::process::{Child, Command};
 use world_state::Scenario;
@@ -70,6 +70,47 @@ pub enum ArmBackendChoice {
     Ros2,
 }
 
+/// Final placement error over the components (`result.json`), from the
+/// perceived poses: what a real cell measures too.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PlacementError {
+    /// Mean horizontal distance from the goal, mm.
+    pub mean_mm: f64,
+    /// Largest horizontal distance from the goal, mm.
+    pub max_mm: f64,
+    /// Largest yaw error, degrees (wrapped into ±180).
+    pub max_yaw_deg: f64,
+}
+
+impl PlacementError {
+    /// The error of every component in `snapshot`; `None` when it has none.
+    #[must_use]
+    pub fn of(snapshot: &WorldSnapshot) -> Option<Self> {
+        let mut errs = Vec::with_capacity(snapshot.components.len());
+        for c in &snapshot.components {
+            let (Ok(pose), Ok(goal)) = (c.pose.to_isometry("pose"), c.goal.to_isometry("goal"))
+            else {
+                continue;
+            };
+            let d = pose.translation.vector - goal.translation.vector;
+            let yaw = world_state::yaw_of(&pose) - world_state::yaw_of(&goal);
+            let yaw = (yaw + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            errs.push((d.xy().norm() * 1000.0, yaw.abs().to_degrees()));
+        }
+        if errs.is_empty() {
+            return None;
+        }
+        #[allow(clippy::cast_precision_loss)]
+        let n = errs.len() as f64;
+        Some(Self {
+            mean_mm: errs.iter().map(|e| e.0).sum::<f64>() / n,
+            max_mm: errs.iter().map(|e| e.0).fold(0.0, f64::max),
+            max_yaw_deg: errs.iter().map(|e| e.1).fold(0.0, f64::max),
+        })
+    }
+}
+
 /// `result.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct LaunchResult {
@@ -89,6 +130,10 @@ pub struct LaunchResult {
     /// table's count; 0 when the arms keep to the one-holder rule). `null`
     /// when the simulator did not answer.
     pub contested_grasps: Option<u64>,
+    /// How far the components ended from their goals, as the cell's
+    /// perception saw them in world-state's last snapshot; `null` without
+    /// a snapshot.
+    pub placement: Option<PlacementError>,
     /// Processes that exited during the run, with their exit status.
     pub died: Vec<DeadProcess>,
     /// Why the run ended: `assembled`, `timeout`, `signal`.
@@ -281,6 +326,13 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
         .with(RingChannel::new(1))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let snapshots = node
+        .session()
+        .declare_subscriber(keys.world_snapshot())
+        .with(RingChannel::new(1))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let mut last_snapshot: Option<WorldSnapshot> = None;
     let specs = specs(args, &scenario)?;
     let mut children = BTreeMap::new();
     for spec in &specs {
@@ -310,6 +362,11 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
         if let Ok(Some(sample)) = progress.try_recv() {
             if let Some(p) = node.decode_sample::<Progress>(&sample) {
                 last = Some(p);
+            }
+        }
+        if let Ok(Some(sample)) = snapshots.try_recv() {
+            if let Some(s) = node.decode_sample::<WorldSnapshot>(&sample) {
+                last_snapshot = Some(s);
             }
         }
         if last.as_ref().is_some_and(|p| p.assembled) && !args.linger {
@@ -366,6 +423,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             .and_then(|w| w.get("placed_by_arm").cloned())
             .unwrap_or(serde_json::Value::Null),
         contested_grasps: table.map(|t| t["counters"]["contested_grasps"].as_u64().unwrap_or(0)),
+        placement: last_snapshot.as_ref().and_then(PlacementError::of),
         died,
         ended_by: ended_by.to_owned(),
     };
@@ -382,6 +440,14 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     std::fs::write(args.run_dir.join("result.json"), &text).context("writing result.json")?;
     let text = serde_json::to_string_pretty(&statuses)? + "\n";
     std::fs::write(args.run_dir.join("status.json"), &text).context("writing status.json")?;
+    if let Some(p) = &result.placement {
+        out!(
+            "placement error (perceived): mean {:.1} mm, max {:.1} mm, max yaw {:.2} deg",
+            p.mean_mm,
+            p.max_mm,
+            p.max_yaw_deg
+        );
+    }
     out!(
         "{} after {:.1} s: placed {}/{}, normalised loss {}",
         if result.assembled {
@@ -404,4 +470,45 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     } else {
         std::process::ExitCode::FAILURE
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::{SnapshotComponent, WirePose};
+    use world_state::table_pose;
+
+    fn component(id: u16, x: f64, yaw_deg: f64, goal_yaw_deg: f64) -> SnapshotComponent {
+        SnapshotComponent {
+            id,
+            pose: WirePose::from_isometry(&table_pose(x, 0.0, 0.021, yaw_deg.to_radians())),
+            goal: WirePose::from_isometry(&table_pose(0.0, 0.0, 0.021, goal_yaw_deg.to_radians())),
+            goal_loss: 0.0,
+            placed: true,
+            held_by: None,
+            stale: false,
+        }
+    }
+
+    #[test]
+    fn placement_error_is_horizontal_distance_and_wrapped_yaw() {
+        let snapshot = WorldSnapshot {
+            seq: 1,
+            stamp_us: 0,
+            components: vec![
+                component(0, 0.004, 179.0, -179.0),
+                component(1, -0.002, 0.5, 0.0),
+            ],
+        };
+        let e = PlacementError::of(&snapshot).expect("two components");
+        assert!((e.mean_mm - 3.0).abs() < 1e-9, "{e:?}");
+        assert!((e.max_mm - 4.0).abs() < 1e-9, "{e:?}");
+        // 179° against −179° is 2° off, not 358°.
+        assert!((e.max_yaw_deg - 2.0).abs() < 1e-9, "{e:?}");
+        let empty = WorldSnapshot {
+            components: Vec::new(),
+            ..snapshot
+        };
+        assert_eq!(PlacementError::of(&empty), None);
+    }
 }
