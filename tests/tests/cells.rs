@@ -458,7 +458,13 @@ fn torso_bridges(extra: &[&str]) -> ([serde_json::Value; 2], tempfile::TempDir) 
     // All five placed: the traveller starts where only the left arm
     // reaches and ends where only the right one does, so it was handed over.
     assert_eq!(result["placed"], 5);
-    assert_eq!(result["placed_by_arm"]["right"], 3, "{result}");
+    // pinC, pinD and the traveller at least (a part re-placed counts again).
+    assert!(
+        result["placed_by_arm"]["right"]
+            .as_u64()
+            .is_some_and(|n| n >= 3),
+        "{result}"
+    );
     let statuses: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
     )
