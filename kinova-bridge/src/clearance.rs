@@ -168,8 +168,9 @@ fn finite(c: &Capsule) -> bool {
 /// Check a motion from the configuration whose capsules are `from` to the
 /// one whose capsules are `mine`, against the table, the floor and the other
 /// arms' latest measured capsules with their ages (s). Closer to another arm
-/// than `min_clearance` is refused only when the motion brings the arms
-/// closer, so an arm that stopped near another can always back away. The
+/// than `min_clearance`, a link lower than `table_clearance` or the grasp
+/// point below the floor is refused only when the motion makes it worse, so
+/// an arm that stopped there can always back away. The
 /// first violation found, or `None` when the motion may be commanded.
 #[must_use]
 pub fn check_motion(
@@ -202,16 +203,22 @@ fn check_against(
     if !mine.iter().all(finite) {
         return Some(Violation::NonFinite);
     }
+    let above_table =
+        |c: &Capsule| c.segment.a.z.min(c.segment.b.z) - c.radius - limits.table_height;
     for (link, c) in mine.iter().enumerate().take(GRIPPER) {
-        let clearance = c.segment.a.z.min(c.segment.b.z) - c.radius - limits.table_height;
+        let clearance = above_table(c);
         // The base capsule starts on the arm's mount, which may sit on the
-        // table: only the links above it are held off the table.
-        if link > 0 && clearance < limits.table_clearance {
+        // table: only the links above it are held off the table. A link
+        // already too low may still rise (or stay), never sink further:
+        // otherwise an arm that got there could never leave.
+        let rising = from.is_some_and(|f| clearance >= above_table(&f[link]) - 1e-9);
+        if link > 0 && clearance < limits.table_clearance && !rising {
             return Some(Violation::Table { link, clearance });
         }
     }
     let tip = mine[GRIPPER].segment.b.z;
-    if tip < limits.floor {
+    let tip_rising = from.is_some_and(|f| tip >= f[GRIPPER].segment.b.z - 1e-9);
+    if tip < limits.floor && !tip_rising {
         return Some(Violation::Floor { z: tip });
     }
     for (peer, (theirs, age)) in peers.iter().enumerate() {
@@ -252,6 +259,51 @@ mod tests {
             Isometry3::translation(0.0, 0.3, 0.0),
             Isometry3::translation(0.0, -0.3, 0.0),
         )
+    }
+
+    #[test]
+    fn an_arm_too_low_may_rise_but_not_sink() {
+        let limits = ClearanceLimits::default();
+        // Links high up, the gripper reaching down to `tip`; or every link
+        // down to `z` (its lowest capsule surface `z − 0.05`).
+        let reaching = |tip: f64| -> [Capsule; LINKS] {
+            std::array::from_fn(|k| {
+                if k == GRIPPER {
+                    Capsule::new(Point3::new(0.5, 0.0, 0.3), Point3::new(0.5, 0.0, tip), 0.03)
+                } else {
+                    Capsule::new(Point3::new(0.0, 0.0, 0.5), Point3::new(0.5, 0.0, 0.3), 0.05)
+                }
+            })
+        };
+        let low = reaching(-0.01);
+        assert!(matches!(
+            check(&low, &[], &limits),
+            Some(Violation::Floor { .. })
+        ));
+        assert!(
+            check_motion(&low, &reaching(0.005), &[], &limits).is_none(),
+            "rising"
+        );
+        assert!(check_motion(&low, &low, &[], &limits).is_none(), "staying");
+        assert!(
+            matches!(
+                check_motion(&low, &reaching(-0.02), &[], &limits),
+                Some(Violation::Floor { .. })
+            ),
+            "sinking"
+        );
+        let scraping = |z: f64| -> [Capsule; LINKS] {
+            std::array::from_fn(|_| {
+                Capsule::new(Point3::new(0.0, 0.0, z), Point3::new(0.5, 0.0, z), 0.05)
+            })
+        };
+        assert!(matches!(
+            check_motion(&scraping(0.06), &scraping(0.055), &[], &limits),
+            Some(Violation::Table { .. })
+        ));
+        assert!(check_motion(&scraping(0.06), &scraping(0.08), &[], &limits).is_none());
+        // From nowhere (a configuration on its own) nothing is excused.
+        assert!(check(&scraping(0.06), &[], &limits).is_some());
     }
 
     #[test]
