@@ -10,6 +10,10 @@ use agent_arm::{
 };
 use world_state::{normalised_loss, ArmId, ComponentId, ComponentState, Scenario};
 
+use kinova_bridge::bridge::ArmBackend;
+use kinova_bridge::gen3_arm::{Gen3Arm, PeerArm};
+use kinova_bridge::tracking::SetPoint;
+use nalgebra::Isometry3;
 use sim::{sample_initial_poses, SimError, Table};
 
 /// The paper's convergence criterion on the normalised loss.
@@ -160,6 +164,80 @@ pub enum EpisodeError {
     /// The simulated table refused the scenario.
     #[error("simulation: {0}")]
     Sim(#[from] SimError),
+    /// A mounted arm's model refused it (an unreachable set or home).
+    #[error("arm model: {0}")]
+    ArmModel(String),
+}
+
+/// The arm models of a scenario's mounted arms (`[arm.mount]`): between two
+/// planner ticks each such hand goes where its Gen3 takes it — the target
+/// through IK warm-started from the arm's joints, `runtime.control_hz /
+/// runtime.tick_hz` control cycles within the joint speed and acceleration
+/// limits, with the table and the other mounted arms' clearance — and the
+/// hand is the arm's forward kinematics, as in the cell's bridge. Arms
+/// without a mount keep the paper's abstract hands.
+struct ArmModels {
+    arms: Vec<Option<Gen3Arm>>,
+    cycles: usize,
+    dt: f64,
+}
+
+impl ArmModels {
+    fn new(scenario: &Scenario) -> Result<Self, EpisodeError> {
+        let arms = scenario
+            .arms
+            .iter()
+            .map(|a| {
+                a.mount
+                    .as_ref()
+                    .map(|m| {
+                        let mut arm = kinova_bridge::service::gen3_for(a, m)
+                            .map_err(|e| EpisodeError::ArmModel(format!("{e:#}")))?;
+                        arm.clearance.table_height = scenario.sim.table_height;
+                        arm.clearance.floor = scenario.sim.table_height;
+                        Ok(arm)
+                    })
+                    .transpose()
+            })
+            .collect::<Result<Vec<_>, EpisodeError>>()?;
+        let rt = &scenario.runtime;
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let cycles = (rt.control_hz / rt.tick_hz).round().max(1.0) as usize;
+        Ok(Self {
+            arms,
+            cycles,
+            dt: 1.0 / rt.control_hz,
+        })
+    }
+
+    /// Where arm `i`'s hand ends up when told to go to `target`: the target
+    /// itself for an abstract hand.
+    fn reach(&mut self, i: usize, target: &Isometry3<f64>, close: bool) -> Isometry3<f64> {
+        let peers: Vec<PeerArm> = self
+            .arms
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .filter_map(|(_, a)| a.as_ref())
+            .map(|a| PeerArm {
+                base: *a.base(),
+                state: *a.joints(),
+                age: 0.0,
+            })
+            .collect();
+        let Some(arm) = self.arms.get_mut(i).and_then(Option::as_mut) else {
+            return *target;
+        };
+        arm.peers = peers;
+        let sp = SetPoint::at_rest(target);
+        for _ in 0..self.cycles {
+            // A non-finite target is refused and the arm stays put.
+            if arm.command(&sp, close, self.dt).is_err() {
+                break;
+            }
+        }
+        arm.measured().0
+    }
 }
 
 /// Run options.
@@ -215,6 +293,7 @@ pub fn run_episode(
         };
         planners.len()
     ];
+    let mut arm_models = ArmModels::new(scenario)?;
     let mut records = vec![record(&table, 0, eps_g, idle_arms)];
     let mut disturbances = scenario.disturbances.iter().peekable();
 
@@ -259,7 +338,8 @@ pub fn run_episode(
         let sim_start = Instant::now();
         for (planner, out) in planners.iter().zip(&outputs) {
             let close = out.command.gripper == Gripper::Closed;
-            let report = table.command(planner.arm(), &out.command.target, close)?;
+            let target = arm_models.reach(usize::from(planner.arm().0), &out.command.target, close);
+            let report = table.command(planner.arm(), &target, close)?;
             contested_grasps += u32::from(report.contested.is_some());
             published[usize::from(planner.arm().0)] = Some(PeerSubGoal {
                 arm: planner.arm(),
@@ -328,5 +408,48 @@ fn record(table: &Table, step: u32, eps_g: f64, arms: Vec<ArmStep>) -> StepRecor
         max_penetration: table.max_penetration(),
         poses: table.poses().to_vec(),
         hands: table.hands().iter().map(|h| h.pose).collect(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use world_state::table_pose;
+
+    fn scenario(name: &str) -> Scenario {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../scenarios")
+            .join(format!("{name}.toml"));
+        Scenario::load(&path).expect("shipped scenario")
+    }
+
+    #[test]
+    fn a_mounted_hand_goes_where_its_arm_takes_it_an_abstract_one_where_it_is_told() {
+        let far = table_pose(-0.4, 0.2, 1.8, 0.0);
+        let mut abstract_hands = ArmModels::new(&scenario("square")).expect("no models");
+        assert_eq!(abstract_hands.reach(0, &far, false), far);
+        let torso = scenario("torso");
+        let mut models = ArmModels::new(&torso).expect("torso arms reach their sets");
+        let home = torso.arms[0].home;
+        // One tick toward a target 1.6 m above the table, out of reach: the
+        // arm moves within its joint speed limits (0.87 rad/s for 0.1 s).
+        let once = models.reach(0, &far, false);
+        let moved = (once.translation.vector - home.translation.vector).norm();
+        assert!(moved < 0.15, "moved {moved} m in one tick");
+        // Many ticks: it stretches toward it and stays finite, out of reach.
+        let mut last = once;
+        for _ in 0..100 {
+            last = models.reach(0, &far, false);
+        }
+        let p = last.translation.vector;
+        assert!(p.iter().all(|v| v.is_finite()), "{p}");
+        assert!((p - far.translation.vector).norm() > 0.5, "{p}");
+        // A reachable target in its set is reached.
+        let inside = table_pose(-0.4, 0.2, 0.1, 0.3);
+        for _ in 0..100 {
+            last = models.reach(0, &inside, false);
+        }
+        let err = (last.translation.vector - inside.translation.vector).norm();
+        assert!(err < 1e-3, "{err} m from a reachable target");
     }
 }

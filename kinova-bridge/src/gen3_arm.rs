@@ -174,6 +174,12 @@ impl Gen3Arm {
             })
     }
 
+    /// The arm's base pose in the table frame.
+    #[must_use]
+    pub fn base(&self) -> &Isometry3<f64> {
+        &self.base
+    }
+
     /// The commanded (and, simulated, measured) joints.
     #[must_use]
     pub fn joints(&self) -> &JointState {
