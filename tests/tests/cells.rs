@@ -417,27 +417,31 @@ fn the_default_scenario_assembles_across_processes() {
     }
 }
 
-/// Run `scenarios/gen3-pair.toml` (seed 3) to completion, require its four
-/// pins placed, and return the final statuses of the left and right bridges
-/// with the run directory.
-fn gen3_pair_bridges(extra: &[&str]) -> ([serde_json::Value; 2], tempfile::TempDir) {
-    let cell = Cell::start("gen3-pair", 3, extra);
+/// Run a two-arm scenario to completion, require every part placed, and
+/// return `result.json`, the final statuses of the left and right bridges,
+/// and the run directory.
+fn two_arm_cell(
+    scenario: &str,
+    seed: u64,
+    extra: &[&str],
+) -> (serde_json::Value, [serde_json::Value; 2], tempfile::TempDir) {
+    let cell = Cell::start(scenario, seed, extra);
     let prefix = cell.prefix.clone();
     let (ok, result, dir) = cell.finish();
     assert!(ok, "{result}");
-    assert_eq!(result["placed"], 4);
+    assert_eq!(result["placed"], result["components"], "{result}");
     let statuses: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
     )
     .expect("status json");
     let bridge = |arm: &str| statuses[format!("{prefix}/status/bridge/{arm}")].clone();
-    ([bridge("left"), bridge("right")], dir)
+    (result, [bridge("left"), bridge("right")], dir)
 }
 
 #[test]
 fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
     let _serial = one_cell_at_a_time();
-    let (bridges, _dir) = gen3_pair_bridges(&[]);
+    let (_, bridges, _dir) = two_arm_cell("gen3-pair", 3, &[]);
     for bridge in &bridges {
         // The joint-space path ran: IK, joint limits and the clearance check
         // against the other arm's published joints.
@@ -447,17 +451,12 @@ fn two_gen3_arms_driven_in_joint_space_assemble_their_pins() {
     }
 }
 
-/// Run `scenarios/torso.toml` (seed 2) to completion, require its five pins
-/// placed with the traveller handed over, and return the final statuses of
-/// the left and right bridges with the run directory.
+/// Run `scenarios/torso.toml` (seed 2) to completion with the traveller
+/// handed over; the final statuses of the two bridges and the run directory.
 fn torso_bridges(extra: &[&str]) -> ([serde_json::Value; 2], tempfile::TempDir) {
-    let cell = Cell::start("torso", 2, extra);
-    let prefix = cell.prefix.clone();
-    let (ok, result, dir) = cell.finish();
-    assert!(ok, "{result}");
+    let (result, bridges, dir) = two_arm_cell("torso", 2, extra);
     // All five placed: the traveller starts where only the left arm
     // reaches and ends where only the right one does, so it was handed over.
-    assert_eq!(result["placed"], 5);
     // pinC, pinD and the traveller at least (a part re-placed counts again).
     assert!(
         result["placed_by_arm"]["right"]
@@ -465,12 +464,7 @@ fn torso_bridges(extra: &[&str]) -> ([serde_json::Value; 2], tempfile::TempDir) 
             .is_some_and(|n| n >= 3),
         "{result}"
     );
-    let statuses: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.path().join("status.json")).expect("status.json"),
-    )
-    .expect("status json");
-    let bridge = |arm: &str| statuses[format!("{prefix}/status/bridge/{arm}")].clone();
-    ([bridge("left"), bridge("right")], dir)
+    (bridges, dir)
 }
 
 #[test]
