@@ -81,12 +81,6 @@ fn gid_of(token: &str) -> [u8; 16] {
     gid
 }
 
-fn now_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
-}
-
 impl Ros2Link {
     /// Connect to the ROS side and declare the stream, the subscription and
     /// the tokens.
@@ -189,11 +183,7 @@ impl Ros2Link {
         };
         let payload = encode(&msg)?;
         self.seq += 1;
-        let attachment = Attachment {
-            sequence: self.seq,
-            stamp_ns: now_ns(),
-            gid: self.gid,
-        };
+        let attachment = Attachment::now(self.seq, self.gid);
         self.session
             .put(&self.trajectory_key, payload)
             .attachment(attachment.to_bytes().to_vec())
@@ -270,14 +260,7 @@ impl ServiceClient {
     /// The next request's key, attachment and sequence number.
     fn next(&mut self) -> (String, Attachment) {
         self.seq += 1;
-        (
-            self.key.clone(),
-            Attachment {
-                sequence: self.seq,
-                stamp_ns: now_ns(),
-                gid: self.gid,
-            },
-        )
+        (self.key.clone(), Attachment::now(self.seq, self.gid))
     }
 }
 

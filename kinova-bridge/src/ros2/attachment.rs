@@ -29,7 +29,26 @@ pub enum AttachmentError {
     GidLength(u8),
 }
 
+/// Now, in ns since the Unix epoch, as attachments and ROS stamps carry it
+/// (0 for a clock before 1970, `i64::MAX` past 2262).
+#[must_use]
+pub fn now_ns() -> i64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
+}
+
 impl Attachment {
+    /// The attachment of a sample or request sent now.
+    #[must_use]
+    pub fn now(sequence: i64, gid: [u8; 16]) -> Self {
+        Self {
+            sequence,
+            stamp_ns: now_ns(),
+            gid,
+        }
+    }
+
     /// The 33 bytes.
     #[must_use]
     pub fn to_bytes(&self) -> [u8; LEN] {

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Parser;
 use kinova_bridge::gen3::{ArmModel, DOF};
+use kinova_bridge::ros2::attachment::now_ns;
 use kinova_bridge::ros2::gripper::{self, GripperAction, GripperOutcome};
 use kinova_bridge::ros2::keys::{
     action_part, qualified, service_key, topic_key, RosType, JOINT_STATE, JOINT_TRAJECTORY,
@@ -95,16 +96,6 @@ struct GripperServer {
     reasons: Vec<String>,
 }
 
-fn now_ns() -> i64 {
-    i64::try_from(
-        std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0),
-    )
-    .unwrap_or(0)
-}
-
 /// A request's payload and the sequence number its attachment carries.
 fn request_of(query: &Query) -> Result<(Vec<u8>, i64), String> {
     let attachment = query.attachment().ok_or("request without an attachment")?;
@@ -115,11 +106,7 @@ fn request_of(query: &Query) -> Result<(Vec<u8>, i64), String> {
 
 impl GripperServer {
     async fn reply(&self, query: &Query, sequence: i64, payload: Vec<u8>) -> Result<()> {
-        let attachment = Attachment {
-            sequence,
-            stamp_ns: now_ns(),
-            gid: self.gid,
-        };
+        let attachment = Attachment::now(sequence, self.gid);
         query
             .reply(query.key_expr().clone(), payload)
             .attachment(attachment.to_bytes().to_vec())
@@ -388,11 +375,7 @@ async fn main() -> Result<()> {
             ..JointState::default()
         };
         seq += 1;
-        let attachment = Attachment {
-            sequence: seq,
-            stamp_ns: now_ns(),
-            gid: [7; 16],
-        };
+        let attachment = Attachment::now(seq, [7; 16]);
         session
             .put(&states_key, encode(&msg)?)
             .attachment(attachment.to_bytes().to_vec())
