@@ -233,25 +233,13 @@ impl Planner {
         input: &TickInput<'a>,
     ) -> Option<(&'a ComponentView, f64)> {
         let p = &self.params;
-        if let Some(grasping) = self.grasping(hand_f, input) {
+        let working_on = self.working_on(input);
+        if let Some(grasping) = working_on.and_then(|c| self.grasping(hand_f, c, input)) {
             return Some(grasping);
         }
         // Busy: the part of my published sub-goal still needs work from me.
         // Other parts then need more than ε_g to draw me away from it.
-        let busy = input
-            .published
-            .and_then(|mine| {
-                input
-                    .components
-                    .iter()
-                    .find(|c| Some(c.id) == mine.component)
-            })
-            .is_some_and(|c| {
-                let g = c.goal_loss();
-                c.held_by.is_none_or(|arm| arm == self.arm)
-                    && needs_work(g, p.release_threshold)
-                    && self.improvable(g, &c.goal_feature, p.release_threshold)
-            });
+        let busy = working_on.is_some();
         let mut best: Option<(&ComponentView, f64)> = None;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
@@ -313,19 +301,11 @@ impl Planner {
         best
     }
 
-    /// The part this hand is closing its gripper on, if it is: the part of
-    /// my published sub-goal, in contact (`P = 1`), still to be worked on
-    /// (release threshold) and improvable by this hand, held by nobody else
-    /// and with no peer's claim before mine. It stays selected whatever the other parts' energies:
-    /// a real gripper takes a while to close (a Robotiq 2F-85 about half a
-    /// second), and dropping a grasp midway for a placed part that
-    /// perception noise lifted over `ε_g` would make the hand flip between
-    /// the two and never close on either (`docs/method.md`).
-    fn grasping<'a>(
-        &self,
-        hand_f: &Feature,
-        input: &TickInput<'a>,
-    ) -> Option<(&'a ComponentView, f64)> {
+    /// The part of my published sub-goal while it still needs my work:
+    /// held by nobody else, above the release threshold, and improvable by
+    /// this hand (a part left at the boundary of its set for the other arm,
+    /// a handover, is not).
+    fn working_on<'a>(&self, input: &TickInput<'a>) -> Option<&'a ComponentView> {
         let p = &self.params;
         let mine = input.published?;
         let c = input
@@ -333,23 +313,35 @@ impl Planner {
             .iter()
             .find(|c| Some(c.id) == mine.component)?;
         let g = c.goal_loss();
-        let free = c.held_by.is_none_or(|arm| arm == self.arm);
-        let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
-        // Only a part this hand would choose on its own: a part left at the
-        // boundary of its set for the other arm (a handover) is not kept,
-        // though the hand that just let go of it is still touching it.
-        if !(free
-            && touching
+        (c.held_by.is_none_or(|arm| arm == self.arm)
             && needs_work(g, p.release_threshold)
             && self.improvable(g, &c.goal_feature, p.release_threshold))
-        {
+        .then_some(c)
+    }
+
+    /// The part this hand is closing its gripper on, if it is: the part it
+    /// works on ([`Self::working_on`]), in contact (`P = 1`), with no peer's
+    /// claim before mine. It stays selected whatever the other parts'
+    /// energies: a real gripper takes a while to close (a Robotiq 2F-85
+    /// about half a second), and dropping a grasp midway for a placed part
+    /// that perception noise lifted over `ε_g` would make the hand flip
+    /// between the two and never close on either (`docs/method.md`).
+    fn grasping<'a>(
+        &self,
+        hand_f: &Feature,
+        c: &'a ComponentView,
+        input: &TickInput<'_>,
+    ) -> Option<(&'a ComponentView, f64)> {
+        let p = &self.params;
+        if !in_contact(hand_f, &c.feature, p.contact_threshold) {
             return None;
         }
-        let claim = if mine.energy.is_finite() {
-            mine.energy
-        } else {
-            g
-        };
+        let g = c.goal_loss();
+        let claim = input
+            .published
+            .map(|mine| mine.energy)
+            .filter(|e| e.is_finite())
+            .unwrap_or(g);
         let outranked = input
             .peers
             .iter()
