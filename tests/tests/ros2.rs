@@ -162,6 +162,24 @@ impl Rig {
         })
     }
 
+    /// Send the hand to `target` with the gripper open until the bridge
+    /// says its first gripper goal ended; how long that took, in seconds.
+    fn gripper_ready(&mut self, target: &nalgebra::Isometry3<f64>, within: Duration) -> f64 {
+        let start = Instant::now();
+        while start.elapsed() < within {
+            self.target(target, Gripper::Open);
+            let done = self
+                .status()
+                .and_then(|s| s["ros2"]["gripper"]["done"].as_u64());
+            if done.is_some_and(|n| n >= 1) {
+                return start.elapsed().as_secs_f64();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let log = self.finish();
+        panic!("no gripper goal ended within {within:?}; bridge log:\n{log}");
+    }
+
     /// Stop the bridge; its log.
     fn finish(&mut self) -> String {
         let Some(mut bridge) = self.bridge.take() else {
@@ -193,17 +211,21 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
     let report = rig.path("report.json");
     let mut standin = standin(
         rig.ros,
-        &["--joint-states-for-s", "5", "--duration-s", "8"],
+        &["--joint-states-for-s", "7", "--duration-s", "12"],
         &report,
     );
     let target = world_state::table_pose(-0.3, 0.1, 0.2, 0.0);
     let states = rig.states();
+    // The timeline starts once the start-open goal has ended: a bridge that
+    // came up before the driver's action server finds nobody to answer its
+    // first goal and sends it again a second later (counted as failed).
+    let ready = rig.gripper_ready(&target, Duration::from_secs(3));
     let start = Instant::now();
     let (mut last_pose, mut stale_seen) = (None, false);
     // The gripper is commanded closed from 1 s to 3 s.
     let (close_at, open_at) = (1.0, 3.0);
     let (mut closed_seen_at, mut open_again_at) = (None::<f64>, None::<f64>);
-    while start.elapsed() < Duration::from_secs(7) {
+    while start.elapsed() < Duration::from_secs(8) {
         let t = start.elapsed().as_secs_f64();
         let gripper = if (close_at..open_at).contains(&t) {
             Gripper::Closed
@@ -212,7 +234,7 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
         };
         rig.target(&target, gripper);
         if let Some(s) = latest(&states) {
-            if t < 5.0 {
+            if t < 4.0 {
                 last_pose = Some(s.pose);
             }
             if s.gripper_closed && closed_seen_at.is_none() {
@@ -226,7 +248,7 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
                 open_again_at = Some(t);
             }
         }
-        if t > 6.0 && !stale_seen {
+        if t > 7.2 && !stale_seen {
             stale_seen = rig.status().is_some_and(|s| s["joints_stale"] == true);
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -273,7 +295,8 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
         open_again_at.is_some_and(|t| t < open_at + 1.5),
         "{open_again_at:?}"
     );
-    // Joint states stopped at 5 s: within the staleness limit (50 ms) and a
+    println!("start-open goal ended {ready:.2} s after the stand-in started");
+    // Joint states stopped at 7 s (stand-in time): within the staleness limit (50 ms) and a
     // control cycle or two the bridge stopped streaming, and said so.
     let late: Vec<f64> = r["after_stop_s"]
         .as_array()
