@@ -4,7 +4,7 @@
 //! `cargo bench -p agent-arm --bench tick`
 
 use agent_arm::fixture::{Fixture, Situation};
-use agent_arm::{Planner, PlannerParams, TickInput};
+use agent_arm::{Planner, PlannerParams, TickInput, WorkMemory};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 fn tick(c: &mut Criterion) {
@@ -21,6 +21,7 @@ fn tick(c: &mut Criterion) {
                         components: &f.components,
                         peers: &f.peers,
                         published: None,
+                        memory: &WorkMemory::default(),
                     }))
                 });
             });

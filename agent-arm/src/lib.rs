@@ -13,6 +13,6 @@ pub mod service;
 
 pub use planner::{
     peer_has_priority, takeover_workspace, ComponentView, Gripper, HandCommand, HandView,
-    PeerSubGoal, Phase, Planner, SubGoal, TickInput, TickOutput,
+    PeerSubGoal, Phase, Planner, SubGoal, TickInput, TickOutput, WorkMemory,
 };
 pub use world_state::{wrap_angle, PlannerParams};

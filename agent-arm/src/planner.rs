@@ -26,6 +26,8 @@ const FRACTION_TO_BOUNDARY: f64 = 0.9;
 const RESTORE_MARGIN: f64 = 0.005;
 /// A component is reachable when its grasp point is this far inside the set.
 const REACH_MARGIN: f64 = 0.002;
+/// Releases beyond this many cost no more (`repeat_cost^k` stays finite).
+const MAX_REPEATS: u32 = 32;
 
 /// A component as the planner sees it: pose and goal in both forms.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -128,6 +130,46 @@ pub struct TickInput<'a> {
     /// This arm's own latest sub-goal as it was published (what the peers
     /// currently see of it); `None` after a (re)start.
     pub published: Option<&'a PeerSubGoal>,
+    /// What this hand remembers of its own work (empty after a (re)start).
+    pub memory: &'a WorkMemory,
+}
+
+/// A hand's memory of its own work: how many times it has let go of each
+/// component. The selection ranks a part at `repeat_cost^k` times its
+/// energy after `k` releases (`PlannerParams::repeat_cost`,
+/// `docs/method.md`). Only this hand's own outputs go in: nothing is shared.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct WorkMemory {
+    releases: Vec<u32>,
+    releasing: Option<ComponentId>,
+}
+
+impl WorkMemory {
+    /// How many times this hand has let go of `component`.
+    #[must_use]
+    pub fn releases(&self, component: ComponentId) -> u32 {
+        self.releases
+            .get(usize::from(component.0))
+            .copied()
+            .unwrap_or(0)
+    }
+
+    /// Take in this hand's sub-goal of one tick. A release counts once
+    /// however many ticks the gripper takes to open.
+    pub fn record(&mut self, sub_goal: &SubGoal) {
+        let releasing = match (sub_goal.phase, sub_goal.component) {
+            (Phase::Release, Some(c)) => Some(c),
+            _ => None,
+        };
+        if let Some(c) = releasing.filter(|c| self.releasing != Some(*c)) {
+            let i = usize::from(c.0);
+            if self.releases.len() <= i {
+                self.releases.resize(i + 1, 0);
+            }
+            self.releases[i] = self.releases[i].saturating_add(1);
+        }
+        self.releasing = releasing;
+    }
 }
 
 /// The BGBG planner of one hand.
@@ -269,12 +311,13 @@ impl Planner {
                 continue;
             }
             let d2 = feature_distance_sq(hand_f, &c.feature);
+            let repeats = input.memory.releases(c.id).min(MAX_REPEATS);
             let f = energy(
                 g,
                 d2,
                 in_contact(hand_f, &c.feature, p.contact_threshold),
                 p.contact_scale,
-            );
+            ) * p.repeat_cost.powf(f64::from(repeats));
             if best.is_some_and(|(_, bf)| bf <= f) {
                 continue;
             }
@@ -319,13 +362,17 @@ impl Planner {
         .then_some(c)
     }
 
-    /// The part this hand is closing its gripper on, if it is: the part it
-    /// works on ([`Self::working_on`]), in contact (`P = 1`), with no peer's
-    /// claim before mine. It stays selected whatever the other parts'
-    /// energies: a real gripper takes a while to close (a Robotiq 2F-85
-    /// about half a second), and dropping a grasp midway for a placed part
-    /// that perception noise lifted over `ε_g` would make the hand flip
-    /// between the two and never close on either (`docs/method.md`).
+    /// The part this hand is descending onto or closing its gripper on, if
+    /// it is: the part it works on ([`Self::working_on`]), aligned under the
+    /// hand (within `pregrasp_switch`, the descent of [`Self::approach`]) or
+    /// in contact (`P = 1`), with no peer's claim before mine. It stays
+    /// selected whatever the other parts' energies: a real gripper takes a
+    /// while to close (a Robotiq 2F-85 about half a second), and dropping a
+    /// grasp midway for a placed part that perception noise lifted over
+    /// `ε_g` would make the hand flip between the two and never close on
+    /// either; and a hand that turned away mid-descent whenever its
+    /// neighbour's work nudged a placed part never reached the part that
+    /// was in the way (`docs/method.md`).
     fn grasping<'a>(
         &self,
         hand_f: &Feature,
@@ -333,7 +380,9 @@ impl Planner {
         input: &TickInput<'_>,
     ) -> Option<(&'a ComponentView, f64)> {
         let p = &self.params;
-        if !in_contact(hand_f, &c.feature, p.contact_threshold) {
+        let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
+        let descending = horizontal_distance_sq(hand_f, &c.feature) < p.pregrasp_switch;
+        if !touching && !descending {
             return None;
         }
         let g = c.goal_loss();
@@ -346,7 +395,13 @@ impl Planner {
             .peers
             .iter()
             .any(|peer| peer.arm != self.arm && peer_has_priority(peer, c.id, claim, self.arm));
-        (!outranked).then_some((c, energy(g, 0.0, true, p.contact_scale)))
+        let f = energy(
+            g,
+            feature_distance_sq(hand_f, &c.feature),
+            touching,
+            p.contact_scale,
+        );
+        (!outranked).then_some((c, f))
     }
 
     /// Whether this hand can still improve a free component with goal loss
@@ -657,6 +712,7 @@ mod tests {
             components: comps,
             peers,
             published: None,
+            memory: &WorkMemory::default(),
         })
     }
 
@@ -806,6 +862,7 @@ mod tests {
             components: &[hovering, far],
             peers: &[],
             published: Some(&mine),
+            memory: &WorkMemory::default(),
         });
         assert_eq!(
             committed.sub_goal.component,
@@ -819,12 +876,13 @@ mod tests {
             components: &[precise, far],
             peers: &[],
             published: Some(&mine),
+            memory: &WorkMemory::default(),
         });
         assert_eq!(done.sub_goal.component, Some(ComponentId(1)));
     }
 
     #[test]
-    fn a_hand_closing_on_its_part_keeps_it_when_a_placed_part_turns_eligible() {
+    fn a_hand_descending_or_closing_on_its_part_keeps_it_when_a_placed_part_turns_eligible() {
         let p = planner();
         let goal = table_pose(0.0, 0.0, 0.021, 0.0);
         // A placed part that noise has just lifted over ε_g (1.2 cm off):
@@ -845,11 +903,13 @@ mod tests {
             holding: false,
         };
         let both = [hovering, far];
+        let memory = WorkMemory::default();
         let input = |published| TickInput {
             hand: &h,
             components: &both,
             peers: &[],
             published,
+            memory: &memory,
         };
         let closing = p.tick(&input(Some(&mine)));
         assert_eq!(closing.sub_goal.component, Some(ComponentId(1)));
@@ -873,17 +933,27 @@ mod tests {
             ..input(Some(&mine))
         });
         assert_eq!(taken.sub_goal.component, Some(ComponentId(0)));
-        // Out of contact the grasp commits nothing: a part knocked 3 cm off
-        // (over the reopen threshold too) wins; in contact it does not.
+        // Neither touching it nor aligned over it, the hand commits nothing:
+        // a part knocked 3 cm off (over the reopen threshold too) wins;
+        // descending onto its part (aligned above it) or in contact it does
+        // not.
         let knocked = view(0, table_pose(0.03, 0.0, 0.021, 0.0), goal, None);
         let with_knocked = [knocked, far];
-        let away = hand(0.4, 0.3, 0.2);
-        let lifted = p.tick(&TickInput {
-            hand: &away,
+        let aside = hand(0.25, 0.3, 0.2);
+        let drawn_away = p.tick(&TickInput {
+            hand: &aside,
             components: &with_knocked,
             ..input(Some(&mine))
         });
-        assert_eq!(lifted.sub_goal.component, Some(ComponentId(0)));
+        assert_eq!(drawn_away.sub_goal.component, Some(ComponentId(0)));
+        let above = hand(0.4, 0.3, 0.2);
+        let descending = p.tick(&TickInput {
+            hand: &above,
+            components: &with_knocked,
+            ..input(Some(&mine))
+        });
+        assert_eq!(descending.sub_goal.component, Some(ComponentId(1)));
+        assert_eq!(descending.sub_goal.phase, Phase::Descend);
         let still_closing = p.tick(&TickInput {
             components: &with_knocked,
             ..input(Some(&mine))
@@ -910,8 +980,70 @@ mod tests {
                 energy: handed.goal_loss(),
                 ..mine
             }),
+            memory: &WorkMemory::default(),
         });
         assert_ne!(left_it.sub_goal.component, Some(ComponentId(1)));
+    }
+
+    #[test]
+    fn a_release_counts_once_and_a_part_let_go_of_often_gives_way() {
+        let mut memory = WorkMemory::default();
+        let release = |c: u16| SubGoal {
+            component: Some(ComponentId(c)),
+            energy: 0.0,
+            holding: true,
+            phase: Phase::Release,
+        };
+        let carry = SubGoal {
+            phase: Phase::Carry,
+            ..release(3)
+        };
+        // Three ticks while the gripper opens: one release.
+        for sub in [carry, release(3), release(3), release(3)] {
+            memory.record(&sub);
+        }
+        assert_eq!(memory.releases(ComponentId(3)), 1);
+        memory.record(&carry);
+        memory.record(&release(3));
+        assert_eq!(memory.releases(ComponentId(3)), 2);
+        assert_eq!(memory.releases(ComponentId(0)), 0);
+        assert_eq!(memory.releases(ComponentId(900)), 0);
+
+        // A placed part nudged 1.5 cm off beats a part 4 cm off while
+        // neither was let go of before; once the hand has let go of the
+        // nudged one twice (repeat_cost 4: 16 times its energy) the other
+        // goes first. Still eligible: alone, it is taken.
+        let p = planner();
+        let nudged = view(
+            3,
+            table_pose(0.015, 0.0, 0.021, 0.0),
+            table_pose(0.0, 0.0, 0.021, 0.0),
+            None,
+        );
+        let off = view(
+            1,
+            table_pose(0.3, 0.1, 0.021, 0.0),
+            table_pose(0.3, 0.14, 0.021, 0.0),
+            None,
+        );
+        let h = hand(0.1, 0.0, 0.2);
+        let pick = |comps: &[ComponentView], memory: &WorkMemory| {
+            p.tick(&TickInput {
+                hand: &h,
+                components: comps,
+                peers: &[],
+                published: None,
+                memory,
+            })
+            .sub_goal
+            .component
+        };
+        assert_eq!(
+            pick(&[nudged, off], &WorkMemory::default()),
+            Some(ComponentId(3))
+        );
+        assert_eq!(pick(&[nudged, off], &memory), Some(ComponentId(1)));
+        assert_eq!(pick(&[nudged], &memory), Some(ComponentId(3)));
     }
 
     #[test]
@@ -941,6 +1073,7 @@ mod tests {
                 components: comps,
                 peers: &[],
                 published,
+                memory: &WorkMemory::default(),
             })
             .sub_goal
             .component
@@ -1070,6 +1203,7 @@ mod tests {
             components: &[a, b],
             peers: &[peer(mine * 2.0, false, 1)],
             published: Some(&my_published),
+            memory: &WorkMemory::default(),
         });
         assert_eq!(out.sub_goal.component, Some(ComponentId(1)));
     }

@@ -33,6 +33,7 @@ use zenoh::sample::{Sample, SampleKind};
 
 use crate::planner::{
     takeover_workspace, ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput,
+    WorkMemory,
 };
 
 /// agent-arm: the BGBG planner of one arm.
@@ -110,6 +111,7 @@ struct Agent {
     snapshot: Option<WorldSnapshot>,
     hand: Option<HandStateMsg>,
     published: Option<PeerSubGoal>,
+    memory: WorkMemory,
     peers: Vec<PeerSubGoal>,
     seq: u64,
     last_plan: Option<Instant>,
@@ -249,7 +251,9 @@ impl Agent {
                     components: &views,
                     peers: &self.peers,
                     published: self.published.as_ref(),
+                    memory: &self.memory,
                 });
+                self.memory.record(&out.sub_goal);
                 self.published = Some(PeerSubGoal {
                     arm: self.arm.id,
                     component: out.sub_goal.component,
@@ -374,6 +378,7 @@ pub async fn run(args: Args) -> Result<()> {
         snapshot: None,
         hand: None,
         published: None,
+        memory: WorkMemory::default(),
         peers: Vec::with_capacity(scenario.arms.len()),
         seq: 0,
         last_plan: None,

@@ -5,7 +5,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use agent_arm::fixture::{Fixture, Situation};
-use agent_arm::{Phase, Planner, PlannerParams, TickInput};
+use agent_arm::{Phase, Planner, PlannerParams, TickInput, WorkMemory};
 
 struct Counting;
 
@@ -57,6 +57,7 @@ fn a_tick_does_not_allocate_in_any_situation() {
                     components: &f.components,
                     peers: &f.peers,
                     published: None,
+                    memory: &WorkMemory::default(),
                 });
                 if !expected(situation).contains(&out.sub_goal.phase) && wrong.is_none() {
                     wrong = Some(out.sub_goal.phase);

@@ -30,7 +30,7 @@ use std::path::PathBuf;
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use agent_arm::planner::{HandView, Planner, TickInput};
+use agent_arm::planner::{HandView, Planner, TickInput, WorkMemory};
 use agent_arm::service::views_from_snapshot;
 use anyhow::{bail, Context, Result};
 use bus::{
@@ -166,6 +166,7 @@ fn planner_tick_us(scenario: &Scenario, snapshot: &WorldSnapshot) -> Result<f64>
                 components: &views,
                 peers: &[],
                 published: None,
+                memory: &WorkMemory::default(),
             });
             times.push(started.elapsed().as_secs_f64() * 1e6);
             std::hint::black_box(out);

@@ -353,7 +353,11 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
             .iter()
             .map(|e| arm_summaries(&scenario, e).iter().map(|a| a.placed).sum())
             .collect();
-        let worst = placements.iter().copied().max().unwrap_or(0);
+        let (worst_seed, worst) = episodes
+            .iter()
+            .zip(&placements)
+            .max_by_key(|(e, p)| (**p, std::cmp::Reverse(e.seed)))
+            .map_or((None, 0), |(e, p)| (Some(e.seed), *p));
         #[allow(clippy::cast_precision_loss)]
         let worst_ratio = worst as f64 / n.max(1) as f64;
         out!(
@@ -384,6 +388,7 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
             "assembled_within_budget": summary.within_budget.assembled,
             "steps_to_assemble_median": summary.steps_to_assemble_median,
             "max_placements_per_part": worst_ratio,
+            "max_placements_seed": worst_seed,
             "contested_grasps": summary.contested_grasps,
             "not_assembled_seeds": failed,
         }));

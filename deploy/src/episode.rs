@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use agent_arm::{
     ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput, TickOutput,
+    WorkMemory,
 };
 use world_state::{normalised_loss, ArmId, ComponentId, ComponentState, Scenario};
 
@@ -274,6 +275,7 @@ pub fn run_episode(
         .collect();
     let eps_g = scenario.planner.goal_threshold;
     let mut published: Vec<Option<PeerSubGoal>> = vec![None; planners.len()];
+    let mut memories: Vec<WorkMemory> = vec![WorkMemory::default(); planners.len()];
     let mut states: Vec<ComponentState> = Vec::with_capacity(scenario.components.len());
     let mut views: Vec<ComponentView> = Vec::with_capacity(scenario.components.len());
     let mut peers: Vec<PeerSubGoal> = Vec::with_capacity(planners.len());
@@ -324,10 +326,12 @@ pub fn run_episode(
                 components: &views,
                 peers: &peers,
                 published: published[usize::from(me.0)].as_ref(),
+                memory: &memories[usize::from(me.0)],
             };
             let started = Instant::now();
             let out = planner.tick(&input);
             let took = started.elapsed();
+            memories[usize::from(me.0)].record(&out.sub_goal);
             planner_time += took;
             tick_times.push(took);
             outputs.push(out);

@@ -116,6 +116,12 @@ pub struct PlannerParams {
     /// again only when it is this much farther from its goal than the hand
     /// can bring it, m (hysteresis at handovers).
     pub handover_tolerance: f64,
+    /// A part this hand has already let go of `k` times ranks in the
+    /// selection at `repeat_cost^k` times its energy (≥ 1; 1 turns it off):
+    /// a part that keeps being knocked out of place by the hand's own work
+    /// elsewhere (two placed parts with a loose one wedged between them)
+    /// gives way to the other parts instead of being re-placed forever.
+    pub repeat_cost: f64,
 }
 
 impl Default for PlannerParams {
@@ -135,6 +141,7 @@ impl Default for PlannerParams {
             max_rotation: 0.5,
             workspace_margin: 0.02,
             handover_tolerance: 0.05,
+            repeat_cost: 4.0,
         }
     }
 }
@@ -566,7 +573,11 @@ impl Checker<'_> {
         self.positive("planner.max_translation", p.max_translation)?;
         self.positive("planner.max_rotation", p.max_rotation)?;
         self.non_negative("planner.workspace_margin", p.workspace_margin)?;
-        self.non_negative("planner.handover_tolerance", p.handover_tolerance)
+        self.non_negative("planner.handover_tolerance", p.handover_tolerance)?;
+        if !(p.repeat_cost.is_finite() && p.repeat_cost >= 1.0) {
+            return Err(self.fail("planner.repeat_cost", "must be finite and at least 1"));
+        }
+        Ok(())
     }
 
     fn sim(&self, s: &SimParams) -> Result<(), ScenarioError> {
@@ -1046,6 +1057,21 @@ max = [1.0, 1.0, 0.6]
             )),
             "disturbance[0].component"
         );
+    }
+
+    #[test]
+    fn a_repeat_cost_below_one_or_not_finite_is_rejected() {
+        for bad in ["0.5", "nan", "inf", "-2.0"] {
+            assert_eq!(
+                field_of(&format!("{MINIMAL}\n[planner]\nrepeat_cost = {bad}\n")),
+                "planner.repeat_cost",
+                "{bad}"
+            );
+        }
+        for good in ["1.0", "4.0"] {
+            let text = format!("{MINIMAL}\n[planner]\nrepeat_cost = {good}\n");
+            assert!(Scenario::parse(&text, "<test>").is_ok(), "{good}");
+        }
     }
 
     #[test]
