@@ -10,8 +10,8 @@ use nalgebra::{Isometry3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, pose_is_finite, wrap_angle, yaw_of, ArmId, ArmSpec, ComponentId, ComponentState,
-    Feature, PlannerParams, Workspace,
+    pose_feature, pose_is_finite, uprights_overlap, wrap_angle, yaw_of, ArmId, ArmSpec,
+    ComponentId, ComponentState, Feature, PlannerParams, Scenario, Workspace,
 };
 
 use crate::energy::{
@@ -26,6 +26,9 @@ const FRACTION_TO_BOUNDARY: f64 = 0.9;
 const RESTORE_MARGIN: f64 = 0.005;
 /// A component is reachable when its grasp point is this far inside the set.
 const REACH_MARGIN: f64 = 0.002;
+/// A goal counts as occupied when a loose part comes within this of its
+/// footprint (m): a part lowered onto its goal brushes what lies closer.
+const GOAL_CLEARANCE: f64 = 0.01;
 /// Releases beyond this many cost no more (`repeat_cost^k` stays finite).
 const MAX_REPEATS: u32 = 32;
 
@@ -138,11 +141,21 @@ pub struct TickInput<'a> {
 /// component. The selection ranks a part at `repeat_cost^k` times its
 /// energy after `k` releases (`PlannerParams::repeat_cost`,
 /// `docs/method.md`). Only this hand's own outputs go in: nothing is shared.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+/// It also notices a carry that does not move: the ticks in a row on which
+/// the hand carrying a part was measured within [`STALL_MOTION`] of where it
+/// was the tick before.
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct WorkMemory {
     releases: Vec<u32>,
     releasing: Option<ComponentId>,
+    carrying: Option<(ComponentId, Feature)>,
+    still: u32,
 }
+
+/// A carrying hand measured closer than this to its pose of the tick before
+/// (feature distance: metres, and about radians of yaw) did not move on that
+/// tick.
+pub const STALL_MOTION: f64 = 0.0005;
 
 impl WorkMemory {
     /// How many times this hand has let go of `component`.
@@ -154,9 +167,19 @@ impl WorkMemory {
             .unwrap_or(0)
     }
 
-    /// Take in this hand's sub-goal of one tick. A release counts once
-    /// however many ticks the gripper takes to open.
-    pub fn record(&mut self, sub_goal: &SubGoal) {
+    /// Ticks in a row the hand carrying `component` has not moved.
+    #[must_use]
+    pub fn stalled(&self, component: ComponentId) -> u32 {
+        match self.carrying {
+            Some((c, _)) if c == component => self.still,
+            _ => 0,
+        }
+    }
+
+    /// Take in one tick of this hand: its measured state and the sub-goal
+    /// it published. A release counts once however many ticks the gripper
+    /// takes to open.
+    pub fn record(&mut self, hand: &HandView, sub_goal: &SubGoal) {
         let releasing = match (sub_goal.phase, sub_goal.component) {
             (Phase::Release, Some(c)) => Some(c),
             _ => None,
@@ -169,6 +192,24 @@ impl WorkMemory {
             self.releases[i] = self.releases[i].saturating_add(1);
         }
         self.releasing = releasing;
+        let at = pose_feature(&hand.pose);
+        match (sub_goal.phase, sub_goal.component) {
+            (Phase::Carry, Some(c)) => {
+                let still = self.carrying.is_some_and(|(was, from)| {
+                    was == c && feature_distance_sq(&at, &from) < STALL_MOTION * STALL_MOTION
+                });
+                self.still = if still {
+                    self.still.saturating_add(1)
+                } else {
+                    0
+                };
+                self.carrying = Some((c, at));
+            }
+            _ => {
+                self.carrying = None;
+                self.still = 0;
+            }
+        }
     }
 }
 
@@ -179,10 +220,16 @@ pub struct Planner {
     params: PlannerParams,
     workspace: Workspace,
     home: Isometry3<f64>,
+    supports: Vec<Vec<ComponentId>>,
+    /// Goal pose and half extents of every part, by id.
+    shapes: Vec<(Isometry3<f64>, Vector3<f64>)>,
+    /// `sim.contact_slop`: the overlap touching parts may have, m.
+    slop: f64,
 }
 
 impl Planner {
-    /// A planner for `arm` with its assigned workspace `H_i`.
+    /// A planner for `arm` with its assigned workspace `H_i`, knowing no
+    /// goal supports (every part may be placed in any order).
     #[must_use]
     pub fn new(arm: &ArmSpec, params: PlannerParams) -> Self {
         Self {
@@ -190,7 +237,48 @@ impl Planner {
             params,
             workspace: arm.workspace,
             home: arm.home,
+            supports: Vec::new(),
+            shapes: Vec::new(),
+            slop: 0.0,
         }
+    }
+
+    /// The planner of `arm` in `scenario`: its parameters, which goals rest
+    /// on which ([`world_state::goal_supports`] within `sim.contact_slop`),
+    /// so a part whose goal rests on others waits until they are placed, and
+    /// the parts' shapes, so a part whose goal a loose part lies on waits for
+    /// it to go (`docs/method.md`).
+    #[must_use]
+    pub fn for_scenario(arm: &ArmSpec, scenario: &Scenario) -> Self {
+        Self {
+            supports: world_state::goal_supports(&scenario.components, scenario.sim.contact_slop),
+            shapes: scenario
+                .components
+                .iter()
+                .map(|c| (c.goal, c.half_extents()))
+                .collect(),
+            slop: scenario.sim.contact_slop,
+            ..Self::new(arm, scenario.planner)
+        }
+    }
+
+    /// Whether every part the goal of `c` rests on is placed and free (a
+    /// part with nothing under its goal always is): only then can `c` be
+    /// placed where its goal is, rather than in the air (or, with gravity,
+    /// fall). Parts are looked up by id.
+    fn supported(&self, c: ComponentId, components: &[ComponentView]) -> bool {
+        let Some(under) = self.supports.get(usize::from(c.0)) else {
+            return true;
+        };
+        under.iter().all(|s| {
+            let view = components
+                .get(usize::from(s.0))
+                .filter(|v| v.id == *s)
+                .or_else(|| components.iter().find(|v| v.id == *s));
+            view.is_some_and(|v| {
+                v.held_by.is_none() && !needs_work(v.goal_loss(), self.params.goal_threshold)
+            })
+        })
     }
 
     /// This planner's arm.
@@ -236,7 +324,7 @@ impl Planner {
         let hand_f = pose_feature(&hand.pose);
 
         if let Some(held) = held {
-            return self.carry(hand, held);
+            return self.carry(hand, held, input.memory);
         }
 
         match self.select(&hand_f, input) {
@@ -274,7 +362,6 @@ impl Planner {
         hand_f: &Feature,
         input: &TickInput<'a>,
     ) -> Option<(&'a ComponentView, f64)> {
-        let p = &self.params;
         let working_on = self.working_on(input);
         if let Some(grasping) = working_on.and_then(|c| self.grasping(hand_f, c, input)) {
             return Some(grasping);
@@ -282,7 +369,28 @@ impl Planner {
         // Busy: the part of my published sub-goal still needs work from me.
         // Other parts then need more than ε_g to draw me away from it.
         let busy = working_on.is_some();
+        // Parts whose goal another loose part lies on wait for it to go;
+        // if every candidate waits (they lie on each other's goals), the
+        // argmin is taken among them all.
+        match self.best(hand_f, input, busy, true) {
+            (None, true) => self.best(hand_f, input, busy, false).0,
+            (best, _) => best,
+        }
+    }
+
+    /// The argmin of [`Self::select`] over the eligible parts; with
+    /// `clear_goals`, leaving out a part whose goal is occupied
+    /// ([`Self::goal_clear`]). Also says whether one was left out so.
+    fn best<'a>(
+        &self,
+        hand_f: &Feature,
+        input: &TickInput<'a>,
+        busy: bool,
+        clear_goals: bool,
+    ) -> (Option<(&'a ComponentView, f64)>, bool) {
+        let p = &self.params;
         let mut best: Option<(&ComponentView, f64)> = None;
+        let mut waiting = false;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
                 continue;
@@ -306,6 +414,10 @@ impl Planner {
                 // Placed (or non-finite: never act on a non-finite pose).
                 continue;
             }
+            if !self.supported(c.id, input.components) {
+                // What its goal rests on is not in place yet.
+                continue;
+            }
             let grasp_p = Vector3::new(c.feature[0], c.feature[1], c.feature[2]);
             if !self.workspace.contains(&grasp_p, REACH_MARGIN) {
                 continue;
@@ -322,6 +434,10 @@ impl Planner {
                 continue;
             }
             if !self.improvable(g, &c.goal_feature, threshold) {
+                continue;
+            }
+            if clear_goals && !self.goal_clear(c.id, input.components) {
+                waiting = true;
                 continue;
             }
             // My claim on n is what the peers see of me: my published energy
@@ -341,7 +457,35 @@ impl Planner {
             }
             best = Some((c, f));
         }
-        best
+        (best, waiting)
+    }
+
+    /// Whether the goal of `c` is free of loose parts: no other part that
+    /// is neither placed nor held overlaps the goal's volume (more than
+    /// `sim.contact_slop`). Placing `c` onto one would shove it along the
+    /// table, out of every hand's reach in the worst case (two-arrows seed
+    /// 11). Without the scenario's shapes ([`Self::new`]) every goal is clear.
+    fn goal_clear(&self, c: ComponentId, components: &[ComponentView]) -> bool {
+        let Some((goal, half)) = self.shapes.get(usize::from(c.0)) else {
+            return true;
+        };
+        components.iter().all(|m| {
+            m.id == c
+                || m.held_by.is_some()
+                || !needs_work(m.goal_loss(), self.params.goal_threshold)
+                || self
+                    .shapes
+                    .get(usize::from(m.id.0))
+                    .is_none_or(|(_, m_half)| {
+                        !uprights_overlap(
+                            goal,
+                            &(half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0)),
+                            &m.pose,
+                            m_half,
+                            self.slop,
+                        )
+                    })
+        })
     }
 
     /// The part of my published sub-goal while it still needs my work:
@@ -464,11 +608,11 @@ impl Planner {
     /// hand. The attractor `ã` is the goal as far as `H_i` lets this hand
     /// bring it, lifted by the pre-place height until the component is
     /// aligned above it (the mirror of the pre-grasp; a part still low rises
-    /// in place first), so carried parts pass over the others instead of
-    /// bulldozing them. Once aligned over a goal
+    /// in place first, without turning), so carried parts pass over the
+    /// others instead of bulldozing them. Once aligned over a goal
     /// inside the set, `ã = c̃*` and the step is exactly `−t_s ∇_c g`.
     /// Release when placed, or when this set allows no further improvement.
-    fn carry(&self, hand: &HandView, c: &ComponentView) -> TickOutput {
+    fn carry(&self, hand: &HandView, c: &ComponentView, memory: &WorkMemory) -> TickOutput {
         let p = &self.params;
         let g = c.goal_loss();
         let achievable = achievable_goal_loss(&self.workspace, &c.goal_feature, p.workspace_margin);
@@ -488,6 +632,11 @@ impl Planner {
             !needs_work(g, p.goal_threshold)
                 || g.sqrt() <= achievable.sqrt() + p.goal_threshold.sqrt()
         };
+        // Blocked: the hand has not moved for `stall_ticks` ticks (the part
+        // pressed onto one lying under its goal, or wedged): let it go there
+        // rather than push forever; the part then ranks at `repeat_cost`
+        // times its energy and the one in the way gets its turn.
+        let done = done || memory.stalled(c.id) >= p.stall_ticks;
         if done {
             sub_goal.phase = Phase::Release;
             return TickOutput {
@@ -505,8 +654,12 @@ impl Planner {
             // neighbours vertically.
             attractor[2] += p.preplace_height;
             if c.feature[2] < attractor[2] - 0.5 * p.preplace_height {
+                // Nor does it turn down there: a long beam turning at table
+                // height sweeps its neighbours off their goals.
                 attractor[0] = c.feature[0];
                 attractor[1] = c.feature[1];
+                attractor[3] = c.feature[3];
+                attractor[4] = c.feature[4];
             }
         }
         let next_c_f = c.feature - p.step_size * goal_loss_gradient(&c.feature, &attractor);
@@ -741,6 +894,147 @@ mod tests {
             ..west.clone()
         };
         assert_eq!(takeover_workspace(&short, &[&middle, &east]).max.x, 0.1);
+    }
+
+    /// A scenario of `parts` (`name, size, goal` lines of TOML) and one arm
+    /// over the whole table.
+    fn scenario(parts: &[(&str, [f64; 3], [f64; 4])]) -> Scenario {
+        let mut text = String::from("[scenario]\nname = \"t\"\nsteps = 10\n");
+        for (name, size, goal) in parts {
+            text += &format!(
+                "[[component]]\nname = \"{name}\"\nkind = \"beam\"\nsize = {size:?}\ngoal = {goal:?}\n"
+            );
+        }
+        text += "[[arm]]\nname = \"a\"\nhome = [0.0, 0.0, 0.3, 0.0]\n[arm.workspace]\nmin = [-1.0, -1.0, 0.0]\nmax = [1.0, 1.0, 0.6]\n";
+        Scenario::parse(&text, "<test>").expect("test scenario")
+    }
+
+    fn spec_view(s: &Scenario, id: u16, pose: Isometry3<f64>) -> ComponentView {
+        view(id, pose, s.components[usize::from(id)].goal, None)
+    }
+
+    #[test]
+    fn a_part_whose_goal_rests_on_another_waits_until_that_one_is_placed() {
+        // The square's beam1 and the pin on its end.
+        let s = scenario(&[
+            ("beam1", [0.66, 0.042, 0.042], [0.0, 0.0, 0.04, 0.0]),
+            ("pinA", [0.042, 0.042, 0.042], [0.316, 0.0, 0.08, 0.0]),
+        ]);
+        let informed = Planner::for_scenario(&s.arms[0], &s);
+        let beam_away = spec_view(&s, 0, table_pose(0.0, 0.5, 0.021, 0.0));
+        let pin_near = spec_view(&s, 1, table_pose(0.316, 0.05, 0.08, 0.0));
+        let h = hand(0.3, 0.1, 0.2);
+        let pick =
+            |p: &Planner, comps: &[ComponentView]| tick(p, &h, comps, &[]).sub_goal.component;
+        // Not knowing the scenario, the pin near its goal goes first, into
+        // the air; knowing it rests on beam1, beam1 first.
+        let both = [beam_away, pin_near];
+        assert_eq!(pick(&planner(), &both), Some(ComponentId(1)));
+        assert_eq!(pick(&informed, &both), Some(ComponentId(0)));
+        // Beam1 placed: the pin. Beam1 placed but held: still waiting.
+        let beam_placed = spec_view(&s, 0, s.components[0].goal);
+        assert_eq!(
+            pick(&informed, &[beam_placed, pin_near]),
+            Some(ComponentId(1))
+        );
+        let beam_held = ComponentView {
+            held_by: Some(ArmId(1)),
+            ..beam_placed
+        };
+        assert_eq!(pick(&informed, &[beam_held, pin_near]), None);
+    }
+
+    #[test]
+    fn a_part_whose_goal_a_loose_part_lies_on_waits_for_it_unless_all_wait() {
+        // Two-arrows seed 11: front-left lies across front-right's goal.
+        let s = scenario(&[
+            (
+                "front-left",
+                [0.3, 0.042, 0.042],
+                [0.3509, 0.1044, 0.021, 145.0],
+            ),
+            (
+                "front-right",
+                [0.3, 0.042, 0.042],
+                [0.3509, -0.1044, 0.021, 215.0],
+            ),
+        ]);
+        let informed = Planner::for_scenario(&s.arms[0], &s);
+        let across = spec_view(&s, 0, table_pose(0.279, -0.141, 0.021, 107f64.to_radians()));
+        // Front-right 3 cm from its goal: by energy alone, it goes first.
+        let near = spec_view(
+            &s,
+            1,
+            table_pose(0.3509, -0.0744, 0.15, 215f64.to_radians()),
+        );
+        let h = hand(0.35, -0.07, 0.2);
+        let pick =
+            |p: &Planner, comps: &[ComponentView]| tick(p, &h, comps, &[]).sub_goal.component;
+        assert_eq!(pick(&planner(), &[across, near]), Some(ComponentId(1)));
+        assert_eq!(pick(&informed, &[across, near]), Some(ComponentId(0)));
+        // Carried over the goal, the other part is no obstacle.
+        let lifted = ComponentView::new(&ComponentState {
+            id: ComponentId(0),
+            pose: table_pose(0.279, -0.141, 0.2, 107f64.to_radians()),
+            goal: s.components[0].goal,
+            held_by: Some(ArmId(1)),
+        });
+        assert_eq!(pick(&informed, &[lifted, near]), Some(ComponentId(1)));
+        // Each lying on the other's goal: nobody would move; the argmin goes.
+        let on_right_goal = spec_view(&s, 0, s.components[1].goal);
+        let on_left_goal = spec_view(&s, 1, s.components[0].goal);
+        let h2 = hand(0.35, -0.1, 0.2);
+        let out = tick(&informed, &h2, &[on_right_goal, on_left_goal], &[]);
+        assert_eq!(out.sub_goal.component, Some(ComponentId(0)));
+    }
+
+    #[test]
+    fn a_carry_that_has_not_moved_for_stall_ticks_lets_go() {
+        let p = planner();
+        let part = view(
+            0,
+            table_pose(0.3, 0.0, 0.06, 0.0),
+            table_pose(0.3, 0.0, 0.021, 0.0),
+            Some(ArmId(0)),
+        );
+        let holding = HandView {
+            pose: table_pose(0.3, 0.0, 0.06, 0.0),
+            gripper_closed: true,
+        };
+        let mut memory = WorkMemory::default();
+        let carry = |memory: &WorkMemory| {
+            p.tick(&TickInput {
+                hand: &holding,
+                components: &[part],
+                peers: &[],
+                published: None,
+                memory,
+            })
+        };
+        let stall_ticks = p.params().stall_ticks;
+        for k in 0..=stall_ticks {
+            let out = carry(&memory);
+            assert_eq!(out.sub_goal.phase, Phase::Carry, "tick {k}");
+            assert_eq!(out.command.gripper, Gripper::Closed);
+            memory.record(&holding, &out.sub_goal);
+        }
+        assert_eq!(memory.stalled(ComponentId(0)), stall_ticks);
+        let out = carry(&memory);
+        assert_eq!(out.sub_goal.phase, Phase::Release);
+        assert_eq!(out.command.gripper, Gripper::Open);
+        // A hand that moved (or turned) starts the count again.
+        let moved = HandView {
+            pose: table_pose(0.3, 0.0, 0.059, 0.0),
+            ..holding
+        };
+        memory.record(&moved, &carry(&WorkMemory::default()).sub_goal);
+        assert_eq!(memory.stalled(ComponentId(0)), 0);
+        let turned = HandView {
+            pose: table_pose(0.3, 0.0, 0.059, 0.01),
+            ..holding
+        };
+        memory.record(&turned, &carry(&WorkMemory::default()).sub_goal);
+        assert_eq!(memory.stalled(ComponentId(0)), 0);
     }
 
     #[test]
@@ -988,6 +1282,7 @@ mod tests {
     #[test]
     fn a_release_counts_once_and_a_part_let_go_of_often_gives_way() {
         let mut memory = WorkMemory::default();
+        let h0 = hand(0.0, 0.0, 0.2);
         let release = |c: u16| SubGoal {
             component: Some(ComponentId(c)),
             energy: 0.0,
@@ -1000,11 +1295,11 @@ mod tests {
         };
         // Three ticks while the gripper opens: one release.
         for sub in [carry, release(3), release(3), release(3)] {
-            memory.record(&sub);
+            memory.record(&h0, &sub);
         }
         assert_eq!(memory.releases(ComponentId(3)), 1);
-        memory.record(&carry);
-        memory.record(&release(3));
+        memory.record(&h0, &carry);
+        memory.record(&h0, &release(3));
         assert_eq!(memory.releases(ComponentId(3)), 2);
         assert_eq!(memory.releases(ComponentId(0)), 0);
         assert_eq!(memory.releases(ComponentId(900)), 0);

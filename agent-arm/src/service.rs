@@ -243,17 +243,18 @@ impl Agent {
         let snapshot_seq = self.snapshot.as_ref().map_or(0, |s| s.seq);
         let (sub, target) = match (hand_pose, hand, views) {
             (Some(pose), Some(h), Some(views)) => {
+                let hand = HandView {
+                    pose,
+                    gripper_closed: h.gripper_closed,
+                };
                 let out = self.planner.tick(&TickInput {
-                    hand: &HandView {
-                        pose,
-                        gripper_closed: h.gripper_closed,
-                    },
+                    hand: &hand,
                     components: &views,
                     peers: &self.peers,
                     published: self.published.as_ref(),
                     memory: &self.memory,
                 });
-                self.memory.record(&out.sub_goal);
+                self.memory.record(&hand, &out.sub_goal);
                 self.published = Some(PeerSubGoal {
                     arm: self.arm.id,
                     component: out.sub_goal.component,
@@ -358,7 +359,7 @@ pub async fn run(args: Args) -> Result<()> {
     let period = args.bus.period(scenario.runtime.tick_hz);
     let agent = Agent {
         node: Arc::clone(&node),
-        planner: Planner::new(&arm, scenario.planner),
+        planner: Planner::for_scenario(&arm, &scenario),
         other_arms: scenario
             .arms
             .iter()

@@ -154,7 +154,7 @@ fn planner_tick_us(scenario: &Scenario, snapshot: &WorldSnapshot) -> Result<f64>
         .context("benchmark snapshot unusable")?;
     let mut times = Vec::new();
     for arm in &scenario.arms {
-        let planner = Planner::new(arm, scenario.planner);
+        let planner = Planner::for_scenario(arm, scenario);
         let hand = HandView {
             pose: arm.home,
             gripper_closed: false,

@@ -271,7 +271,7 @@ pub fn run_episode(
     let planners: Vec<Planner> = scenario
         .arms
         .iter()
-        .map(|a| Planner::new(a, scenario.planner))
+        .map(|a| Planner::for_scenario(a, scenario))
         .collect();
     let eps_g = scenario.planner.goal_threshold;
     let mut published: Vec<Option<PeerSubGoal>> = vec![None; planners.len()];
@@ -331,7 +331,7 @@ pub fn run_episode(
             let started = Instant::now();
             let out = planner.tick(&input);
             let took = started.elapsed();
-            memories[usize::from(me.0)].record(&out.sub_goal);
+            memories[usize::from(me.0)].record(&hand, &out.sub_goal);
             planner_time += took;
             tick_times.push(took);
             outputs.push(out);

@@ -7,6 +7,7 @@ pub mod goals;
 pub mod model;
 pub mod scenario;
 pub mod service;
+pub mod support;
 pub mod workspace;
 
 pub use feature::{
@@ -21,6 +22,7 @@ pub use scenario::{
     CameraSpec, DetectionNoise, Disturbance, Perception, PlannerParams, Randomise, RuntimeParams,
     Scenario, ScenarioError, SimParams, TagSpec,
 };
+pub use support::{footprints_overlap, goal_supports, rests_on, uprights_overlap};
 pub use workspace::{Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};
 
 /// Normalised total goal loss: `Σ_n g_n / max_total`, the quantity of the

@@ -122,6 +122,9 @@ pub struct PlannerParams {
     /// elsewhere (two placed parts with a loose one wedged between them)
     /// gives way to the other parts instead of being re-placed forever.
     pub repeat_cost: f64,
+    /// A hand carrying a part lets it go where it is once it has not moved
+    /// (within 0.5 mm) for this many ticks in a row: blocked.
+    pub stall_ticks: u32,
 }
 
 impl Default for PlannerParams {
@@ -142,6 +145,7 @@ impl Default for PlannerParams {
             workspace_margin: 0.02,
             handover_tolerance: 0.05,
             repeat_cost: 4.0,
+            stall_ticks: 5,
         }
     }
 }
@@ -574,6 +578,9 @@ impl Checker<'_> {
         self.positive("planner.max_rotation", p.max_rotation)?;
         self.non_negative("planner.workspace_margin", p.workspace_margin)?;
         self.non_negative("planner.handover_tolerance", p.handover_tolerance)?;
+        if p.stall_ticks == 0 {
+            return Err(self.fail("planner.stall_ticks", "must be at least 1"));
+        }
         if !(p.repeat_cost.is_finite() && p.repeat_cost >= 1.0) {
             return Err(self.fail("planner.repeat_cost", "must be finite and at least 1"));
         }
