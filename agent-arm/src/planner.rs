@@ -29,6 +29,10 @@ const REACH_MARGIN: f64 = 0.002;
 /// A goal counts as occupied when a loose part comes within this of its
 /// footprint (m): a part lowered onto its goal brushes what lies closer.
 const GOAL_CLEARANCE: f64 = 0.01;
+/// A carried part rises in place until it is within this fraction of the
+/// pre-place height below it: travelling lower, it scrapes over the parts
+/// around it (a plank dragged across the pegs of its neighbours).
+const RISE_FRACTION: f64 = 0.2;
 /// Releases beyond this many cost no more (`repeat_cost^k` stays finite).
 const MAX_REPEATS: u32 = 32;
 
@@ -158,13 +162,20 @@ pub struct WorkMemory {
 pub const STALL_MOTION: f64 = 0.0005;
 
 impl WorkMemory {
-    /// How many times this hand has let go of `component`.
+    /// How many times this hand has let go of `component`: released it, or
+    /// lost it from the gripper while carrying it.
     #[must_use]
     pub fn releases(&self, component: ComponentId) -> u32 {
         self.releases
             .get(usize::from(component.0))
             .copied()
             .unwrap_or(0)
+    }
+
+    /// Whether this hand's last tick let go of `component` (its release).
+    #[must_use]
+    pub fn just_released(&self, component: ComponentId) -> bool {
+        self.releasing == Some(component)
     }
 
     /// Ticks in a row the hand carrying `component` has not moved.
@@ -184,7 +195,18 @@ impl WorkMemory {
             (Phase::Release, Some(c)) => Some(c),
             _ => None,
         };
-        if let Some(c) = releasing.filter(|c| self.releasing != Some(*c)) {
+        let carrying = match (sub_goal.phase, sub_goal.component) {
+            (Phase::Carry, Some(c)) => Some(c),
+            _ => None,
+        };
+        // Let go of: released (once however many ticks the gripper takes to
+        // open), or lost from the gripper mid-carry (it slipped out).
+        let released = releasing.filter(|c| self.releasing != Some(*c));
+        let lost = self
+            .carrying
+            .map(|(c, _)| c)
+            .filter(|c| carrying != Some(*c) && releasing != Some(*c));
+        for c in released.into_iter().chain(lost) {
             let i = usize::from(c.0);
             if self.releases.len() <= i {
                 self.releases.resize(i + 1, 0);
@@ -461,14 +483,16 @@ impl Planner {
     }
 
     /// Whether the goal of `c` is free of loose parts: no other part that
-    /// is neither placed nor held overlaps the goal's volume (more than
-    /// `sim.contact_slop`). Placing `c` onto one would shove it along the
-    /// table, out of every hand's reach in the worst case (two-arrows seed
-    /// 11). Without the scenario's shapes ([`Self::new`]) every goal is clear.
+    /// is neither placed nor held overlaps the goal's volume grown by
+    /// [`GOAL_CLEARANCE`] (more than `sim.contact_slop`). Placing `c` onto
+    /// one would shove it along the table, out of every hand's reach in the
+    /// worst case (two-arrows seed 11). Without the scenario's shapes
+    /// ([`Self::new`]) every goal is clear.
     fn goal_clear(&self, c: ComponentId, components: &[ComponentView]) -> bool {
         let Some((goal, half)) = self.shapes.get(usize::from(c.0)) else {
             return true;
         };
+        let grown = half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0);
         components.iter().all(|m| {
             m.id == c
                 || m.held_by.is_some()
@@ -477,13 +501,7 @@ impl Planner {
                     .shapes
                     .get(usize::from(m.id.0))
                     .is_none_or(|(_, m_half)| {
-                        !uprights_overlap(
-                            goal,
-                            &(half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0)),
-                            &m.pose,
-                            m_half,
-                            self.slop,
-                        )
+                        !uprights_overlap(goal, &grown, &m.pose, m_half, self.slop)
                     })
         })
     }
@@ -524,6 +542,11 @@ impl Planner {
         input: &TickInput<'_>,
     ) -> Option<(&'a ComponentView, f64)> {
         let p = &self.params;
+        if input.memory.just_released(c.id) {
+            // Just let go of it (placed, handed over, or blocked): no grasp
+            // again at once; selection decides, at its repeat cost.
+            return None;
+        }
         let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
         let descending = horizontal_distance_sq(hand_f, &c.feature) < p.pregrasp_switch;
         if !touching && !descending {
@@ -648,12 +671,12 @@ impl Planner {
             };
         }
         let mut attractor = reachable_goal(&self.workspace, &c.goal_feature, p.workspace_margin);
-        if horizontal_distance_sq(&c.feature, &attractor) >= p.pregrasp_switch {
+        if !aligned_to_place(&c.feature, &attractor, p) {
             // Not aligned over the goal: travel at the pre-place height, and
             // while still low, rise in place first so the part leaves its
             // neighbours vertically.
             attractor[2] += p.preplace_height;
-            if c.feature[2] < attractor[2] - 0.5 * p.preplace_height {
+            if c.feature[2] < attractor[2] - RISE_FRACTION * p.preplace_height {
                 // Nor does it turn down there: a long beam turning at table
                 // height sweeps its neighbours off their goals.
                 attractor[0] = c.feature[0];
@@ -800,6 +823,19 @@ pub fn peer_has_priority(
         return false;
     }
     peer.energy < my_energy || (peer.energy == my_energy && peer.arm < me)
+}
+
+/// Whether a carried part is aligned over the place it goes to, ready to be
+/// lowered: its position within `preplace_switch` (squared, m²) of it in the
+/// table plane, its yaw within `pregrasp_switch` (squared feature distance
+/// of `(sin ψ, cos ψ)`, about 5.7° at the default). The yaw keeps the looser
+/// bound the hand's descent has: a real arm tracks the hand's yaw to a
+/// degree or two, and the last degrees turn on the way down.
+fn aligned_to_place(part: &Feature, place: &Feature, p: &PlannerParams) -> bool {
+    let d = part - place;
+    let position = d[0] * d[0] + d[1] * d[1];
+    let yaw = horizontal_distance_sq(part, place) - position;
+    position < p.preplace_switch && yaw < p.pregrasp_switch
 }
 
 /// Whether a goal loss says "not placed yet": finite and above `ε_g`. A
@@ -1022,6 +1058,44 @@ mod tests {
         let out = carry(&memory);
         assert_eq!(out.sub_goal.phase, Phase::Release);
         assert_eq!(out.command.gripper, Gripper::Open);
+        // Released and still touching it, with it as my published sub-goal:
+        // no grasp again at once (the grasp commitment would otherwise
+        // close on it the next tick, forever).
+        let mut after = memory.clone();
+        after.record(&holding, &out.sub_goal);
+        assert!(after.just_released(ComponentId(0)));
+        let let_go = view(
+            0,
+            table_pose(0.3, 0.0, 0.06, 0.0),
+            table_pose(0.3, 0.0, 0.021, 0.0),
+            None,
+        );
+        // Another part 2 cm off its goal: cheaper than the one let go of
+        // (which now costs repeat_cost times its energy).
+        let other = view(
+            1,
+            table_pose(-0.3, 0.0, 0.021, 0.0),
+            table_pose(-0.3, 0.02, 0.021, 0.0),
+            None,
+        );
+        let open_hand = HandView {
+            gripper_closed: false,
+            ..holding
+        };
+        let mine = PeerSubGoal {
+            arm: ArmId(0),
+            component: Some(ComponentId(0)),
+            energy: let_go.goal_loss(),
+            holding: true,
+        };
+        let next = p.tick(&TickInput {
+            hand: &open_hand,
+            components: &[let_go, other],
+            peers: &[],
+            published: Some(&mine),
+            memory: &after,
+        });
+        assert_eq!(next.sub_goal.component, Some(ComponentId(1)));
         // A hand that moved (or turned) starts the count again.
         let moved = HandView {
             pose: table_pose(0.3, 0.0, 0.059, 0.0),
@@ -1301,12 +1375,23 @@ mod tests {
         memory.record(&h0, &carry);
         memory.record(&h0, &release(3));
         assert_eq!(memory.releases(ComponentId(3)), 2);
+        // Lost mid-carry (it slipped out of the gripper): let go of too.
+        memory.record(&h0, &carry);
+        memory.record(
+            &h0,
+            &SubGoal {
+                phase: Phase::Approach,
+                holding: false,
+                ..carry
+            },
+        );
+        assert_eq!(memory.releases(ComponentId(3)), 3);
         assert_eq!(memory.releases(ComponentId(0)), 0);
         assert_eq!(memory.releases(ComponentId(900)), 0);
 
         // A placed part nudged 1.5 cm off beats a part 4 cm off while
         // neither was let go of before; once the hand has let go of the
-        // nudged one twice (repeat_cost 4: 16 times its energy) the other
+        // nudged one three times (repeat_cost 4: 64 times its energy) the other
         // goes first. Still eligible: alone, it is taken.
         let p = planner();
         let nudged = view(
@@ -1507,7 +1592,8 @@ mod tests {
     fn contact_closes_the_gripper_and_carry_descends_the_goal_loss() {
         let p = planner();
         let start = table_pose(0.3, 0.2, 0.021, 0.4);
-        let goal = table_pose(0.31, 0.2, 0.021, 0.4);
+        // Aligned over the goal (6 mm off), 14 mm below it.
+        let goal = table_pose(0.306, 0.2, 0.035, 0.4);
         let c = view(0, start, goal, None);
         let h = HandView {
             pose: start,
@@ -1533,6 +1619,13 @@ mod tests {
             (moved - expected).norm() < 1e-9,
             "{moved:?} vs {expected:?}"
         );
+        // 5 cm off (beyond preplace_switch): it rises in place first, it does
+        // not slide along the table.
+        let far_goal = table_pose(0.35, 0.2, 0.021, 0.4);
+        let off = view(0, start, far_goal, Some(ArmId(0)));
+        let out = tick(&p, &h, &[off], &[]);
+        let moved = out.command.target.translation.vector - start.translation.vector;
+        assert!(moved.z > 0.01 && moved.xy().norm() < 1e-5, "{moved:?}");
         // At the goal: release.
         let at_goal = view(0, goal, goal, Some(ArmId(0)));
         let out = tick(

@@ -101,6 +101,11 @@ pub struct PlannerParams {
     /// Height above the goal a carried component travels at until it is
     /// aligned over the goal (the pre-place), m.
     pub preplace_height: f64,
+    /// Squared distance in the table plane (m²) below which a carried
+    /// component descends from its pre-place to its goal, its yaw within
+    /// `pregrasp_switch` (a part lowered from farther sweeps its neighbours
+    /// along the table).
+    pub preplace_switch: f64,
     /// `σ²` of the smooth contact surrogate `P̃ = exp(−d²/σ²)`, m².
     pub contact_scale: f64,
     /// Weight `μ` of the log barrier for the workspace constraints.
@@ -138,6 +143,7 @@ impl Default for PlannerParams {
             pregrasp_height: 0.16,
             pregrasp_switch: 0.01,
             preplace_height: 0.1,
+            preplace_switch: 1e-3,
             contact_scale: 1.0,
             barrier_weight: 1e-5,
             max_translation: 0.1,
@@ -572,6 +578,7 @@ impl Checker<'_> {
         self.non_negative("planner.pregrasp_height", p.pregrasp_height)?;
         self.positive("planner.pregrasp_switch", p.pregrasp_switch)?;
         self.non_negative("planner.preplace_height", p.preplace_height)?;
+        self.positive("planner.preplace_switch", p.preplace_switch)?;
         self.positive("planner.contact_scale", p.contact_scale)?;
         self.positive("planner.barrier_weight", p.barrier_weight)?;
         self.positive("planner.max_translation", p.max_translation)?;
