@@ -330,14 +330,15 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
     let runs = args.runs as usize;
     let mut rows = Vec::new();
     out!(
-        "{:<28} {:>6} {:>9} {:>9} {:>8} {:>10} {:>12}",
+        "{:<28} {:>6} {:>9} {:>9} {:>8} {:>10} {:>12} {:>9}",
         "variant",
         "parts",
         "assembled",
         "converged",
         "<=budget",
         "steps med",
-        "max placed/n"
+        "max placed/n",
+        "us/part"
     );
     for file in &files {
         let scenario = load(file)?;
@@ -360,8 +361,11 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
             .map_or((None, 0), |(e, p)| (Some(e.seed), *p));
         #[allow(clippy::cast_precision_loss)]
         let worst_ratio = worst as f64 / n.max(1) as f64;
+        // Planner time per component over one assembly (all arms' ticks),
+        // median over the runs; measured alongside the other runs' threads.
+        let per_part_us = timing_summary(&episodes).map(|t| t.per_component_us.median);
         out!(
-            "{:<28} {:>6} {:>9} {:>9} {:>8} {:>10} {:>12.2}",
+            "{:<28} {:>6} {:>9} {:>9} {:>8} {:>10} {:>12.2} {:>9}",
             scenario.name,
             n,
             format!("{}/{runs}", summary.assembled),
@@ -370,7 +374,8 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
             summary
                 .steps_to_assemble_median
                 .map_or("-".to_owned(), |m| format!("{m:.0}")),
-            worst_ratio
+            worst_ratio,
+            per_part_us.map_or("-".to_owned(), |u| format!("{u:.1}"))
         );
         let failed: Vec<u64> = summary
             .per_run
@@ -389,6 +394,7 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
             "steps_to_assemble_median": summary.steps_to_assemble_median,
             "max_placements_per_part": worst_ratio,
             "max_placements_seed": worst_seed,
+            "planner_us_per_part_median": per_part_us,
             "contested_grasps": summary.contested_grasps,
             "not_assembled_seeds": failed,
         }));
