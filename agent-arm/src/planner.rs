@@ -145,14 +145,14 @@ pub struct TickInput<'a> {
 /// component. The selection ranks a part at `repeat_cost^k` times its
 /// energy after `k` releases (`PlannerParams::repeat_cost`,
 /// `docs/method.md`). Only this hand's own outputs go in: nothing is shared.
-/// It also notices a carry that does not move: the ticks in a row on which
-/// the hand carrying a part was measured within [`STALL_MOTION`] of where it
-/// was the tick before.
+/// It also notices a carry or a descent that does not move: the ticks in a
+/// row on which the hand carrying a part, or descending onto one, was
+/// measured within [`STALL_MOTION`] of where it was the tick before.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct WorkMemory {
     releases: Vec<u32>,
     releasing: Option<ComponentId>,
-    carrying: Option<(ComponentId, Feature)>,
+    moving: Option<(ComponentId, Phase, Feature)>,
     still: u32,
 }
 
@@ -178,19 +178,22 @@ impl WorkMemory {
         self.releasing == Some(component)
     }
 
-    /// Ticks in a row the hand carrying `component` has not moved.
+    /// Ticks in a row the hand carrying `component`, or descending onto
+    /// it, has not moved.
     #[must_use]
     pub fn stalled(&self, component: ComponentId) -> u32 {
-        match self.carrying {
-            Some((c, _)) if c == component => self.still,
+        match self.moving {
+            Some((c, _, _)) if c == component => self.still,
             _ => 0,
         }
     }
 
     /// Take in one tick of this hand: its measured state and the sub-goal
     /// it published. A release counts once however many ticks the gripper
-    /// takes to open.
-    pub fn record(&mut self, hand: &HandView, sub_goal: &SubGoal) {
+    /// takes to open; a part lost from the gripper mid-carry counts too; and
+    /// a descent onto a part that has not moved for `stall_ticks` ticks (the
+    /// gripper's body sits on a neighbour) counts as a failed attempt, once.
+    pub fn record(&mut self, hand: &HandView, sub_goal: &SubGoal, stall_ticks: u32) {
         let releasing = match (sub_goal.phase, sub_goal.component) {
             (Phase::Release, Some(c)) => Some(c),
             _ => None,
@@ -199,39 +202,47 @@ impl WorkMemory {
             (Phase::Carry, Some(c)) => Some(c),
             _ => None,
         };
-        // Let go of: released (once however many ticks the gripper takes to
-        // open), or lost from the gripper mid-carry (it slipped out).
         let released = releasing.filter(|c| self.releasing != Some(*c));
         let lost = self
-            .carrying
-            .map(|(c, _)| c)
+            .moving
+            .filter(|(_, phase, _)| *phase == Phase::Carry)
+            .map(|(c, _, _)| c)
             .filter(|c| carrying != Some(*c) && releasing != Some(*c));
         for c in released.into_iter().chain(lost) {
-            let i = usize::from(c.0);
-            if self.releases.len() <= i {
-                self.releases.resize(i + 1, 0);
-            }
-            self.releases[i] = self.releases[i].saturating_add(1);
+            self.count_release(c);
         }
         self.releasing = releasing;
         let at = pose_feature(&hand.pose);
         match (sub_goal.phase, sub_goal.component) {
-            (Phase::Carry, Some(c)) => {
-                let still = self.carrying.is_some_and(|(was, from)| {
-                    was == c && feature_distance_sq(&at, &from) < STALL_MOTION * STALL_MOTION
+            (phase @ (Phase::Carry | Phase::Descend), Some(c)) => {
+                let still = self.moving.is_some_and(|(was, was_phase, from)| {
+                    was == c
+                        && was_phase == phase
+                        && feature_distance_sq(&at, &from) < STALL_MOTION * STALL_MOTION
                 });
                 self.still = if still {
                     self.still.saturating_add(1)
                 } else {
                     0
                 };
-                self.carrying = Some((c, at));
+                self.moving = Some((c, phase, at));
+                if phase == Phase::Descend && self.still == stall_ticks {
+                    self.count_release(c);
+                }
             }
             _ => {
-                self.carrying = None;
+                self.moving = None;
                 self.still = 0;
             }
         }
+    }
+
+    fn count_release(&mut self, c: ComponentId) {
+        let i = usize::from(c.0);
+        if self.releases.len() <= i {
+            self.releases.resize(i + 1, 0);
+        }
+        self.releases[i] = self.releases[i].saturating_add(1);
     }
 }
 
@@ -542,9 +553,10 @@ impl Planner {
         input: &TickInput<'_>,
     ) -> Option<(&'a ComponentView, f64)> {
         let p = &self.params;
-        if input.memory.just_released(c.id) {
-            // Just let go of it (placed, handed over, or blocked): no grasp
-            // again at once; selection decides, at its repeat cost.
+        if input.memory.just_released(c.id) || input.memory.stalled(c.id) >= p.stall_ticks {
+            // Just let go of it (placed, handed over, or blocked), or its
+            // descent is blocked: no commitment; selection decides, at its
+            // repeat cost.
             return None;
         }
         let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
@@ -1052,7 +1064,7 @@ mod tests {
             let out = carry(&memory);
             assert_eq!(out.sub_goal.phase, Phase::Carry, "tick {k}");
             assert_eq!(out.command.gripper, Gripper::Closed);
-            memory.record(&holding, &out.sub_goal);
+            memory.record(&holding, &out.sub_goal, stall_ticks);
         }
         assert_eq!(memory.stalled(ComponentId(0)), stall_ticks);
         let out = carry(&memory);
@@ -1062,7 +1074,7 @@ mod tests {
         // no grasp again at once (the grasp commitment would otherwise
         // close on it the next tick, forever).
         let mut after = memory.clone();
-        after.record(&holding, &out.sub_goal);
+        after.record(&holding, &out.sub_goal, stall_ticks);
         assert!(after.just_released(ComponentId(0)));
         let let_go = view(
             0,
@@ -1101,13 +1113,17 @@ mod tests {
             pose: table_pose(0.3, 0.0, 0.059, 0.0),
             ..holding
         };
-        memory.record(&moved, &carry(&WorkMemory::default()).sub_goal);
+        memory.record(&moved, &carry(&WorkMemory::default()).sub_goal, stall_ticks);
         assert_eq!(memory.stalled(ComponentId(0)), 0);
         let turned = HandView {
             pose: table_pose(0.3, 0.0, 0.059, 0.01),
             ..holding
         };
-        memory.record(&turned, &carry(&WorkMemory::default()).sub_goal);
+        memory.record(
+            &turned,
+            &carry(&WorkMemory::default()).sub_goal,
+            stall_ticks,
+        );
         assert_eq!(memory.stalled(ComponentId(0)), 0);
     }
 
@@ -1369,14 +1385,14 @@ mod tests {
         };
         // Three ticks while the gripper opens: one release.
         for sub in [carry, release(3), release(3), release(3)] {
-            memory.record(&h0, &sub);
+            memory.record(&h0, &sub, 5);
         }
         assert_eq!(memory.releases(ComponentId(3)), 1);
-        memory.record(&h0, &carry);
-        memory.record(&h0, &release(3));
+        memory.record(&h0, &carry, 5);
+        memory.record(&h0, &release(3), 5);
         assert_eq!(memory.releases(ComponentId(3)), 2);
         // Lost mid-carry (it slipped out of the gripper): let go of too.
-        memory.record(&h0, &carry);
+        memory.record(&h0, &carry, 5);
         memory.record(
             &h0,
             &SubGoal {
@@ -1384,6 +1400,7 @@ mod tests {
                 holding: false,
                 ..carry
             },
+            5,
         );
         assert_eq!(memory.releases(ComponentId(3)), 3);
         assert_eq!(memory.releases(ComponentId(0)), 0);

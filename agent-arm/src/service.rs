@@ -254,7 +254,8 @@ impl Agent {
                     published: self.published.as_ref(),
                     memory: &self.memory,
                 });
-                self.memory.record(&hand, &out.sub_goal);
+                self.memory
+                    .record(&hand, &out.sub_goal, self.planner.params().stall_ticks);
                 self.published = Some(PeerSubGoal {
                     arm: self.arm.id,
                     component: out.sub_goal.component,

@@ -53,6 +53,19 @@ pub enum GoalsCommand {
     Record(crate::goals::RecordArgs),
 }
 
+/// Simulator physics beyond the scenario file's (`docs/scenarios.md`,
+/// `[sim]`): switches that only turn a setting on.
+#[derive(Debug, Clone, Copy, Default, Args)]
+pub struct PhysicsArgs {
+    /// Quasi-static gravity (`sim.gravity`): released parts settle onto what
+    /// is under them. Refused for a scenario whose goals float.
+    #[arg(long)]
+    pub gravity: bool,
+    /// The gripper body is a collider (`sim.hand_collider`).
+    #[arg(long)]
+    pub hand_collider: bool,
+}
+
 /// `bgbg run`.
 #[derive(Debug, Args)]
 pub struct RunArgs {
@@ -65,6 +78,8 @@ pub struct RunArgs {
     /// Output directory for trajectory.csv and loss.png.
     #[arg(long, default_value = "runs/latest")]
     pub out: PathBuf,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
 }
 
 /// `bgbg bench ...`.
@@ -105,6 +120,8 @@ pub struct ConvergenceArgs {
     /// Step budget of the `within_budget` counts (the authors' setting: 180).
     #[arg(long, default_value_t = crate::bench::AUTHORS_BUDGET, value_parser = clap::value_parser!(u32).range(1..))]
     pub budget: u32,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
 }
 
 /// `bgbg bench variants`.
@@ -128,6 +145,8 @@ pub struct VariantsArgs {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
 }
 
 /// `bgbg bench timing`.
@@ -146,6 +165,12 @@ pub struct TimingArgs {
 
 fn load(path: &Path) -> Result<Scenario> {
     Scenario::load(path).map_err(anyhow::Error::new)
+}
+
+fn load_with(path: &Path, physics: PhysicsArgs) -> Result<Scenario> {
+    load(path)?
+        .with_table_physics(physics.gravity, physics.hand_collider)
+        .map_err(anyhow::Error::new)
 }
 
 /// Run the parsed command line.
@@ -191,7 +216,7 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
 }
 
 fn run(args: &RunArgs) -> Result<ExitCode> {
-    let scenario = load(&args.scenario)?;
+    let scenario = load_with(&args.scenario, args.physics)?;
     let episode = run_episode(&scenario, args.seed, RunOptions::default())
         .with_context(|| format!("run of {} with seed {}", args.scenario.display(), args.seed))?;
     ensure_dir(&args.out)?;
@@ -275,7 +300,7 @@ fn threads(requested: Option<usize>) -> usize {
 }
 
 fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
-    let scenario = load(&args.scenario)?;
+    let scenario = load_with(&args.scenario, args.physics)?;
     let runs = args.runs as usize;
     let bar = progress(u64::from(args.runs));
     let episodes = run_many(&scenario, args.seed, runs, threads(args.threads), &|| {
@@ -341,7 +366,7 @@ fn variants(args: &VariantsArgs) -> Result<ExitCode> {
         "us/part"
     );
     for file in &files {
-        let scenario = load(file)?;
+        let scenario = load_with(file, args.physics)?;
         let bar = progress(u64::from(args.runs));
         let episodes = run_many(&scenario, args.seed, runs, threads(args.threads), &|| {
             bar.inc(1)

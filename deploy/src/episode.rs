@@ -331,7 +331,7 @@ pub fn run_episode(
             let started = Instant::now();
             let out = planner.tick(&input);
             let took = started.elapsed();
-            memories[usize::from(me.0)].record(&hand, &out.sub_goal);
+            memories[usize::from(me.0)].record(&hand, &out.sub_goal, planner.params().stall_ticks);
             planner_time += took;
             tick_times.push(took);
             outputs.push(out);

@@ -2,7 +2,7 @@
 //! grippers, rigid carrying, and quasi-static pushing resolved with parry
 //! contact queries.
 
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use parry3d_f64::query;
 use parry3d_f64::shape::Cuboid;
 use world_state::{
@@ -18,6 +18,18 @@ const MAX_PUSH_ROUNDS: usize = 16;
 const SIDEWAYS_STEPS: usize = 200;
 /// Directions in the table plane tried for a sideways slide.
 const SIDEWAYS_DIRECTIONS: usize = 16;
+
+/// `a` turned toward `b` by the fraction `t`, renormalised: hand poses are
+/// built on the last one sub-step after sub-step, and a quaternion that
+/// drifted off unit length would read as a malformed pose.
+fn unit_slerp(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, t: f64) -> UnitQuaternion<f64> {
+    if t >= 1.0 {
+        return *b;
+    }
+    let mut q = a.slerp(b, t);
+    q.renormalize();
+    q
+}
 
 /// What the simulation refuses.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -156,6 +168,8 @@ impl Table {
                 .collect(),
         };
         table.check_no_interpenetration()?;
+        let mut table = table;
+        table.settle();
         Ok(table)
     }
 
@@ -301,6 +315,7 @@ impl Table {
         let mut report = MotionReport::default();
         self.apply_gripper(h, arm, close, &mut report);
         self.move_hand(h, target, &mut report);
+        self.settle();
         if report.blocked {
             // The arm went on (it is compliant, the part is not): beyond the
             // slip distance the part slips out of the gripper, which stays
@@ -360,7 +375,11 @@ impl Table {
     fn move_hand(&mut self, h: usize, target: &Isometry3<f64>, report: &mut MotionReport) {
         let start = self.hands[h].pose;
         let Some((held, grasp)) = self.hands[h].holding else {
-            self.hands[h].pose = *target;
+            if self.params.hand_collider {
+                self.sweep_free_hand(h, target, report);
+            } else {
+                self.hands[h].pose = *target;
+            }
             return;
         };
         let c = usize::from(held.0);
@@ -384,7 +403,7 @@ impl Table {
                     .vector
                     .lerp(&target.translation.vector, t)
                     .into(),
-                start.rotation.slerp(&target.rotation, t),
+                unit_slerp(&start.rotation, &target.rotation, t),
             );
             let mut comp_pose = hand_pose * grasp;
             // The table supports the carried component: lift hand and part.
@@ -396,7 +415,15 @@ impl Table {
             }
             let saved = self.poses.clone();
             self.poses[c] = comp_pose;
-            match self.resolve_pushes(c, Some(h)) {
+            let pushed = self.resolve_pushes(c, Some(h)).and_then(|pushes| {
+                if self.params.hand_collider {
+                    self.push_with_hand(h, &hand_pose, Some(c))
+                        .map(|more| pushes + more)
+                } else {
+                    Some(pushes)
+                }
+            });
+            match pushed {
                 Some(pushes) => {
                     report.pushes += pushes;
                     self.hands[h].pose = hand_pose;
@@ -406,6 +433,193 @@ impl Table {
                     report.blocked = true;
                     break;
                 }
+            }
+        }
+    }
+
+    /// A hand holding nothing moves to `target` with its gripper body as a
+    /// collider (`sim.hand_collider`), in sub-steps no longer than
+    /// `substep_length`: the parts the body meets are pushed aside; when
+    /// they cannot be, the hand stops there (`blocked`), and an arm that
+    /// went on beyond `slip_distance` is where it was sent (compliant arm,
+    /// rigid parts: the part is not pushed through).
+    fn sweep_free_hand(&mut self, h: usize, target: &Isometry3<f64>, report: &mut MotionReport) {
+        let start = self.hands[h].pose;
+        let dp = (target.translation.vector - start.translation.vector).norm();
+        let lever = 0.5 * Vector3::from(self.params.hand_size).norm();
+        let sweep = dp + start.rotation.angle_to(&target.rotation) * lever;
+        let steps = (sweep / self.params.substep_length)
+            .ceil()
+            .clamp(1.0, 10_000.0);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        let steps = steps as usize;
+        for k in 1..=steps {
+            #[allow(clippy::cast_precision_loss)]
+            let t = k as f64 / steps as f64;
+            let pose = Isometry3::from_parts(
+                start
+                    .translation
+                    .vector
+                    .lerp(&target.translation.vector, t)
+                    .into(),
+                unit_slerp(&start.rotation, &target.rotation, t),
+            );
+            let saved = self.poses.clone();
+            match self.push_with_hand(h, &pose, None) {
+                Some(pushes) => {
+                    report.pushes += pushes;
+                    self.hands[h].pose = pose;
+                }
+                None => {
+                    self.poses = saved;
+                    report.blocked = true;
+                    break;
+                }
+            }
+        }
+        if report.blocked {
+            let lag = (self.hands[h].pose.translation.vector - target.translation.vector).norm();
+            if lag > self.params.slip_distance {
+                self.hands[h].pose = *target;
+            }
+        }
+    }
+
+    /// The gripper body of hand `h` at `hand_pose`: its centre and half
+    /// extents (`sim.hand_size`, bottom `sim.hand_clearance` above the grasp
+    /// point).
+    fn hand_body(&self, hand_pose: &Isometry3<f64>) -> (Isometry3<f64>, Cuboid) {
+        let half = Vector3::from(self.params.hand_size) / 2.0;
+        let lift = Vector3::new(0.0, 0.0, self.params.hand_clearance + half.z);
+        let centre = Isometry3::from_parts(
+            (hand_pose.translation.vector + hand_pose.rotation * lift).into(),
+            hand_pose.rotation,
+        );
+        (centre, Cuboid::new(half))
+    }
+
+    /// Push every part the body of hand `h` at `hand_pose` overlaps (other
+    /// than `carried`, and parts held by any hand) out of it, with the
+    /// pushes they pass on; `None` when that cannot be resolved.
+    fn push_with_hand(
+        &mut self,
+        h: usize,
+        hand_pose: &Isometry3<f64>,
+        carried: Option<usize>,
+    ) -> Option<u32> {
+        let (body, shape) = self.hand_body(hand_pose);
+        let reach = shape.half_extents.norm();
+        let slop = self.params.contact_slop;
+        let mut pushes = 0;
+        for b in 0..self.poses.len() {
+            if Some(b) == carried || self.held_by[b].is_some() {
+                continue;
+            }
+            let apart = (body.translation.vector - self.poses[b].translation.vector).norm();
+            if apart > reach + self.radii[b] {
+                continue;
+            }
+            let contact = query::contact(&body, &shape, &self.poses[b], &self.shapes[b], 0.0);
+            let Ok(Some(c)) = contact else { continue };
+            if -c.dist <= slop {
+                continue;
+            }
+            let normal = c.normal1.into_inner();
+            self.poses[b] = self.pushed_by(&body, b, normal, -c.dist - 0.5 * slop);
+            pushes += 1 + self.resolve_pushes(b, Some(h))?;
+            let still = query::contact(&body, &shape, &self.poses[b], &self.shapes[b], 0.0);
+            if matches!(still, Ok(Some(c)) if -c.dist > slop) {
+                return None;
+            }
+        }
+        Some(pushes)
+    }
+
+    /// Where part `b` goes when the hand body at `body` presses it by
+    /// `distance` along `normal`: along the normal if that keeps it on or
+    /// above the table, else sideways in the table plane.
+    fn pushed_by(
+        &self,
+        body: &Isometry3<f64>,
+        b: usize,
+        normal: Vector3<f64>,
+        distance: f64,
+    ) -> Isometry3<f64> {
+        let mut pose = self.poses[b];
+        let rest = self.rest_height(b, &pose);
+        let z = pose.translation.vector.z;
+        if normal.z > -0.5 && z + normal.z * distance >= rest {
+            pose.translation.vector += normal * distance;
+            pose.translation.vector.z = pose.translation.vector.z.max(rest);
+            return pose;
+        }
+        // Pressed from above: it slides out from under the body in the
+        // table plane, along the contact normal (or away from the body's
+        // centre), as far as it takes to clear the body's footprint.
+        let mut side = Vector3::new(normal.x, normal.y, 0.0);
+        let apart = pose.translation.vector - body.translation.vector;
+        if side.norm() < 0.1 {
+            side = Vector3::new(apart.x, apart.y, 0.0);
+        }
+        if side.norm() < 1e-9 {
+            side = Vector3::x();
+        }
+        let u = side.normalize();
+        let radius = |p: &Isometry3<f64>, half: &Vector3<f64>| {
+            let (ax, ay) = (p.rotation * Vector3::x(), p.rotation * Vector3::y());
+            half.x * ax.dot(&u).abs() + half.y * ay.dot(&u).abs()
+        };
+        let body_half = Vector3::from(self.params.hand_size) / 2.0;
+        let clear = radius(body, &body_half) + radius(&pose, &self.shapes[b].half_extents)
+            - apart.dot(&u)
+            + 0.5 * self.params.contact_slop;
+        pose.translation.vector += u * clear.max(distance).max(self.params.contact_slop);
+        pose
+    }
+
+    /// Quasi-static gravity (`sim.gravity`): every part no hand holds, the
+    /// lowest first, drops straight down until it rests on the table or on
+    /// the top of a part its footprint overlaps (held ones included). Parts
+    /// do not tip: one resting on an edge stays level. Nothing rises.
+    fn settle(&mut self) {
+        if !self.params.gravity {
+            return;
+        }
+        let slop = self.params.contact_slop;
+        let half = |i: usize| self.shapes[i].half_extents;
+        let mut order: Vec<usize> = (0..self.poses.len())
+            .filter(|&i| self.held_by[i].is_none())
+            .collect();
+        let bottom =
+            |t: &Self, i: usize| t.poses[i].translation.vector.z - t.shapes[i].half_extents.z;
+        order.sort_by(|&a, &b| bottom(self, a).total_cmp(&bottom(self, b)));
+        for i in order {
+            let pose = self.poses[i];
+            let own_bottom = pose.translation.vector.z - half(i).z;
+            let mut rest = self.rest_height(i, &pose);
+            if pose.translation.vector.z <= rest {
+                // On the table already.
+                continue;
+            }
+            for j in 0..self.poses.len() {
+                if j == i {
+                    continue;
+                }
+                let top = self.poses[j].translation.vector.z + half(j).z;
+                if top <= own_bottom + slop
+                    && world_state::footprints_overlap(
+                        &pose,
+                        &half(i),
+                        &self.poses[j],
+                        &half(j),
+                        slop,
+                    )
+                {
+                    rest = rest.max(top + half(i).z);
+                }
+            }
+            if pose.translation.vector.z > rest {
+                self.poses[i].translation.vector.z = rest;
             }
         }
     }
@@ -570,6 +784,7 @@ impl Table {
             (self.poses, self.held_by, self.hands) = saved;
             return Err(SimError::Blocked(id));
         }
+        self.settle();
         Ok(())
     }
 
@@ -632,6 +847,99 @@ max = [1.0, 1.0, 0.6]
 
     fn table(a: Isometry3<f64>, b: Isometry3<f64>) -> Table {
         Table::new(&scenario(), &[a, b]).expect("valid table")
+    }
+
+    /// A beam on the table and a pin whose goal rests on its end, with the
+    /// simulator's gravity and hand collider set as asked.
+    fn beam_and_pin(gravity: bool, hand_collider: bool, pin: Isometry3<f64>) -> Table {
+        let text = format!(
+            "[scenario]\nname = \"t\"\nsteps = 10\n[sim]\ngravity = {gravity}\nhand_collider = {hand_collider}\n\
+             [[component]]\nname = \"beam\"\nkind = \"beam\"\nsize = [0.3, 0.042, 0.042]\ngoal = [0.0, 0.0, 0.021, 0.0]\n\
+             [[component]]\nname = \"pin\"\nkind = \"pin\"\nsize = [0.042, 0.042, 0.042]\ngoal = [0.129, 0.0, 0.063, 0.0]\n\
+             [[arm]]\nname = \"a\"\nhome = [0.0, 0.0, 0.3, 0.0]\n[arm.workspace]\nmin = [-1.0, -1.0, 0.0]\nmax = [1.0, 1.0, 0.6]\n"
+        );
+        let s = Scenario::parse(&text, "<test>").expect("valid");
+        Table::new(&s, &[table_pose(0.0, 0.0, 0.021, 0.0), pin]).expect("valid table")
+    }
+
+    fn z(t: &Table, i: usize) -> f64 {
+        t.poses()[i].translation.vector.z
+    }
+
+    #[test]
+    fn with_gravity_a_part_let_go_settles_on_what_is_under_it() {
+        // Mid-air over the table: it drops to the table at once, and
+        // without gravity it stays where it is.
+        let over_table = table_pose(0.5, 0.3, 0.2, 0.3);
+        assert!((z(&beam_and_pin(true, false, over_table), 1) - 0.021).abs() < 1e-12);
+        assert!((z(&beam_and_pin(false, false, over_table), 1) - 0.2).abs() < 1e-12);
+        // Over the beam's end: it lands on the beam's top.
+        let over_end = table_pose(0.129, 0.0, 0.2, 0.0);
+        let mut t = beam_and_pin(true, false, over_end);
+        assert!((z(&t, 1) - 0.063).abs() < 1e-12, "{}", z(&t, 1));
+        // Carried away from the beam and let go: it falls to the table.
+        let arm = ArmId(0);
+        t.place_hand(arm, &table_pose(0.129, 0.0, 0.063, 0.0))
+            .expect("hand");
+        assert_eq!(
+            t.command(arm, &table_pose(0.129, 0.0, 0.063, 0.0), true)
+                .expect("grasp")
+                .grasped,
+            Some(ComponentId(1))
+        );
+        t.command(arm, &table_pose(0.129, 0.0, 0.15, 0.0), true)
+            .expect("lift");
+        t.command(arm, &table_pose(0.4, 0.0, 0.15, 0.0), true)
+            .expect("carry");
+        assert!((z(&t, 1) - 0.15).abs() < 1e-9, "held parts do not fall");
+        t.command(arm, &table_pose(0.4, 0.0, 0.15, 0.0), false)
+            .expect("release");
+        assert!((z(&t, 1) - 0.021).abs() < 1e-12, "{}", z(&t, 1));
+        // A part beside another, touching within the slop, is not held up
+        // by it.
+        let beside = table_pose(0.0, 0.043, 0.1, 0.0);
+        assert!((z(&beam_and_pin(true, false, beside), 1) - 0.021).abs() < 1e-12);
+    }
+
+    #[test]
+    fn with_a_hand_collider_a_hand_moving_through_a_part_pushes_it() {
+        // A pin on the beam's end; an empty hand moved across it low
+        // enough that its gripper body (bottom 4.5 cm over the grasp point)
+        // meets the pin's upper part.
+        let on_end = table_pose(0.129, 0.0, 0.063, 0.0);
+        let sweep = |collider: bool| {
+            let mut t = beam_and_pin(true, collider, on_end);
+            let arm = ArmId(0);
+            t.place_hand(arm, &table_pose(0.129, -0.3, 0.03, 0.0))
+                .expect("hand");
+            let report = t
+                .command(arm, &table_pose(0.129, 0.3, 0.03, 0.0), false)
+                .expect("move");
+            (t, report)
+        };
+        let (t, report) = sweep(true);
+        let pin = t.poses()[1].translation.vector;
+        assert!(report.pushes > 0, "{report:?}");
+        assert!(pin.y > 0.05, "pushed along: {pin:?}");
+        assert!(
+            (pin.z - 0.021).abs() < 1e-9,
+            "off the beam, it fell: {pin:?}"
+        );
+        // The beam under it, lower than the body, is untouched.
+        assert!(t.poses()[0].translation.vector.norm() - 0.021 < 1e-9);
+        // Without the collider the hand passes through.
+        let (t, report) = sweep(false);
+        assert_eq!(report.pushes, 0);
+        assert_eq!(t.poses()[1], on_end);
+        // Swept high over it, nothing is touched.
+        let mut t = beam_and_pin(true, true, on_end);
+        t.place_hand(ArmId(0), &table_pose(0.129, -0.3, 0.2, 0.0))
+            .expect("hand");
+        let report = t
+            .command(ArmId(0), &table_pose(0.129, 0.3, 0.2, 0.0), false)
+            .expect("move");
+        assert_eq!(report.pushes, 0);
+        assert_eq!(t.poses()[1], on_end);
     }
 
     #[test]

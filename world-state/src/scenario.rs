@@ -174,6 +174,24 @@ pub struct SimParams {
     /// the hand (blocked against something that cannot be pushed) slips out
     /// of the gripper, m.
     pub slip_distance: f64,
+    /// Quasi-static gravity: a part no hand holds settles straight down
+    /// onto what lies under it (the table, or the top of a part its
+    /// footprint overlaps), without tipping. Off by default: the paper's
+    /// simulation has none, and the square's goals float 2 cm above the
+    /// table. With it on, every goal must rest on the table or on other
+    /// goals.
+    pub gravity: bool,
+    /// The hand is a collider: the gripper's body, a box of `hand_size`
+    /// whose bottom face lies `hand_clearance` above the grasp point,
+    /// pushes the parts it moves through (the fingers are taken as thin
+    /// and in line with the part they close on). Off by default (the
+    /// paper's hands are points).
+    pub hand_collider: bool,
+    /// Extents of the gripper body in the hand frame (x along the part's
+    /// long axis, y across the fingers, z up), m.
+    pub hand_size: [f64; 3],
+    /// Height of the gripper body's bottom face above the grasp point, m.
+    pub hand_clearance: f64,
 }
 
 impl Default for SimParams {
@@ -184,6 +202,10 @@ impl Default for SimParams {
             substep_length: 0.01,
             grasp_threshold: 1e-4,
             slip_distance: 0.05,
+            gravity: false,
+            hand_collider: false,
+            hand_size: [0.06, 0.14, 0.075],
+            hand_clearance: 0.045,
         }
     }
 }
@@ -599,7 +621,39 @@ impl Checker<'_> {
         self.non_negative("sim.contact_slop", s.contact_slop)?;
         self.positive("sim.substep_length", s.substep_length)?;
         self.positive("sim.grasp_threshold", s.grasp_threshold)?;
-        self.positive("sim.slip_distance", s.slip_distance)
+        self.positive("sim.slip_distance", s.slip_distance)?;
+        if !s.hand_size.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return Err(self.fail("sim.hand_size", "must be three positive numbers"));
+        }
+        self.non_negative("sim.hand_clearance", s.hand_clearance)
+    }
+
+    /// With gravity, every goal must rest on the table or on other goals:
+    /// a part released at a goal in the air would fall.
+    fn goals_supported(
+        &self,
+        s: &SimParams,
+        components: &[ComponentSpec],
+    ) -> Result<(), ScenarioError> {
+        if !s.gravity {
+            return Ok(());
+        }
+        let supports = crate::support::goal_supports(components, s.contact_slop);
+        for (c, under) in components.iter().zip(&supports) {
+            let bottom = c.goal.translation.vector.z - c.half_extents().z;
+            let gap = bottom - s.table_height;
+            if under.is_empty() && gap.abs() > s.contact_slop {
+                return Err(self.fail(
+                    format!("component[{}].goal", c.id.0),
+                    format!(
+                        "(`{}`) has its bottom {gap:.4} m from the table and rests on no other \
+                         goal: with sim.gravity a part released there would fall",
+                        c.name
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     fn runtime(&self, r: &RuntimeParams) -> Result<(), ScenarioError> {
@@ -951,6 +1005,7 @@ impl Scenario {
         disturbances.sort_by_key(|d| d.step);
         ck.runtime(&raw.runtime)?;
         ck.together(&raw.planner, &raw.sim, &raw.runtime)?;
+        ck.goals_supported(&raw.sim, &components)?;
         let perception = ck.perception(&raw.perception, &components)?;
 
         Ok(Self {
@@ -966,6 +1021,25 @@ impl Scenario {
             runtime: raw.runtime,
             perception,
         })
+    }
+
+    /// This scenario with the simulator's gravity and/or hand collider
+    /// turned on (a command-line override; `false` leaves a setting as the
+    /// file has it), checked as a file saying so would be.
+    ///
+    /// # Errors
+    /// [`ScenarioError::Invalid`] when gravity is asked for and a goal
+    /// rests on nothing.
+    pub fn with_table_physics(
+        mut self,
+        gravity: bool,
+        hand_collider: bool,
+    ) -> Result<Self, ScenarioError> {
+        self.sim.gravity |= gravity;
+        self.sim.hand_collider |= hand_collider;
+        let origin = format!("{} (with --gravity)", self.name);
+        Checker { origin: &origin }.goals_supported(&self.sim, &self.components)?;
+        Ok(self)
     }
 
     /// The component with this name.
@@ -1070,6 +1144,36 @@ max = [1.0, 1.0, 0.6]
                 "{MINIMAL}\n[[disturbance]]\nstep = 3\ncomponent = \"nope\"\npose = [0.0, 0.0, 0.0, 0.0]\n"
             )),
             "disturbance[0].component"
+        );
+    }
+
+    #[test]
+    fn with_gravity_a_goal_must_rest_on_the_table_or_on_other_goals() {
+        let square = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/square.toml"),
+        )
+        .expect("square.toml");
+        // The square's beams float 2 cm over the table: fine without
+        // gravity, refused with it, from the file or from the override.
+        let s = Scenario::parse(&square, "square").expect("valid without gravity");
+        let e = s
+            .clone()
+            .with_table_physics(true, false)
+            .expect_err("floating goals");
+        assert_eq!(e.field(), Some("component[0].goal"), "{e}");
+        assert!(e.to_string().contains("beam1"), "{e}");
+        assert_eq!(
+            field_of(&format!("{square}\n[sim]\ngravity = true\n")),
+            "component[0].goal"
+        );
+        // The hand collider alone needs nothing of the goals.
+        assert!(s.with_table_physics(false, true).is_ok());
+        // Goals on the table: accepted (pins on beam ends: support.rs).
+        let stacked = format!("{MINIMAL}\n[sim]\ngravity = true\n");
+        assert!(Scenario::parse(&stacked, "<test>").is_ok(), "{stacked}");
+        assert_eq!(
+            field_of(&format!("{MINIMAL}\n[sim]\nhand_size = [0.1, 0.0, 0.1]\n")),
+            "sim.hand_size"
         );
     }
 
