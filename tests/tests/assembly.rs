@@ -218,3 +218,35 @@ fn nothing_is_specific_to_two_arms_three_arms_share_a_row_of_parts() {
         assert_eq!(arms_used.len(), 3, "seed {seed}: every arm worked");
     }
 }
+
+#[test]
+fn the_livelocks_and_stranded_parts_of_issue_11_are_gone() {
+    // Seeds that did not assemble before the planner's issue-#11 rules
+    // (docs/method.md, "parts that are in each other's way"): two-arrows
+    // seed 11 (a beam lowered onto another shoved it out of reach), rot90
+    // seeds 9 and 18 (a beam wedged between two placed ones, both hands
+    // re-placing the neighbours forever), three hands seed 254 (31
+    // placements for 8 parts), crowded decks seed 8 (planks slid through
+    // their neighbours). Each must assemble with at most 3 placements per
+    // part.
+    for (name, seed) in [
+        ("two-arrows", 11),
+        ("variants/square-rot90", 9),
+        ("variants/square-rot90", 18),
+        ("variants/square-three-hands", 254),
+        ("variants/crowded-decks", 8),
+    ] {
+        let s = scenario(name);
+        let e = run(&s, seed);
+        let placements: usize = deploy::report::arm_summaries(&s, &e)
+            .iter()
+            .map(|a| a.placed)
+            .sum();
+        assert!(e.assembled, "{name} seed {seed} did not assemble");
+        assert!(
+            placements <= 3 * s.components.len(),
+            "{name} seed {seed}: {placements} placements for {} parts",
+            s.components.len()
+        );
+    }
+}
