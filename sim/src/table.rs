@@ -19,16 +19,32 @@ const SIDEWAYS_STEPS: usize = 200;
 /// Directions in the table plane tried for a sideways slide.
 const SIDEWAYS_DIRECTIONS: usize = 16;
 
-/// `a` turned toward `b` by the fraction `t`, renormalised: hand poses are
-/// built on the last one sub-step after sub-step, and a quaternion that
-/// drifted off unit length would read as a malformed pose.
-fn unit_slerp(a: &UnitQuaternion<f64>, b: &UnitQuaternion<f64>, t: f64) -> UnitQuaternion<f64> {
-    if t >= 1.0 {
-        return *b;
+/// Sub-step `k` of `steps` from `start` to `target`: the position
+/// interpolated, the rotation turned by slerp and renormalised (hand poses
+/// are built on the last one sub-step after sub-step, and a quaternion that
+/// drifted off unit length would read as a malformed pose); the last is
+/// `target` itself.
+fn between(
+    start: &Isometry3<f64>,
+    target: &Isometry3<f64>,
+    k: usize,
+    steps: usize,
+) -> Isometry3<f64> {
+    if k >= steps {
+        return *target;
     }
-    let mut q = a.slerp(b, t);
-    q.renormalize();
-    q
+    #[allow(clippy::cast_precision_loss)]
+    let t = k as f64 / steps as f64;
+    let mut rotation: UnitQuaternion<f64> = start.rotation.slerp(&target.rotation, t);
+    rotation.renormalize();
+    Isometry3::from_parts(
+        start
+            .translation
+            .vector
+            .lerp(&target.translation.vector, t)
+            .into(),
+        rotation,
+    )
 }
 
 /// What the simulation refuses.
@@ -386,25 +402,9 @@ impl Table {
         // Sub-steps short enough that no point of the carried component moves
         // more than `substep_length`, so nothing tunnels through a neighbour.
         let lever = self.radii[c] + grasp.translation.vector.norm();
-        let dp = (target.translation.vector - start.translation.vector).norm();
-        let dr = start.rotation.angle_to(&target.rotation);
-        let sweep = dp + dr * lever;
-        let steps = (sweep / self.params.substep_length)
-            .ceil()
-            .clamp(1.0, 10_000.0);
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let steps = steps as usize;
+        let steps = self.substeps(&start, target, lever);
         for k in 1..=steps {
-            #[allow(clippy::cast_precision_loss)]
-            let t = k as f64 / steps as f64;
-            let mut hand_pose = Isometry3::from_parts(
-                start
-                    .translation
-                    .vector
-                    .lerp(&target.translation.vector, t)
-                    .into(),
-                unit_slerp(&start.rotation, &target.rotation, t),
-            );
+            let mut hand_pose = between(&start, target, k, steps);
             let mut comp_pose = hand_pose * grasp;
             // The table supports the carried component: lift hand and part.
             let floor = self.rest_height(c, &comp_pose) - self.params.contact_slop;
@@ -445,25 +445,10 @@ impl Table {
     /// rigid parts: the part is not pushed through).
     fn sweep_free_hand(&mut self, h: usize, target: &Isometry3<f64>, report: &mut MotionReport) {
         let start = self.hands[h].pose;
-        let dp = (target.translation.vector - start.translation.vector).norm();
         let lever = 0.5 * Vector3::from(self.params.hand_size).norm();
-        let sweep = dp + start.rotation.angle_to(&target.rotation) * lever;
-        let steps = (sweep / self.params.substep_length)
-            .ceil()
-            .clamp(1.0, 10_000.0);
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let steps = steps as usize;
+        let steps = self.substeps(&start, target, lever);
         for k in 1..=steps {
-            #[allow(clippy::cast_precision_loss)]
-            let t = k as f64 / steps as f64;
-            let pose = Isometry3::from_parts(
-                start
-                    .translation
-                    .vector
-                    .lerp(&target.translation.vector, t)
-                    .into(),
-                unit_slerp(&start.rotation, &target.rotation, t),
-            );
+            let pose = between(&start, target, k, steps);
             let saved = self.poses.clone();
             match self.push_with_hand(h, &pose, None) {
                 Some(pushes) => {
@@ -545,14 +530,10 @@ impl Table {
         normal: Vector3<f64>,
         distance: f64,
     ) -> Isometry3<f64> {
-        let mut pose = self.poses[b];
-        let rest = self.rest_height(b, &pose);
-        let z = pose.translation.vector.z;
-        if normal.z > -0.5 && z + normal.z * distance >= rest {
-            pose.translation.vector += normal * distance;
-            pose.translation.vector.z = pose.translation.vector.z.max(rest);
+        if let Some(pose) = self.pushed_along(b, normal, distance) {
             return pose;
         }
+        let mut pose = self.poses[b];
         // Pressed from above: it slides out from under the body in the
         // table plane, along the contact normal (or away from the body's
         // centre), as far as it takes to clear the body's footprint.
@@ -624,6 +605,21 @@ impl Table {
         }
     }
 
+    /// Sub-steps for a motion from `start` to `target` in which no point at
+    /// most `lever` from the moving frame travels more than
+    /// `sim.substep_length` per sub-step, so nothing tunnels through a part.
+    fn substeps(&self, start: &Isometry3<f64>, target: &Isometry3<f64>, lever: f64) -> usize {
+        let dp = (target.translation.vector - start.translation.vector).norm();
+        let sweep = dp + start.rotation.angle_to(&target.rotation) * lever;
+        let steps = (sweep / self.params.substep_length)
+            .ceil()
+            .clamp(1.0, 10_000.0);
+        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+        {
+            steps as usize
+        }
+    }
+
     /// Quasi-static resolution after component `moved` changed pose: every
     /// free component it overlaps by more than the slop is pushed out along
     /// the contact normal, and may push others in turn. Returns the number
@@ -672,6 +668,24 @@ impl Table {
         clear.then_some(pushes)
     }
 
+    /// `b` pushed by `distance` along `normal`, if that keeps it on or above
+    /// the table; `None` when it is pressed from above or into the table.
+    fn pushed_along(
+        &self,
+        b: usize,
+        normal: Vector3<f64>,
+        distance: f64,
+    ) -> Option<Isometry3<f64>> {
+        let mut pose = self.poses[b];
+        let rest = self.rest_height(b, &pose);
+        let z = pose.translation.vector.z;
+        (normal.z > -0.5 && z + normal.z * distance >= rest).then(|| {
+            pose.translation.vector += normal * distance;
+            pose.translation.vector.z = pose.translation.vector.z.max(rest);
+            pose
+        })
+    }
+
     /// Where `b` goes when `a` pushes it by `distance` along `normal`. The
     /// table supports components: a part pressed from above (or into the
     /// table) slides off sideways instead, as far as it must to clear `a`.
@@ -682,14 +696,10 @@ impl Table {
         normal: Vector3<f64>,
         distance: f64,
     ) -> Isometry3<f64> {
-        let mut pose = self.poses[b];
-        let rest = self.rest_height(b, &pose);
-        let z = pose.translation.vector.z;
-        if normal.z > -0.5 && z + normal.z * distance >= rest {
-            pose.translation.vector += normal * distance;
-            pose.translation.vector.z = pose.translation.vector.z.max(rest);
+        if let Some(pose) = self.pushed_along(b, normal, distance) {
             return pose;
         }
+        let pose = self.poses[b];
         // Slide sideways, trying a fixed fan of directions starting at the
         // contact normal (ties: the first), as a pressed part escapes the
         // narrow way.
