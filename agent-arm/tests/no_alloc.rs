@@ -1,20 +1,33 @@
-//! A planner tick allocates nothing: counted with a global allocator.
+//! A planner tick allocates nothing: counted with a global allocator, per
+//! thread, so the test harness's own threads (printing, timing) do not count.
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::cell::Cell;
 
 use agent_arm::fixture::{Fixture, Situation};
 use agent_arm::{Phase, Planner, PlannerParams, TickInput, WorkMemory};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // A const-initialised Cell: reading and bumping it never allocates.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count() {
+    // `try_with`: during thread teardown the slot may be gone; not ours then.
+    let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(Cell::get)
+}
 
 // SAFETY: forwards to the system allocator unchanged; only counts calls.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -23,7 +36,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -49,7 +62,7 @@ fn a_tick_does_not_allocate_in_any_situation() {
             let f = Fixture::with(n, situation);
             let planner = Planner::new(&f.arm, PlannerParams::default());
             let mut hand = f.hand;
-            let before = ALLOCATIONS.load(Ordering::SeqCst);
+            let before = allocations();
             let mut wrong = None;
             for _ in 0..200 {
                 let out = planner.tick(&TickInput {
@@ -69,7 +82,7 @@ fn a_tick_does_not_allocate_in_any_situation() {
                     hand.pose = out.command.target;
                 }
             }
-            let after = ALLOCATIONS.load(Ordering::SeqCst);
+            let after = allocations();
             let name = situation.name();
             assert_eq!(
                 wrong, None,
