@@ -6,12 +6,12 @@
 
 /// The phase and gripper types are the bus messages' own (one definition each).
 pub use bus::{Gripper, Phase};
-use nalgebra::{Isometry3, Vector3};
+use nalgebra::{Isometry3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
     pose_feature, pose_is_finite, uprights_overlap, wrap_angle, yaw_of, ArmId, ArmSpec,
-    ComponentId, ComponentState, Feature, PlannerParams, Scenario, Workspace,
+    ComponentId, ComponentState, Feature, GraspAxis, PlannerParams, Scenario, Workspace,
 };
 
 use crate::energy::{
@@ -26,6 +26,12 @@ const FRACTION_TO_BOUNDARY: f64 = 0.9;
 const RESTORE_MARGIN: f64 = 0.005;
 /// A component is reachable when its grasp point is this far inside the set.
 const REACH_MARGIN: f64 = 0.002;
+/// A grasp off a part's centre ([`GraspAxis`]) is taken this far inside the
+/// set, so the barrier's fraction-to-boundary step still reaches it.
+const OFFSET_REACH_MARGIN: f64 = 0.01;
+/// Grasp poses tried on each side of a part's centre when the centre is out
+/// of reach, evenly spaced to the end of its grasp axis.
+const OFFSET_GRASPS: u32 = 8;
 /// A goal counts as occupied when a loose part comes within this of its
 /// footprint (m): a part lowered onto its goal brushes what lies closer.
 const GOAL_CLEARANCE: f64 = 0.01;
@@ -256,6 +262,8 @@ pub struct Planner {
     supports: Vec<Vec<ComponentId>>,
     /// Goal pose and half extents of every part, by id.
     shapes: Vec<(Isometry3<f64>, Vector3<f64>)>,
+    /// Where along itself each part can be grasped, by id.
+    grasps: Vec<GraspAxis>,
     /// `sim.contact_slop`: the overlap touching parts may have, m.
     slop: f64,
 }
@@ -272,6 +280,7 @@ impl Planner {
             home: arm.home,
             supports: Vec::new(),
             shapes: Vec::new(),
+            grasps: Vec::new(),
             slop: 0.0,
         }
     }
@@ -280,7 +289,8 @@ impl Planner {
     /// on which ([`world_state::goal_supports`] within `sim.contact_slop`),
     /// so a part whose goal rests on others waits until they are placed, and
     /// the parts' shapes, so a part whose goal a loose part lies on waits for
-    /// it to go (`docs/method.md`).
+    /// it to go, and a part whose centre is out of reach is grasped along
+    /// its length (`docs/method.md`).
     #[must_use]
     pub fn for_scenario(arm: &ArmSpec, scenario: &Scenario) -> Self {
         Self {
@@ -289,6 +299,11 @@ impl Planner {
                 .components
                 .iter()
                 .map(|c| (c.goal, c.half_extents()))
+                .collect(),
+            grasps: scenario
+                .components
+                .iter()
+                .map(|c| GraspAxis::of(&c.half_extents()))
                 .collect(),
             slop: scenario.sim.contact_slop,
             ..Self::new(arm, scenario.planner)
@@ -361,7 +376,7 @@ impl Planner {
         }
 
         match self.select(&hand_f, input) {
-            Some((component, f)) => self.approach(hand, &hand_f, component, f),
+            Some((component, f, grasp)) => self.approach(hand, &hand_f, component, &grasp, f),
             None => {
                 let home = pose_feature(&self.home);
                 self.idle(self.step_toward(hand, &hand_f, &home))
@@ -394,7 +409,7 @@ impl Planner {
         &self,
         hand_f: &Feature,
         input: &TickInput<'a>,
-    ) -> Option<(&'a ComponentView, f64)> {
+    ) -> Option<(&'a ComponentView, f64, Feature)> {
         let working_on = self.working_on(input);
         if let Some(grasping) = working_on.and_then(|c| self.grasping(hand_f, c, input)) {
             return Some(grasping);
@@ -420,9 +435,9 @@ impl Planner {
         input: &TickInput<'a>,
         busy: bool,
         clear_goals: bool,
-    ) -> (Option<(&'a ComponentView, f64)>, bool) {
+    ) -> (Option<(&'a ComponentView, f64, Feature)>, bool) {
         let p = &self.params;
-        let mut best: Option<(&ComponentView, f64)> = None;
+        let mut best: Option<(&ComponentView, f64, Feature)> = None;
         let mut waiting = false;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
@@ -451,22 +466,21 @@ impl Planner {
                 // What its goal rests on is not in place yet.
                 continue;
             }
-            let grasp_p = Vector3::new(c.feature[0], c.feature[1], c.feature[2]);
-            if !self.workspace.contains(&grasp_p, REACH_MARGIN) {
+            let Some(grasp) = self.grasp_feature(c) else {
                 continue;
-            }
-            let d2 = feature_distance_sq(hand_f, &c.feature);
+            };
+            let d2 = feature_distance_sq(hand_f, &grasp);
             let repeats = input.memory.releases(c.id).min(MAX_REPEATS);
             let f = energy(
                 g,
                 d2,
-                in_contact(hand_f, &c.feature, p.contact_threshold),
+                in_contact(hand_f, &grasp, p.contact_threshold),
                 p.contact_scale,
             ) * p.repeat_cost.powf(f64::from(repeats));
-            if best.is_some_and(|(_, bf)| bf <= f) {
+            if best.is_some_and(|(_, bf, _)| bf <= f) {
                 continue;
             }
-            if !self.improvable(g, &c.goal_feature, threshold) {
+            if !self.improvable(g, &self.grasped_goal(c, &grasp), threshold) {
                 continue;
             }
             if clear_goals && !self.goal_clear(c.id, input.components) {
@@ -488,9 +502,36 @@ impl Planner {
             {
                 continue;
             }
-            best = Some((c, f));
+            best = Some((c, f, grasp));
         }
         (best, waiting)
+    }
+
+    /// Where this hand grasps `c`, in features: at the part's own pose, as
+    /// in the paper, when that lies in `H_i`; else at the grasp pose along
+    /// its [`GraspAxis`] nearest its centre that lies in `H_i` (by
+    /// [`OFFSET_REACH_MARGIN`]): a beam pushed half out of reach is still
+    /// taken by the end that is not. `None`: no grasp of it is in reach.
+    fn grasp_feature(&self, c: &ComponentView) -> Option<Feature> {
+        let centre = Vector3::new(c.feature[0], c.feature[1], c.feature[2]);
+        if self.workspace.contains(&centre, REACH_MARGIN) {
+            return Some(c.feature);
+        }
+        let axis = self.grasps.get(usize::from(c.id.0))?;
+        if axis.half_length <= 0.0 || !pose_is_finite(&c.pose) {
+            return None;
+        }
+        (1..=OFFSET_GRASPS)
+            .flat_map(|k| {
+                let s = axis.half_length * f64::from(k) / f64::from(OFFSET_GRASPS);
+                [s, -s]
+            })
+            .map(|s| axis.pose_at(&c.pose, s))
+            .find(|g| {
+                self.workspace
+                    .contains(&g.translation.vector, OFFSET_REACH_MARGIN)
+            })
+            .map(|g| pose_feature(&g))
     }
 
     /// Whether the goal of `c` is free of loose parts: no other part that
@@ -529,9 +570,12 @@ impl Planner {
             .iter()
             .find(|c| Some(c.id) == mine.component)?;
         let g = c.goal_loss();
+        let goal = self
+            .grasp_feature(c)
+            .map_or(c.goal_feature, |grasp| self.grasped_goal(c, &grasp));
         (c.held_by.is_none_or(|arm| arm == self.arm)
             && needs_work(g, p.release_threshold)
-            && self.improvable(g, &c.goal_feature, p.release_threshold))
+            && self.improvable(g, &goal, p.release_threshold))
         .then_some(c)
     }
 
@@ -551,7 +595,7 @@ impl Planner {
         hand_f: &Feature,
         c: &'a ComponentView,
         input: &TickInput<'_>,
-    ) -> Option<(&'a ComponentView, f64)> {
+    ) -> Option<(&'a ComponentView, f64, Feature)> {
         let p = &self.params;
         if input.memory.just_released(c.id) || input.memory.stalled(c.id) >= p.stall_ticks {
             // Just let go of it (placed, handed over, or blocked), or its
@@ -559,8 +603,9 @@ impl Planner {
             // repeat cost.
             return None;
         }
-        let touching = in_contact(hand_f, &c.feature, p.contact_threshold);
-        let descending = horizontal_distance_sq(hand_f, &c.feature) < p.pregrasp_switch;
+        let grasp = self.grasp_feature(c)?;
+        let touching = in_contact(hand_f, &grasp, p.contact_threshold);
+        let descending = horizontal_distance_sq(hand_f, &grasp) < p.pregrasp_switch;
         if !touching && !descending {
             return None;
         }
@@ -576,11 +621,41 @@ impl Planner {
             .any(|peer| peer.arm != self.arm && peer_has_priority(peer, c.id, claim, self.arm));
         let f = energy(
             g,
-            feature_distance_sq(hand_f, &c.feature),
+            feature_distance_sq(hand_f, &grasp),
             touching,
             p.contact_scale,
         );
-        (!outranked).then_some((c, f))
+        (!outranked).then_some((c, f, grasp))
+    }
+
+    /// Where a hand grasping `c` at `grasp` (features) will be when `c`
+    /// sits at its goal ([`Self::hand_goal`]).
+    fn grasped_goal(&self, c: &ComponentView, grasp: &Feature) -> Feature {
+        if grasp == &c.feature {
+            return c.goal_feature;
+        }
+        let offset = c.pose.inverse() * feature_pose(grasp, yaw_of(&c.pose));
+        shifted(&c.goal_feature, &self.grasp_shift(&offset))
+    }
+
+    /// How far along the part a hand holding it with `offset` (the hand's
+    /// pose in the part's frame) holds it, in the part's frame: the
+    /// offset's horizontal part for a grasp along the part ([`GraspAxis`]),
+    /// zero for one at its centre (within the contact distance `√ε`, as
+    /// every grasp of the paper). With the part at its goal, the hand is at
+    /// the goal shifted by this ([`shifted`]); it is the hand that `H_i`
+    /// bounds, so that is what [`Self::improvable`] and the carry weigh.
+    /// The incidental offset of a centred grasp (a few mm below or beside
+    /// the centre) must not count: a goal 1 mm inside the set's margin
+    /// would turn into a handover, and the part be let go and taken again
+    /// forever (three-arms seed 635).
+    fn grasp_shift(&self, offset: &Isometry3<f64>) -> Vector3<f64> {
+        let shift = Vector3::new(offset.translation.x, offset.translation.y, 0.0);
+        if shift.norm_squared() <= self.params.contact_threshold {
+            Vector3::zeros()
+        } else {
+            shift
+        }
     }
 
     /// Whether this hand can still improve a free component with goal loss
@@ -600,8 +675,16 @@ impl Planner {
     }
 
     /// Not holding: ascend the contact surrogate toward the pre-grasp, then
-    /// the grasp; close the gripper on contact (`P = 1`).
-    fn approach(&self, hand: &HandView, hand_f: &Feature, c: &ComponentView, f: f64) -> TickOutput {
+    /// the grasp `grasp` ([`Self::grasp_feature`]); close the gripper on
+    /// contact (`P = 1`).
+    fn approach(
+        &self,
+        hand: &HandView,
+        hand_f: &Feature,
+        c: &ComponentView,
+        grasp: &Feature,
+        f: f64,
+    ) -> TickOutput {
         let p = &self.params;
         let mut sub_goal = SubGoal {
             component: Some(c.id),
@@ -609,7 +692,7 @@ impl Planner {
             holding: false,
             phase: Phase::Approach,
         };
-        if in_contact(hand_f, &c.feature, p.contact_threshold) {
+        if in_contact(hand_f, grasp, p.contact_threshold) {
             sub_goal.phase = Phase::Grasp;
             return TickOutput {
                 sub_goal,
@@ -619,12 +702,12 @@ impl Planner {
                 },
             };
         }
-        let aligned = horizontal_distance_sq(hand_f, &c.feature) < p.pregrasp_switch;
+        let aligned = horizontal_distance_sq(hand_f, grasp) < p.pregrasp_switch;
         let attractor = if aligned {
             sub_goal.phase = Phase::Descend;
-            c.feature
+            *grasp
         } else {
-            let mut pre = c.feature;
+            let mut pre = *grasp;
             pre[2] += p.pregrasp_height;
             pre
         };
@@ -650,7 +733,15 @@ impl Planner {
     fn carry(&self, hand: &HandView, c: &ComponentView, memory: &WorkMemory) -> TickOutput {
         let p = &self.params;
         let g = c.goal_loss();
-        let achievable = achievable_goal_loss(&self.workspace, &c.goal_feature, p.workspace_margin);
+        // Rigid grasp: the hand keeps its pose relative to the component,
+        // and it is the hand that `H_i` bounds. With the part at its goal the
+        // hand is at `hand_goal`; what this set lets the hand reach of that
+        // bounds the part (the same as the part's own goal for a grasp at
+        // its centre; a part grasped along its length may get less far).
+        let grasp = c.pose.inverse() * hand.pose;
+        let shift = self.grasp_shift(&grasp);
+        let hand_goal = shifted(&c.goal_feature, &shift);
+        let achievable = achievable_goal_loss(&self.workspace, &hand_goal, p.workspace_margin);
         let mut sub_goal = SubGoal {
             component: Some(c.id),
             energy: g,
@@ -682,7 +773,8 @@ impl Planner {
                 },
             };
         }
-        let mut attractor = reachable_goal(&self.workspace, &c.goal_feature, p.workspace_margin);
+        let hand_attractor = reachable_goal(&self.workspace, &hand_goal, p.workspace_margin);
+        let mut attractor = shifted(&hand_attractor, &-shift);
         if !aligned_to_place(&c.feature, &attractor, p) {
             // Not aligned over the goal: travel at the pre-place height, and
             // while still low, rise in place first so the part leaves its
@@ -699,8 +791,6 @@ impl Planner {
         }
         let next_c_f = c.feature - p.step_size * goal_loss_gradient(&c.feature, &attractor);
         let next_c = feature_pose(&next_c_f, yaw_of(&c.pose));
-        // Rigid grasp: the hand keeps its pose relative to the component.
-        let grasp = c.pose.inverse() * hand.pose;
         let desired = next_c * grasp;
         let target = self.constrained_step(hand, &desired);
         TickOutput {
@@ -850,6 +940,14 @@ fn aligned_to_place(part: &Feature, place: &Feature, p: &PlannerParams) -> bool 
     position < p.preplace_switch && yaw < p.pregrasp_switch
 }
 
+/// The pose `f` (features) moved by `shift` in its own frame.
+fn shifted(f: &Feature, shift: &Vector3<f64>) -> Feature {
+    if shift == &Vector3::zeros() {
+        return *f;
+    }
+    pose_feature(&(feature_pose(f, 0.0) * Translation3::from(*shift)))
+}
+
 /// Whether a goal loss says "not placed yet": finite and above `ε_g`. A
 /// non-finite loss (from a non-finite pose) never asks for work.
 fn needs_work(goal_loss: f64, goal_threshold: f64) -> bool {
@@ -959,6 +1057,93 @@ mod tests {
 
     fn spec_view(s: &Scenario, id: u16, pose: Isometry3<f64>) -> ComponentView {
         view(id, pose, s.components[usize::from(id)].goal, None)
+    }
+
+    /// Tick `p` with the hand going wherever it is sent, the parts in
+    /// `comps` carried rigidly by it while it holds one, until the phase is
+    /// `until` (or 300 ticks); the last output, hand and parts.
+    fn drive(
+        p: &Planner,
+        mut h: HandView,
+        mut comps: Vec<ComponentView>,
+        until: Phase,
+    ) -> (TickOutput, HandView, Vec<ComponentView>) {
+        for _ in 0..300 {
+            let out = tick(p, &h, &comps, &[]);
+            if out.sub_goal.phase == until {
+                return (out, h, comps);
+            }
+            let moved = out.command.target;
+            for c in comps.iter_mut().filter(|c| c.held_by == Some(p.arm())) {
+                *c = ComponentView {
+                    pose: moved * h.pose.inverse() * c.pose,
+                    ..*c
+                };
+                c.feature = pose_feature(&c.pose);
+            }
+            h.pose = moved;
+        }
+        panic!("never reached {until:?}");
+    }
+
+    #[test]
+    fn a_beam_whose_centre_is_out_of_reach_is_grasped_along_its_length_a_cube_is_not() {
+        // The set ends at x = 0.2 (two-arrows' front edge); both parts lie
+        // with their centres 1 cm past it.
+        let mut s = scenario(&[
+            ("beam", [0.3, 0.042, 0.042], [0.5, 0.0, 0.021, 0.0]),
+            ("cube", [0.042, 0.042, 0.042], [0.5, 0.3, 0.021, 0.0]),
+        ]);
+        s.arms[0].workspace =
+            Workspace::boxed(Vector3::new(0.2, -1.0, 0.0), Vector3::new(1.0, 1.0, 0.6));
+        let p = Planner::for_scenario(&s.arms[0], &s);
+        let beam = spec_view(&s, 0, table_pose(0.19, 0.0, 0.021, 0.0));
+        let cube = spec_view(&s, 1, table_pose(0.19, 0.3, 0.021, 0.0));
+        let h = hand(0.5, 0.0, 0.2);
+        assert_eq!(tick(&p, &h, &[cube], &[]).sub_goal.component, None);
+        // Knowing no shapes, the beam is out of reach too.
+        let plain = Planner::new(&s.arms[0], s.planner);
+        assert_eq!(tick(&plain, &h, &[beam], &[]).sub_goal.component, None);
+        // Knowing them, the hand descends onto the beam's end inside the set
+        // and closes there, on the beam's axis.
+        let (out, at, _) = drive(&p, h, vec![beam, cube], Phase::Grasp);
+        assert_eq!(out.sub_goal.component, Some(ComponentId(0)));
+        let x = at.pose.translation.vector.x;
+        assert!((0.21..=0.19 + 0.12).contains(&x), "grasped at x = {x}");
+        let axis = GraspAxis::of(&s.components[0].half_extents());
+        assert!(axis.distance_sq(&beam.pose, &at.pose) < s.planner.contact_threshold);
+    }
+
+    #[test]
+    fn a_part_grasped_off_centre_goes_as_far_as_the_hand_may_and_is_let_go_there() {
+        // The set ends at x = 0.5; the beam's goal (centre x = 0.45) lies
+        // inside it, but held 0.1 m ahead of its centre the hand would be
+        // at 0.55 with the beam placed. It is let go once the hand is at the
+        // boundary shrunk by the margin: centre at 0.5 − 0.02 − 0.1.
+        let mut s = scenario(&[("beam", [0.3, 0.042, 0.042], [0.45, 0.0, 0.021, 0.0])]);
+        s.arms[0].workspace =
+            Workspace::boxed(Vector3::new(-1.0, -1.0, 0.0), Vector3::new(0.5, 1.0, 0.6));
+        let p = Planner::for_scenario(&s.arms[0], &s);
+        let start = table_pose(0.0, 0.0, 0.021, 0.0);
+        let held = ComponentView {
+            held_by: Some(ArmId(0)),
+            ..spec_view(&s, 0, start)
+        };
+        let h = HandView {
+            pose: table_pose(0.1, 0.0, 0.021, 0.0),
+            gripper_closed: true,
+        };
+        let (_, at, comps) = drive(&p, h, vec![held], Phase::Release);
+        // Within √ε_g of the 0.07 m that is the best the hand allows, as
+        // any handover ([`Planner::carry`]), and never beyond that.
+        let centre = comps[0].pose.translation.vector;
+        let to_goal = (centre - Vector3::new(0.45, 0.0, 0.021)).norm();
+        assert!(
+            to_goal <= 0.07 + s.planner.goal_threshold.sqrt() + 1e-3,
+            "{centre:?}"
+        );
+        assert!(centre.x <= 0.38 + 1e-3, "{centre:?}");
+        assert!(at.pose.translation.vector.x <= 0.5);
     }
 
     #[test]

@@ -6,8 +6,8 @@ use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use parry3d_f64::query;
 use parry3d_f64::shape::Cuboid;
 use world_state::{
-    feature_distance_sq, pose_feature, pose_is_finite, ArmId, ComponentId, ComponentSpec,
-    ComponentState, Scenario, SimParams,
+    pose_feature, pose_is_finite, ArmId, ComponentId, ComponentSpec, ComponentState, GraspAxis,
+    Scenario, SimParams,
 };
 
 /// Pushing iterations per sub-step before a motion counts as blocked.
@@ -348,12 +348,13 @@ impl Table {
     fn apply_gripper(&mut self, h: usize, arm: ArmId, close: bool, report: &mut MotionReport) {
         let hand = self.hands[h];
         if close && !hand.gripper_closed {
-            let hand_f = pose_feature(&hand.pose);
             // The nearest part within reach of the fingers, held or not: a real gripper closes
             // on whatever is there, and a part another hand already holds is then held by two.
             let nearest = (0..self.poses.len())
                 .filter_map(|i| {
-                    let d2 = feature_distance_sq(&hand_f, &pose_feature(&self.poses[i]));
+                    // Anywhere along the part's grasp axis (`world_state::grasp`).
+                    let axis = GraspAxis::of(&self.shapes[i].half_extents);
+                    let d2 = axis.distance_sq(&self.poses[i], &hand.pose);
                     (d2 < self.params.grasp_threshold).then_some((i, d2))
                 })
                 .min_by(|a, b| a.1.total_cmp(&b.1));
@@ -981,6 +982,34 @@ max = [1.0, 1.0, 0.6]
         t.command(arm, &table_pose(0.5, 0.5, 0.3, 0.0), false)
             .expect("leave");
         assert!((t.poses()[0].translation.vector - target.translation.vector).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_gripper_closing_anywhere_along_a_beam_holds_it_off_centre_and_past_its_end_nothing() {
+        // The beam at the origin along x; the pin far off on the table.
+        let pin_away = table_pose(0.5, 0.5, 0.021, 0.0);
+        let arm = ArmId(0);
+        let close_at = |x: f64| {
+            let mut t = beam_and_pin(false, false, pin_away);
+            let at = table_pose(x, 0.0, 0.021, 0.0);
+            t.place_hand(arm, &at).expect("hand");
+            let r = t.command(arm, &at, true).expect("close");
+            (t, r)
+        };
+        // 10 cm along the beam (its grasp axis runs to 0.12 m): held, and
+        // carried with the hand's offset.
+        let (mut t, r) = close_at(0.1);
+        assert_eq!(r.grasped, Some(ComponentId(0)));
+        let target = table_pose(0.3, 0.2, 0.1, std::f64::consts::FRAC_PI_2);
+        t.command(arm, &target, true).expect("carry");
+        let centre = t.poses()[0].translation.vector;
+        assert!(
+            (centre - Vector3::new(0.3, 0.1, 0.1)).norm() < 1e-9,
+            "{centre:?}"
+        );
+        // 14.5 cm along: past the grasp axis by 2.5 cm, beyond the gripper's
+        // reach (grasp threshold 1 cm).
+        assert_eq!(close_at(0.145).1.grasped, None);
     }
 
     #[test]

@@ -227,10 +227,14 @@ fn the_livelocks_and_stranded_parts_of_issue_11_are_gone() {
     // seeds 9 and 18 (a beam wedged between two placed ones, both hands
     // re-placing the neighbours forever), three hands seed 254 (31
     // placements for 8 parts), crowded decks seed 8 (planks slid through
-    // their neighbours). Each must assemble with at most 3 placements per
-    // part.
+    // their neighbours), two-arrows seeds 165 and 652 (a front beam shoved
+    // just past the set edge at x = 0.2, its centre out of reach: now
+    // grasped along its length). Each must assemble with at most 3
+    // placements per part.
     for (name, seed) in [
         ("two-arrows", 11),
+        ("two-arrows", 165),
+        ("two-arrows", 652),
         ("variants/square-rot90", 9),
         ("variants/square-rot90", 18),
         ("variants/square-three-hands", 254),

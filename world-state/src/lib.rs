@@ -4,6 +4,7 @@
 
 pub mod feature;
 pub mod goals;
+pub mod grasp;
 pub mod model;
 pub mod scenario;
 pub mod service;
@@ -14,6 +15,7 @@ pub use feature::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
     pose_feature, table_pose, wrap_angle, yaw_of, Feature, FEATURE_DIM,
 };
+pub use grasp::{GraspAxis, FINGER_MARGIN};
 pub use model::{
     pose_is_finite, ArmId, ArmMount, ArmSpec, ComponentId, ComponentKind, ComponentSpec,
     ComponentState,

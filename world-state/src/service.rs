@@ -16,7 +16,8 @@ use clap::Parser;
 use nalgebra::Isometry3;
 use zenoh::handlers::{FifoChannel, RingChannel};
 
-use crate::feature::{feature_distance_sq, goal_loss, pose_feature};
+use crate::feature::{goal_loss, pose_feature};
+use crate::grasp::GraspAxis;
 use crate::model::ArmId;
 use crate::scenario::Scenario;
 
@@ -213,7 +214,9 @@ impl WorldModel {
             .filter_map(|i| {
                 let p = self.poses[i]?;
                 let hand = hand_when(&p);
-                let d2 = feature_distance_sq(&pose_feature(&hand), &pose_feature(&p.pose));
+                // Anywhere along the part's grasp axis, as the gripper closes.
+                let axis = GraspAxis::of(&self.scenario.components[i].half_extents());
+                let d2 = axis.distance_sq(&p.pose, &hand);
                 (d2 < self.grasp_threshold).then_some((i, d2, hand.inverse() * p.pose, p.seen_us))
             })
             .min_by(|x, y| x.1.total_cmp(&y.1));
@@ -461,6 +464,7 @@ mod tests {
     use super::*;
     use crate::feature::table_pose;
     use bus::ComponentPose;
+    use nalgebra::Translation3;
 
     fn scenario() -> Scenario {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/handover.toml");
@@ -483,6 +487,33 @@ mod tests {
                 .collect(),
         };
         model.on_components(&msg);
+    }
+
+    #[test]
+    fn a_gripper_closing_along_a_beam_away_from_its_centre_is_inferred_to_hold_it() {
+        let s = scenario();
+        let axis = crate::grasp::GraspAxis::of(&s.components[0].half_extents());
+        let mut m = WorldModel::new(s);
+        let beam = table_pose(-0.8, 0.2, 0.021, 0.5);
+        poses(
+            &mut m,
+            &[(0, beam), (1, table_pose(0.7, -0.4, 0.021, 0.0))],
+            10,
+        );
+        // Past the end of its grasp axis by 8 cm: nothing.
+        let past = axis.half_length + 0.08;
+        m.on_hand(ArmId(0), beam * Translation3::new(past, 0.0, 0.0), true, 20);
+        assert_eq!(m.snapshot(1, 1).components[0].held_by, None);
+        m.on_hand(ArmId(0), beam, false, 30);
+        // Near its end, on the axis: held, with that offset, so carrying it
+        // is no slip.
+        let near_end = beam * Translation3::new(axis.half_length - 0.01, 0.0, 0.0);
+        m.on_hand(ArmId(0), near_end, true, 40);
+        assert_eq!(m.snapshot(2, 2).components[0].held_by, Some(0));
+        let moved = table_pose(-0.5, 0.1, 0.2, 0.0);
+        m.on_hand(ArmId(0), moved, true, 50);
+        poses(&mut m, &[(0, moved * near_end.inverse() * beam)], 50);
+        assert_eq!(m.snapshot(3, 3).components[0].held_by, Some(0));
     }
 
     #[test]
