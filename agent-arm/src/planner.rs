@@ -39,6 +39,10 @@ const GOAL_CLEARANCE: f64 = 0.01;
 /// pre-place height below it: travelling lower, it scrapes over the parts
 /// around it (a plank dragged across the pegs of its neighbours).
 const RISE_FRACTION: f64 = 0.2;
+/// A carried part more than this below its place (m) rises in place to it
+/// before it moves across: it must not slide up through what its goal
+/// rests on.
+const RISE_TOLERANCE: f64 = 0.005;
 /// Releases beyond this many cost no more (`repeat_cost^k` stays finite).
 const MAX_REPEATS: u32 = 32;
 
@@ -775,19 +779,26 @@ impl Planner {
         }
         let hand_attractor = reachable_goal(&self.workspace, &hand_goal, p.workspace_margin);
         let mut attractor = shifted(&hand_attractor, &-shift);
-        if !aligned_to_place(&c.feature, &attractor, p) {
+        let rise_to = if aligned_to_place(&c.feature, &attractor, p) {
+            // Aligned: straight onto the place, unless the part is below it
+            // (a pin taken from the table beside the beam its goal rests
+            // on): then up first, or it cuts through that beam's end and
+            // shoves the beam off its goal (four-squares seed 555, gravity).
+            attractor[2] - RISE_TOLERANCE
+        } else {
             // Not aligned over the goal: travel at the pre-place height, and
             // while still low, rise in place first so the part leaves its
             // neighbours vertically.
             attractor[2] += p.preplace_height;
-            if c.feature[2] < attractor[2] - RISE_FRACTION * p.preplace_height {
-                // Nor does it turn down there: a long beam turning at table
-                // height sweeps its neighbours off their goals.
-                attractor[0] = c.feature[0];
-                attractor[1] = c.feature[1];
-                attractor[3] = c.feature[3];
-                attractor[4] = c.feature[4];
-            }
+            attractor[2] - RISE_FRACTION * p.preplace_height
+        };
+        if c.feature[2] < rise_to {
+            // Nor does it turn down there: a long beam turning at table
+            // height sweeps its neighbours off their goals.
+            attractor[0] = c.feature[0];
+            attractor[1] = c.feature[1];
+            attractor[3] = c.feature[3];
+            attractor[4] = c.feature[4];
         }
         let next_c_f = c.feature - p.step_size * goal_loss_gradient(&c.feature, &attractor);
         let next_c = feature_pose(&next_c_f, yaw_of(&c.pose));
@@ -1219,6 +1230,46 @@ mod tests {
         let h2 = hand(0.35, -0.1, 0.2);
         let out = tick(&informed, &h2, &[on_right_goal, on_left_goal], &[]);
         assert_eq!(out.sub_goal.component, Some(ComponentId(0)));
+    }
+
+    #[test]
+    fn a_part_held_below_its_place_rises_in_place_before_it_moves_across() {
+        // A pin taken from the table 2.9 cm beside its goal on a beam's end
+        // (aligned in the table plane, 4.2 cm below it): it goes straight up
+        // to the goal's height, then across, then it is at its goal.
+        let s = scenario(&[("pin", [0.042, 0.042, 0.042], [-0.484, 0.177, 0.063, 0.0])]);
+        let p = Planner::for_scenario(&s.arms[0], &s);
+        let start = table_pose(-0.455, 0.177, 0.021, 0.0);
+        let held = ComponentView {
+            held_by: Some(ArmId(0)),
+            ..spec_view(&s, 0, start)
+        };
+        let mut h = HandView {
+            pose: start,
+            gripper_closed: true,
+        };
+        let mut c = held;
+        let mut path = Vec::new();
+        for _ in 0..60 {
+            let out = tick(&p, &h, &[c], &[]);
+            if out.sub_goal.phase == Phase::Release {
+                break;
+            }
+            h.pose = out.command.target;
+            c.pose = h.pose;
+            c.feature = pose_feature(&c.pose);
+            path.push(c.pose.translation.vector);
+        }
+        for q in &path {
+            if q.z < 0.063 - RISE_TOLERANCE {
+                assert!((q.x - -0.455).abs() < 1e-4, "moved across while low: {q:?}");
+            }
+        }
+        let end = path.last().copied().unwrap_or_default();
+        assert!(
+            (end - Vector3::new(-0.484, 0.177, 0.063)).norm() < 0.006,
+            "{end:?}"
+        );
     }
 
     #[test]
