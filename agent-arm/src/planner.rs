@@ -422,8 +422,9 @@ impl Planner {
         // Other parts then need more than ε_g to draw me away from it.
         let busy = working_on.is_some();
         // Parts whose goal another loose part lies on wait for it to go;
-        // if every candidate waits (they lie on each other's goals), the
-        // argmin is taken among them all.
+        // if every candidate waits (they lie on each other's goals), one of
+        // them goes first: the one whose placement shoves the part lying
+        // on its goal least near the edge of this hand's set.
         match self.best(hand_f, input, busy, true) {
             (None, true) => self.best(hand_f, input, busy, false).0,
             (best, _) => best,
@@ -441,7 +442,10 @@ impl Planner {
         clear_goals: bool,
     ) -> (Option<(&'a ComponentView, f64, Feature)>, bool) {
         let p = &self.params;
+        // The argmin of the energy; in the fallback (`!clear_goals`), first
+        // the most room for what lies on the goal ([`Self::blocker_slack`]).
         let mut best: Option<(&ComponentView, f64, Feature)> = None;
+        let mut best_rank = (f64::INFINITY, f64::INFINITY);
         let mut waiting = false;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
@@ -481,7 +485,12 @@ impl Planner {
                 in_contact(hand_f, &grasp, p.contact_threshold),
                 p.contact_scale,
             ) * p.repeat_cost.powf(f64::from(repeats));
-            if best.is_some_and(|(_, bf, _)| bf <= f) {
+            let rank = if clear_goals {
+                (0.0, f)
+            } else {
+                (-self.blocker_slack(c.id, input.components), f)
+            };
+            if best.is_some() && best_rank <= rank {
                 continue;
             }
             if !self.improvable(g, &self.grasped_goal(c, &grasp), threshold) {
@@ -507,6 +516,7 @@ impl Planner {
                 continue;
             }
             best = Some((c, f, grasp));
+            best_rank = rank;
         }
         (best, waiting)
     }
@@ -545,21 +555,52 @@ impl Planner {
     /// worst case (two-arrows seed 11). Without the scenario's shapes
     /// ([`Self::new`]) every goal is clear.
     fn goal_clear(&self, c: ComponentId, components: &[ComponentView]) -> bool {
-        let Some((goal, half)) = self.shapes.get(usize::from(c.0)) else {
-            return true;
-        };
-        let grown = half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0);
-        components.iter().all(|m| {
-            m.id == c
-                || m.held_by.is_some()
-                || !needs_work(m.goal_loss(), self.params.goal_threshold)
-                || self
+        self.blockers(c, components).next().is_none()
+    }
+
+    /// The loose parts lying on the goal of `c` ([`Self::goal_clear`]).
+    fn blockers<'a>(
+        &'a self,
+        c: ComponentId,
+        components: &'a [ComponentView],
+    ) -> impl Iterator<Item = &'a ComponentView> + 'a {
+        let goal = self.shapes.get(usize::from(c.0));
+        components.iter().filter(move |m| {
+            let Some((goal, half)) = goal else {
+                return false;
+            };
+            let grown = half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0);
+            m.id != c
+                && m.held_by.is_none()
+                && needs_work(m.goal_loss(), self.params.goal_threshold)
+                && self
                     .shapes
                     .get(usize::from(m.id.0))
-                    .is_none_or(|(_, m_half)| {
-                        !uprights_overlap(goal, &grown, &m.pose, m_half, self.slop)
+                    .is_some_and(|(_, m_half)| {
+                        uprights_overlap(goal, &grown, &m.pose, m_half, self.slop)
                     })
         })
+    }
+
+    /// How far inside this hand's set the loose parts on the goal of `c`
+    /// lie, the least of them (m; infinite when none): placing `c` shoves
+    /// them, and the nearer one lies to the edge, the likelier it ends out
+    /// of every hand's reach (two-arrows seed 784: the two front beams lie
+    /// on each other's goals; the one lowered first pushed the other past
+    /// the set edge at x = 0.2).
+    /// Only the constraints that bound the hand across the table count: a
+    /// part on the table is as far above the set's floor as any other.
+    fn blocker_slack(&self, c: ComponentId, components: &[ComponentView]) -> f64 {
+        let mut least = f64::INFINITY;
+        for m in self.blockers(c, components) {
+            self.workspace
+                .for_each_constraint(&m.pose.translation.vector, |slack, normal| {
+                    if normal.x != 0.0 || normal.y != 0.0 {
+                        least = least.min(slack);
+                    }
+                });
+        }
+        least
     }
 
     /// The part of my published sub-goal while it still needs my work:
@@ -1270,6 +1311,40 @@ mod tests {
             (end - Vector3::new(-0.484, 0.177, 0.063)).norm() < 0.006,
             "{end:?}"
         );
+    }
+
+    #[test]
+    fn of_two_parts_lying_on_each_others_goals_the_one_whose_blocker_has_more_room_goes_first() {
+        // Two-arrows seed 784: the front beams lie on each other's goals.
+        // The set ends at x = 0.2. Placing front-left shoves front-right
+        // (its centre 0.118 m from that edge); placing front-right shoves
+        // front-left (0.265 m from it): front-right first, though
+        // front-left has the smaller energy.
+        let mut s = scenario(&[
+            (
+                "front-left",
+                [0.3, 0.042, 0.042],
+                [0.3509, 0.1044, 0.021, 145.0],
+            ),
+            (
+                "front-right",
+                [0.3, 0.042, 0.042],
+                [0.3509, -0.1044, 0.021, 215.0],
+            ),
+        ]);
+        s.arms[0].workspace =
+            Workspace::boxed(Vector3::new(0.2, -1.0, 0.0), Vector3::new(1.0, 1.0, 0.5));
+        let d = std::f64::consts::PI / 180.0;
+        let fl = spec_view(&s, 0, table_pose(0.465, 0.040, 0.021, 46.0 * d));
+        let fr = spec_view(&s, 1, table_pose(0.318, 0.092, 0.021, 84.0 * d));
+        let h = hand(0.383, 0.262, 0.266);
+        let pick = |p: &Planner| tick(p, &h, &[fl, fr], &[]).sub_goal.component;
+        let plain = Planner::new(&s.arms[0], s.planner);
+        assert_eq!(pick(&plain), Some(ComponentId(0)), "the argmin");
+        let informed = Planner::for_scenario(&s.arms[0], &s);
+        assert!(!informed.goal_clear(ComponentId(0), &[fl, fr]));
+        assert!(!informed.goal_clear(ComponentId(1), &[fl, fr]));
+        assert_eq!(pick(&informed), Some(ComponentId(1)));
     }
 
     #[test]
