@@ -1336,7 +1336,7 @@ mod tests {
             Workspace::boxed(Vector3::new(0.2, -1.0, 0.0), Vector3::new(1.0, 1.0, 0.5));
         let d = std::f64::consts::PI / 180.0;
         let fl = spec_view(&s, 0, table_pose(0.465, 0.040, 0.021, 46.0 * d));
-        let fr = spec_view(&s, 1, table_pose(0.318, 0.092, 0.021, 84.0 * d));
+        let fr = spec_view(&s, 1, table_pose(0.3181, 0.092, 0.021, 84.0 * d));
         let h = hand(0.383, 0.262, 0.266);
         let pick = |p: &Planner| tick(p, &h, &[fl, fr], &[]).sub_goal.component;
         let plain = Planner::new(&s.arms[0], s.planner);
