@@ -1920,8 +1920,9 @@ mod tests {
     fn contact_closes_the_gripper_and_carry_descends_the_goal_loss() {
         let p = planner();
         let start = table_pose(0.3, 0.2, 0.021, 0.4);
-        // Aligned over the goal (6 mm off), 14 mm below it.
-        let goal = table_pose(0.306, 0.2, 0.035, 0.4);
+        // Aligned over the goal (12 mm off), 4 mm below it (within
+        // RISE_TOLERANCE; 14 mm below, it rises in place first, below).
+        let goal = table_pose(0.312, 0.2, 0.025, 0.4);
         let c = view(0, start, goal, None);
         let h = HandView {
             pose: start,
@@ -1947,6 +1948,12 @@ mod tests {
             (moved - expected).norm() < 1e-9,
             "{moved:?} vs {expected:?}"
         );
+        // Aligned but 14 mm below its goal: straight up first.
+        let high_goal = table_pose(0.306, 0.2, 0.035, 0.4);
+        let below = view(0, start, high_goal, Some(ArmId(0)));
+        let out = tick(&p, &h, &[below], &[]);
+        let moved = out.command.target.translation.vector - start.translation.vector;
+        assert!(moved.z > 0.002 && moved.xy().norm() < 1e-5, "{moved:?}");
         // 5 cm off (beyond preplace_switch): it rises in place first, it does
         // not slide along the table.
         let far_goal = table_pose(0.35, 0.2, 0.021, 0.4);
