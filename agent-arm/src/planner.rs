@@ -443,9 +443,11 @@ impl Planner {
     ) -> (Option<(&'a ComponentView, f64, Feature)>, bool) {
         let p = &self.params;
         // The argmin of the energy; in the fallback (`!clear_goals`), first
-        // the most room for what lies on the goal ([`Self::blocker_slack`]).
+        // the fewest times let go of (so one that failed gives way, as the
+        // repeat cost does), then the most room for what lies on the goal
+        // ([`Self::blocker_slack`]), then the energy.
         let mut best: Option<(&ComponentView, f64, Feature)> = None;
-        let mut best_rank = (f64::INFINITY, f64::INFINITY);
+        let mut best_rank = (u32::MAX, f64::INFINITY, f64::INFINITY);
         let mut waiting = false;
         for c in input.components {
             if c.held_by.is_some_and(|arm| arm != self.arm) {
@@ -486,9 +488,9 @@ impl Planner {
                 p.contact_scale,
             ) * p.repeat_cost.powf(f64::from(repeats));
             let rank = if clear_goals {
-                (0.0, f)
+                (0, 0.0, f)
             } else {
-                (-self.blocker_slack(c.id, input.components), f)
+                (repeats, -self.blocker_slack(c.id, input.components), f)
             };
             if best.is_some() && best_rank <= rank {
                 continue;

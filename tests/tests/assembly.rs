@@ -256,28 +256,34 @@ fn the_livelocks_and_stranded_parts_of_issue_11_are_gone() {
 }
 
 #[test]
-fn with_gravity_a_pin_taken_from_beside_its_beam_rises_before_it_moves_over() {
-    // Four-squares seed 555 with `sim.gravity`: a pin lying beside the end of
-    // the beam its goal rests on was carried diagonally up through that end,
-    // shoving the beam off its goal; let go at its goal height, it fell back,
-    // and the hand placed 75 times. The carried part now rises in place to
-    // its place's height first (docs/method.md).
+fn with_gravity_the_four_squares_livelocks_are_gone() {
+    // Four-squares with `sim.gravity`. Seed 555: a pin lying beside the end
+    // of the beam its goal rests on was carried diagonally up through that
+    // end, shoving the beam off its goal; let go at its goal height, it fell
+    // back, and the hand placed 75 times (now a carried part rises in place
+    // to its place's height first). Seed 975: a beam lying on another that
+    // lies on its goal, each waiting for the other; the fallback always took
+    // the top one, pressed it onto the other and let go, 273 times (now the
+    // fallback takes the part let go of fewest times first). Each must
+    // assemble with at most 3 releases (placements and handovers) per part.
     let s = scenario("variants/four-squares")
         .with_table_physics(true, false)
         .expect("its goals rest on the table and on each other");
-    let e = run(&s, 555);
-    let placements: usize = deploy::report::arm_summaries(&s, &e)
-        .iter()
-        .map(|a| a.placed)
-        .sum();
-    assert!(
-        e.assembled,
-        "did not assemble: final loss {}",
-        e.final_loss()
-    );
-    assert!(
-        placements <= 3 * s.components.len(),
-        "{placements} placements for {} parts",
-        s.components.len()
-    );
+    for seed in [555, 975] {
+        let e = run(&s, seed);
+        let releases: usize = deploy::report::arm_summaries(&s, &e)
+            .iter()
+            .map(|a| a.placed + a.handed_over)
+            .sum();
+        assert!(
+            e.assembled,
+            "seed {seed} did not assemble: final loss {}",
+            e.final_loss()
+        );
+        assert!(
+            releases <= 3 * s.components.len(),
+            "seed {seed}: {releases} releases for {} parts",
+            s.components.len()
+        );
+    }
 }
