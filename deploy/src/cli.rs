@@ -41,9 +41,23 @@ pub enum Command {
     Spy(crate::spy::SpyArgs),
     /// Print every process's JSON status.
     Status(crate::spy::StatusArgs),
+    /// Record a cell's bus to an MCAP file until SIGINT or SIGTERM (`docs/recording.md`).
+    Record(crate::record::RecordArgs),
+    /// What an MCAP recording holds: counts per key, time spans, gaps, decode errors.
+    Inspect(InspectArgs),
     /// Goal sets: record the current component poses as goals.
     #[command(subcommand)]
     Goals(GoalsCommand),
+}
+
+/// Options of `bgbg inspect`.
+#[derive(Debug, Clone, Args)]
+pub struct InspectArgs {
+    /// The MCAP file.
+    pub file: PathBuf,
+    /// JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `bgbg goals ...`.
@@ -210,6 +224,15 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         Command::Status(args) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::spy::status(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Record(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::record::record(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Inspect(args) => {
+            out!("{}", crate::record::inspect_file(&args.file, args.json)?);
             Ok(ExitCode::SUCCESS)
         }
     }

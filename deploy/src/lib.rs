@@ -19,6 +19,7 @@ pub mod cli;
 pub mod episode;
 pub mod goals;
 pub mod launch;
+pub mod record;
 pub mod report;
 pub mod spy;
 

@@ -32,31 +32,64 @@ pub struct SpyArgs {
     pub duration: Option<f64>,
 }
 
-fn render<M: Message + Serialize + std::fmt::Debug>(bytes: &[u8], json: bool) -> String {
+/// Apply `$f::<M>(bytes)` for the message type `M` whose kind the payload's
+/// header names: `Some(result)`, or `None` for a payload that is no bgbg
+/// message of a known kind. The one list of the bus's message types.
+macro_rules! by_kind {
+    ($bytes:expr, $f:ident) => {
+        match peek_kind($bytes) {
+            Some(WorldSnapshot::KIND) => Some($f::<WorldSnapshot>($bytes)),
+            Some(Progress::KIND) => Some($f::<Progress>($bytes)),
+            Some(SubGoalMsg::KIND) => Some($f::<SubGoalMsg>($bytes)),
+            Some(HandTarget::KIND) => Some($f::<HandTarget>($bytes)),
+            Some(HandStateMsg::KIND) => Some($f::<HandStateMsg>($bytes)),
+            Some(JointStateMsg::KIND) => Some($f::<JointStateMsg>($bytes)),
+            Some(Detections::KIND) => Some($f::<Detections>($bytes)),
+            Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes)),
+            _ => None,
+        }
+    };
+}
+
+fn render<M: Message + Serialize + std::fmt::Debug>(bytes: &[u8]) -> String {
     match decode::<M>(bytes) {
-        Ok(m) if json => serde_json::json!({ "type": M::NAME, "message": m }).to_string(),
         Ok(m) => format!("{m:?}"),
         Err(e) => format!("<undecodable {}: {e}>", M::NAME),
     }
 }
 
+/// A decoded message as JSON, with its type's name; or the type's name and
+/// why it does not decode.
+pub type Decoded = Result<(&'static str, serde_json::Value), (&'static str, String)>;
+
+fn to_json<M: Message + Serialize>(bytes: &[u8]) -> Decoded {
+    let m = decode::<M>(bytes).map_err(|e| (M::NAME, e.to_string()))?;
+    serde_json::to_value(&m)
+        .map(|v| (M::NAME, v))
+        .map_err(|e| (M::NAME, e.to_string()))
+}
+
+/// Decode a bgbg payload of any known kind to JSON (`None`: not one).
+#[must_use]
+pub fn decode_json(bytes: &[u8]) -> Option<Decoded> {
+    by_kind!(bytes, to_json)
+}
+
 /// Decode any bgbg payload by the kind in its header.
 #[must_use]
 pub fn describe(bytes: &[u8], json: bool) -> String {
-    match peek_kind(bytes) {
-        Some(WorldSnapshot::KIND) => render::<WorldSnapshot>(bytes, json),
-        Some(Progress::KIND) => render::<Progress>(bytes, json),
-        Some(SubGoalMsg::KIND) => render::<SubGoalMsg>(bytes, json),
-        Some(HandTarget::KIND) => render::<HandTarget>(bytes, json),
-        Some(HandStateMsg::KIND) => render::<HandStateMsg>(bytes, json),
-        Some(JointStateMsg::KIND) => render::<JointStateMsg>(bytes, json),
-        Some(Detections::KIND) => render::<Detections>(bytes, json),
-        Some(ComponentPoses::KIND) => render::<ComponentPoses>(bytes, json),
-        _ => match std::str::from_utf8(bytes) {
-            Ok(text) => text.to_owned(),
-            Err(_) => format!("<{} bytes, not a bgbg payload>", bytes.len()),
-        },
-    }
+    let decoded = if json {
+        decode_json(bytes).map(|d| match d {
+            Ok((name, m)) => serde_json::json!({ "type": name, "message": m }).to_string(),
+            Err((name, e)) => format!("<undecodable {name}: {e}>"),
+        })
+    } else {
+        by_kind!(bytes, render)
+    };
+    decoded.unwrap_or_else(|| match std::str::from_utf8(bytes) {
+        Ok(text) => text.to_owned(),
+        Err(_) => format!("<{} bytes, not a bgbg payload>", bytes.len()),
+    })
 }
 
 /// Run the spy.
