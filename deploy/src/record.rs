@@ -23,7 +23,7 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions};
 use serde::Serialize;
 
-use crate::spy::decode_json;
+use crate::spy::{deadline_in, decode_json, until};
 
 /// Message encoding of the channels that carry bgbg payloads as sent.
 pub const BGBG_ENCODING: &str = "x-bgbg";
@@ -370,20 +370,12 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("subscribe {key}: {e}"))?;
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("SIGTERM handler")?;
-    let deadline = args
-        .duration
-        .map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d));
+    let deadline = deadline_in(args.duration);
     let mut flush = tokio::time::interval(Duration::from_secs(1));
     let mut written = 0u64;
     loop {
-        let sleep = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(d).await,
-                None => std::future::pending().await,
-            }
-        };
         tokio::select! {
-            () = sleep => break,
+            () = until(deadline) => break,
             _ = tokio::signal::ctrl_c() => break,
             _ = term.recv() => break,
             _ = flush.tick() => recording.flush()?,

@@ -92,6 +92,19 @@ pub fn describe(bytes: &[u8], json: bool) -> String {
     })
 }
 
+/// The instant `seconds` from now, if given (a tool's `--duration`).
+pub(crate) fn deadline_in(seconds: Option<f64>) -> Option<tokio::time::Instant> {
+    seconds.map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d))
+}
+
+/// Sleep until `deadline`; forever without one.
+pub(crate) async fn until(deadline: Option<tokio::time::Instant>) {
+    match deadline {
+        Some(d) => tokio::time::sleep_until(d).await,
+        None => std::future::pending().await,
+    }
+}
+
 /// Run the spy.
 ///
 /// # Errors
@@ -116,19 +129,11 @@ pub async fn spy(args: &SpyArgs) -> Result<()> {
         .history(true)
         .await
         .map_err(|e| anyhow::anyhow!("liveliness: {e}"))?;
-    let deadline = args
-        .duration
-        .map(|d| tokio::time::Instant::now() + Duration::from_secs_f64(d));
+    let deadline = deadline_in(args.duration);
     let mut seen = 0u64;
     loop {
-        let sleep = async {
-            match deadline {
-                Some(d) => tokio::time::sleep_until(d).await,
-                None => std::future::pending().await,
-            }
-        };
         tokio::select! {
-            () = sleep => return Ok(()),
+            () = until(deadline) => return Ok(()),
             _ = tokio::signal::ctrl_c() => return Ok(()),
             token = liveliness.recv_async() => {
                 let Ok(token) = token else { return Ok(()) };
