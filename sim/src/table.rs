@@ -522,8 +522,8 @@ impl Table {
     }
 
     /// Where part `b` goes when the hand body at `body` presses it by
-    /// `distance` along `normal`: along the normal if that keeps it on or
-    /// above the table, else sideways in the table plane.
+    /// `distance` along `normal`: along a mostly horizontal normal if that
+    /// keeps it on or above the table, else sideways in the table plane.
     fn pushed_by(
         &self,
         body: &Isometry3<f64>,
@@ -531,13 +531,18 @@ impl Table {
         normal: Vector3<f64>,
         distance: f64,
     ) -> Isometry3<f64> {
-        if let Some(pose) = self.pushed_along(b, normal, distance) {
-            return pose;
+        if normal.z.abs() <= 0.5 {
+            if let Some(pose) = self.pushed_along(b, normal, distance) {
+                return pose;
+            }
         }
         let mut pose = self.poses[b];
-        // Pressed from above: it slides out from under the body in the
-        // table plane, along the contact normal (or away from the body's
-        // centre), as far as it takes to clear the body's footprint.
+        // Pressed from above, or from below by a rising body (nothing holds
+        // a part on a palm: lifted along, it rode up with the hand, 0.7 m
+        // over the table in square-four-hands seed 349): it slides out of
+        // the body's way in the table plane, along the contact normal (or
+        // away from the body's centre), as far as it takes to clear the
+        // body's footprint.
         let mut side = Vector3::new(normal.x, normal.y, 0.0);
         let apart = pose.translation.vector - body.translation.vector;
         if side.norm() < 0.1 {
@@ -910,6 +915,26 @@ max = [1.0, 1.0, 0.6]
         // by it.
         let beside = table_pose(0.0, 0.043, 0.1, 0.0);
         assert!((z(&beam_and_pin(true, false, beside), 1) - 0.021).abs() < 1e-12);
+    }
+
+    #[test]
+    fn with_a_hand_collider_a_body_rising_under_a_part_does_not_lift_it() {
+        // No gravity: the pin floats at 0.2 m. The empty hand rises from
+        // below it, its body (bottom 4.5 cm over the grasp point) meeting
+        // the pin's underside: the pin slides aside, it does not ride up.
+        let floating = table_pose(0.4, 0.0, 0.2, 0.0);
+        let mut t = beam_and_pin(false, true, floating);
+        let arm = ArmId(0);
+        t.place_hand(arm, &table_pose(0.4, 0.0, 0.05, 0.0))
+            .expect("hand");
+        let report = t
+            .command(arm, &table_pose(0.4, 0.0, 0.4, 0.0), false)
+            .expect("rise");
+        let pin = t.poses()[1].translation.vector;
+        assert!(report.pushes > 0, "{report:?}");
+        assert!((pin.z - 0.2).abs() < 1e-9, "lifted to {pin:?}");
+        let moved = (pin - floating.translation.vector).norm();
+        assert!(moved > 0.03, "slid aside: {pin:?}");
     }
 
     #[test]
