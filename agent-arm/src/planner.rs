@@ -530,11 +530,16 @@ impl Planner {
     /// taken by the end that is not. `None`: no grasp of it is in reach.
     fn grasp_feature(&self, c: &ComponentView) -> Option<Feature> {
         let centre = Vector3::new(c.feature[0], c.feature[1], c.feature[2]);
-        if self.workspace.contains(&centre, REACH_MARGIN) {
+        let slack = self.workspace.min_slack(&centre);
+        if slack >= REACH_MARGIN {
             return Some(c.feature);
         }
         let axis = self.grasps.get(usize::from(c.id.0))?;
-        if axis.half_length <= 0.0 || !pose_is_finite(&c.pose) {
+        // Every slack is 1-Lipschitz (box faces, the reach ball), and every
+        // grasp pose lies within `half_length` of the centre: a part farther
+        // out than that (most parts of the other hands' sets) has none in
+        // reach, and costs no search.
+        if slack + axis.half_length < OFFSET_REACH_MARGIN || !pose_is_finite(&c.pose) {
             return None;
         }
         (1..=OFFSET_GRASPS)
