@@ -1,7 +1,23 @@
-//! tag-filter: turns raw AprilTag detections (tag id, pose in the camera
-//! frame, time stamp) into filtered component poses in the table frame.
-//! Image-based detection is a later stage; the input here is detections.
+//! tag-filter: from camera images (or raw tag detections) to filtered
+//! component poses in the table frame.
+//!
+//! - [`apriltag`]: the AprilTag C library, wrapped safely;
+//! - [`images`]: PNG, JPEG and PGM files to grey images;
+//! - [`camera`]: intrinsics, distortion, calibration files, pan/tilt
+//!   extrinsics;
+//! - [`pose`]: pose of one tag or a bundle of a component's tags (IPPE and
+//!   orthogonal iteration, both planar solutions, the table prior);
+//! - [`render`]: a synthetic camera rendering tags, parts and hands;
+//! - [`fusion`], [`filter`]: consistency, averaging and the α-β filter;
+//! - [`detect`]: `tag-filter detect IMAGE...`;
+//! - [`service`]: the `tag-filter` process on the bus.
 
+pub mod apriltag;
+pub mod camera;
+pub mod detect;
 pub mod filter;
 pub mod fusion;
+pub mod images;
+pub mod pose;
+pub mod render;
 pub mod service;

@@ -1,11 +1,31 @@
-//! `tag-filter`: see `tag-filter --help` and `docs/deploy.md`.
+//! `tag-filter`: see `tag-filter --help`, `tag-filter detect --help`,
+//! `docs/deploy.md` and `docs/perception.md`.
 
 use clap::Parser;
 
-#[tokio::main]
-async fn main() -> std::process::ExitCode {
+/// `tag-filter detect`: AprilTags (and their poses) in image files.
+#[derive(Debug, Parser)]
+#[command(name = "tag-filter detect", version)]
+struct DetectCli {
+    #[command(flatten)]
+    args: tag_filter::detect::DetectArgs,
+}
+
+fn main() -> std::process::ExitCode {
     bus::cli::init_logging();
-    match tag_filter::service::run(tag_filter::service::Args::parse()).await {
+    // `tag-filter detect ...` works on files; anything else is the bus
+    // process (whose command line deployments already use).
+    let detect = std::env::args_os().nth(1).is_some_and(|a| a == "detect");
+    let result = if detect {
+        let cli = DetectCli::parse_from(std::env::args_os().skip(1));
+        tag_filter::detect::run(&cli.args)
+    } else {
+        let args = tag_filter::service::Args::parse();
+        tokio::runtime::Runtime::new()
+            .map_err(anyhow::Error::from)
+            .and_then(|rt| rt.block_on(tag_filter::service::run(args)))
+    };
+    match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("tag-filter: error: {e:#}");

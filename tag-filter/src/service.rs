@@ -17,7 +17,12 @@ use crate::fusion::{component_from_tag, fuse, Consistency};
 
 /// tag-filter: AprilTag detections to filtered component poses.
 #[derive(Debug, Parser)]
-#[command(name = "tag-filter", version, about)]
+#[command(
+    name = "tag-filter",
+    version,
+    about,
+    after_help = "Images: `tag-filter detect IMAGE... [--json]` (see `tag-filter detect --help`)."
+)]
 pub struct Args {
     /// Scenario file (TOML): cameras, tags and their offsets.
     #[arg(long)]

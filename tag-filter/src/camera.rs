@@ -1,0 +1,516 @@
+//! The pinhole camera: intrinsics, lens distortion, calibration files, and
+//! the extrinsics of a camera on a pan/tilt head.
+//!
+//! Pixel convention: OpenCV's and ROS's (the centre of pixel `(i, j)` is at
+//! `(i, j)`); [`crate::apriltag::Detection::corners_cv`] converts the
+//! detector's corners to it. Camera frame: the optical frame (x right, y
+//! down, z forward along the optical axis).
+//!
+//! Distortion models (the names ROS's `camera_info` uses):
+//! - `plumb_bob` (OpenCV's radial-tangential, 4, 5 or 8 coefficients
+//!   `k1 k2 p1 p2 [k3 [k4 k5 k6]]`; 8 is ROS's `rational_polynomial`);
+//! - `equidistant` (OpenCV's fisheye model, `k1 k2 k3 k4`).
+
+use std::path::Path;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
+
+/// Errors reading or checking a camera model.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraError {
+    /// The file could not be read.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// The file is not YAML, or lacks a field.
+    #[error("{path}: {reason}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A value out of range (NaN, non-positive focal length, ...).
+    #[error("bad intrinsics: {0}")]
+    Invalid(String),
+}
+
+/// Lens distortion.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Distortion {
+    /// No distortion (rectified images).
+    None,
+    /// Radial-tangential: `k1 k2 p1 p2 k3 k4 k5 k6` (missing ones are 0).
+    PlumbBob([f64; 8]),
+    /// Equidistant (fisheye): `k1 k2 k3 k4`.
+    Equidistant([f64; 4]),
+}
+
+/// Pinhole intrinsics with distortion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Intrinsics {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Focal length in x, pixels.
+    pub fx: f64,
+    /// Focal length in y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels.
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// Skew (`K[0][1]`), usually 0.
+    pub skew: f64,
+    /// Lens distortion.
+    pub distortion: Distortion,
+}
+
+impl Intrinsics {
+    /// An undistorted pinhole camera with a horizontal field of view of
+    /// `hfov_deg`, square pixels and the principal point at the centre.
+    #[must_use]
+    pub fn ideal(width: u32, height: u32, hfov_deg: f64) -> Self {
+        let fx = f64::from(width) / 2.0 / (hfov_deg.to_radians() / 2.0).tan();
+        Self {
+            width,
+            height,
+            fx,
+            fy: fx,
+            cx: (f64::from(width) - 1.0) / 2.0,
+            cy: (f64::from(height) - 1.0) / 2.0,
+            skew: 0.0,
+            distortion: Distortion::None,
+        }
+    }
+
+    /// Check the values.
+    ///
+    /// # Errors
+    /// Non-finite values, non-positive focal lengths or size.
+    pub fn validate(&self) -> Result<(), CameraError> {
+        let coeffs: Vec<f64> = match &self.distortion {
+            Distortion::None => Vec::new(),
+            Distortion::PlumbBob(k) => k.to_vec(),
+            Distortion::Equidistant(k) => k.to_vec(),
+        };
+        let all = [self.fx, self.fy, self.cx, self.cy, self.skew];
+        if all.iter().chain(&coeffs).any(|v| !v.is_finite()) {
+            return Err(CameraError::Invalid(format!(
+                "non-finite value in fx {} fy {} cx {} cy {} skew {} distortion {coeffs:?}",
+                self.fx, self.fy, self.cx, self.cy, self.skew
+            )));
+        }
+        if self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(CameraError::Invalid(format!(
+                "focal lengths must be positive (fx {}, fy {})",
+                self.fx, self.fy
+            )));
+        }
+        if self.width == 0 || self.height == 0 {
+            return Err(CameraError::Invalid(format!(
+                "image size {}×{}",
+                self.width, self.height
+            )));
+        }
+        Ok(())
+    }
+
+    /// Distort normalised, undistorted coordinates `(x, y) = (X/Z, Y/Z)`.
+    #[must_use]
+    pub fn distort(&self, p: Vector2<f64>) -> Vector2<f64> {
+        match &self.distortion {
+            Distortion::None => p,
+            Distortion::PlumbBob([k1, k2, p1, p2, k3, k4, k5, k6]) => {
+                let (x, y) = (p.x, p.y);
+                let r2 = x * x + y * y;
+                let radial = (1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)))
+                    / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)));
+                Vector2::new(
+                    x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x),
+                    y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y,
+                )
+            }
+            Distortion::Equidistant([k1, k2, k3, k4]) => {
+                let r = p.norm();
+                if r < 1e-15 {
+                    return p;
+                }
+                let th = r.atan();
+                let t2 = th * th;
+                let thd = th * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))));
+                p * (thd / r)
+            }
+        }
+    }
+
+    /// Project a point of the camera frame to pixels (`None` behind the
+    /// camera).
+    #[must_use]
+    pub fn project(&self, p: &Point3<f64>) -> Option<Vector2<f64>> {
+        if p.z <= 1e-9 {
+            return None;
+        }
+        let d = self.distort(Vector2::new(p.x / p.z, p.y / p.z));
+        Some(self.to_pixel(d))
+    }
+
+    /// Normalised (distorted) coordinates to pixels.
+    #[must_use]
+    pub fn to_pixel(&self, d: Vector2<f64>) -> Vector2<f64> {
+        Vector2::new(
+            self.fx * d.x + self.skew * d.y + self.cx,
+            self.fy * d.y + self.cy,
+        )
+    }
+
+    /// Pixels to normalised undistorted coordinates: the inverse of
+    /// [`Self::project`] up to depth. Distortion is removed by Gauss-Newton
+    /// on the distortion model (at most 30 steps, to 1e-12), which also
+    /// holds where OpenCV's fixed-point iteration diverges at strong barrel
+    /// distortion. `None` where it does not converge (outside the lens
+    /// model's valid field).
+    #[must_use]
+    pub fn undistort(&self, pixel: Vector2<f64>) -> Option<Vector2<f64>> {
+        let y = (pixel.y - self.cy) / self.fy;
+        let x = (pixel.x - self.cx - self.skew * y) / self.fx;
+        let target = Vector2::new(x, y);
+        if matches!(self.distortion, Distortion::None) {
+            return Some(target);
+        }
+        let mut p = target;
+        let h = 1e-7;
+        for _ in 0..30 {
+            let r = self.distort(p) - target;
+            if r.norm() < 1e-12 {
+                return Some(p);
+            }
+            let jx = (self.distort(p + Vector2::new(h, 0.0)) - self.distort(p)) / h;
+            let jy = (self.distort(p + Vector2::new(0.0, h)) - self.distort(p)) / h;
+            let j = nalgebra::Matrix2::from_columns(&[jx, jy]);
+            let step = j.try_inverse()? * r;
+            p -= step;
+            if !p.iter().all(|v| v.is_finite()) {
+                return None;
+            }
+        }
+        ((self.distort(p) - target).norm() < 1e-9).then_some(p)
+    }
+
+    /// Read a calibration file: ROS `camera_info` YAML (the
+    /// `camera_calibration` format, or a `camera_info` message as
+    /// `ros2 topic echo` prints it) or OpenCV FileStorage YAML
+    /// (`%YAML:1.0`, `!!opencv-matrix`; keys `camera_matrix`/`K`/
+    /// `cameraMatrix` and `distortion_coefficients`/`D`/`dist_coeffs`/
+    /// `distCoeffs`).
+    ///
+    /// # Errors
+    /// Unreadable file, not YAML, missing fields, bad values.
+    pub fn load(path: &Path) -> Result<Self, CameraError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io {
+            path: name.clone(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|reason| match reason {
+            CameraError::Format { reason, .. } => CameraError::Format { path: name, reason },
+            other => other,
+        })
+    }
+
+    /// Parse a calibration file's text (see [`Self::load`]).
+    ///
+    /// # Errors
+    /// Not YAML, missing fields, bad values.
+    pub fn parse(text: &str) -> Result<Self, CameraError> {
+        let fail = |reason: String| CameraError::Format {
+            path: String::new(),
+            reason,
+        };
+        // OpenCV writes a YAML 1.0 directive YAML 1.2 parsers refuse.
+        let body: String = text
+            .lines()
+            .filter(|l| !l.trim_start().starts_with("%YAML"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let value: serde_yaml::Value =
+            serde_yaml::from_str(&body).map_err(|e| fail(format!("not YAML: {e}")))?;
+        let map = untag(&value)
+            .as_mapping()
+            .ok_or_else(|| fail("not a YAML mapping".into()))?;
+        let get = |keys: &[&str]| {
+            keys.iter()
+                .find_map(|k| map.get(serde_yaml::Value::from(*k)))
+                .map(untag)
+        };
+        let size = |keys: &[&str]| -> Result<u32, CameraError> {
+            let v = get(keys).ok_or_else(|| fail(format!("no `{}`", keys[0])))?;
+            v.as_u64()
+                .and_then(|n| u32::try_from(n).ok())
+                .ok_or_else(|| fail(format!("`{}` is not a size: {v:?}", keys[0])))
+        };
+        let width = size(&["image_width", "width"])?;
+        let height = size(&["image_height", "height"])?;
+        let k = get(&["camera_matrix", "k", "K", "cameraMatrix"])
+            .ok_or_else(|| fail("no `camera_matrix` (or `k`, `K`, `cameraMatrix`)".into()))
+            .and_then(|v| numbers(v).map_err(|e| fail(format!("camera matrix: {e}"))))?;
+        if k.len() != 9 {
+            return Err(fail(format!("camera matrix has {} values, not 9", k.len())));
+        }
+        let d = match get(&[
+            "distortion_coefficients",
+            "d",
+            "D",
+            "dist_coeffs",
+            "distCoeffs",
+            "distortion",
+        ]) {
+            Some(v) => numbers(v).map_err(|e| fail(format!("distortion: {e}")))?,
+            None => Vec::new(),
+        };
+        let model = get(&["distortion_model"])
+            .and_then(serde_yaml::Value::as_str)
+            .unwrap_or(if d.is_empty() { "none" } else { "plumb_bob" });
+        let distortion = match model {
+            _ if d.iter().all(|c| *c == 0.0) => Distortion::None,
+            "plumb_bob" | "rational_polynomial" | "radtan" => {
+                if !matches!(d.len(), 4 | 5 | 8) {
+                    return Err(fail(format!(
+                        "{model} needs 4, 5 or 8 coefficients, not {}",
+                        d.len()
+                    )));
+                }
+                let mut c = [0.0; 8];
+                c[..d.len()].copy_from_slice(&d);
+                Distortion::PlumbBob(c)
+            }
+            "equidistant" | "fisheye" => {
+                let c: [f64; 4] = d
+                    .as_slice()
+                    .try_into()
+                    .map_err(|_| fail(format!("{model} needs 4 coefficients, not {}", d.len())))?;
+                Distortion::Equidistant(c)
+            }
+            other => return Err(fail(format!("unsupported distortion model `{other}`"))),
+        };
+        let intrinsics = Self {
+            width,
+            height,
+            fx: k[0],
+            fy: k[4],
+            cx: k[2],
+            cy: k[5],
+            skew: k[1],
+            distortion,
+        };
+        intrinsics.validate()?;
+        Ok(intrinsics)
+    }
+}
+
+/// A value without its YAML tag (`!!opencv-matrix`).
+fn untag(v: &serde_yaml::Value) -> &serde_yaml::Value {
+    match v {
+        serde_yaml::Value::Tagged(t) => untag(&t.value),
+        other => other,
+    }
+}
+
+/// The numbers of a matrix: a sequence, or a mapping with `data`.
+fn numbers(v: &serde_yaml::Value) -> Result<Vec<f64>, String> {
+    let v = untag(v);
+    let seq = match v {
+        serde_yaml::Value::Sequence(s) => s,
+        serde_yaml::Value::Mapping(m) => m
+            .get(serde_yaml::Value::from("data"))
+            .map(untag)
+            .and_then(serde_yaml::Value::as_sequence)
+            .ok_or("a matrix mapping without a `data` sequence")?,
+        other => return Err(format!("not a matrix: {other:?}")),
+    };
+    seq.iter()
+        .map(|x| x.as_f64().ok_or_else(|| format!("not a number: {x:?}")))
+        .collect()
+}
+
+/// Where a camera is: fixed, or on a pan/tilt head.
+///
+/// A head is the chain `table → head base → pan (about the base's z) →
+/// tilt (about the panned y) → camera`; the head reports its current pan
+/// and tilt angles, and the camera pose follows.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Extrinsics {
+    /// The camera's optical frame in the table frame.
+    Fixed(Isometry3<f64>),
+    /// A pan/tilt head.
+    PanTilt {
+        /// The head's base in the table frame.
+        base: Isometry3<f64>,
+        /// The camera's optical frame in the tilt link's frame.
+        camera_in_tilt: Isometry3<f64>,
+    },
+}
+
+impl Extrinsics {
+    /// The camera's optical frame in the table frame at head angles
+    /// `(pan, tilt)`, rad (ignored for a fixed camera).
+    #[must_use]
+    pub fn camera_in_table(&self, pan: f64, tilt: f64) -> Isometry3<f64> {
+        match self {
+            Extrinsics::Fixed(p) => *p,
+            Extrinsics::PanTilt {
+                base,
+                camera_in_tilt,
+            } => {
+                let pan = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), pan);
+                let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt);
+                base * Isometry3::from_parts(Translation3::identity(), pan * tilt) * camera_in_tilt
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ROS: &str = "image_width: 640
+image_height: 480
+camera_name: top
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [615.1, 0, 322.5, 0, 615.9, 241.2, 0, 0, 1]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [0.11, -0.23, 0.001, -0.002, 0.05]
+rectification_matrix:
+  rows: 3
+  cols: 3
+  data: [1, 0, 0, 0, 1, 0, 0, 0, 1]
+projection_matrix:
+  rows: 3
+  cols: 4
+  data: [615.1, 0, 322.5, 0, 0, 615.9, 241.2, 0, 0, 0, 1, 0]
+";
+
+    const OPENCV: &str = "%YAML:1.0
+---
+image_width: 1280
+image_height: 720
+camera_matrix: !!opencv-matrix
+   rows: 3
+   cols: 3
+   dt: d
+   data: [ 9.1e+02, 0., 6.4e+02, 0., 9.1e+02, 3.6e+02, 0., 0., 1. ]
+distortion_coefficients: !!opencv-matrix
+   rows: 1
+   cols: 5
+   dt: d
+   data: [ -0.05, 0.02, 0., 0., 0. ]
+";
+
+    const ROS2_MESSAGE: &str = "header:
+  stamp: {sec: 0, nanosec: 0}
+  frame_id: camera_color_optical_frame
+height: 480
+width: 640
+distortion_model: plumb_bob
+d: [0.0, 0.0, 0.0, 0.0, 0.0]
+k: [600.0, 0.0, 320.0, 0.0, 600.0, 240.0, 0.0, 0.0, 1.0]
+r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+p: [600.0, 0.0, 320.0, 0.0, 0.0, 600.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+";
+
+    #[test]
+    fn ros_opencv_and_message_files_read() {
+        let ros = Intrinsics::parse(ROS).expect("ros");
+        assert_eq!((ros.width, ros.height), (640, 480));
+        assert_eq!(
+            (ros.fx, ros.fy, ros.cx, ros.cy),
+            (615.1, 615.9, 322.5, 241.2)
+        );
+        assert_eq!(
+            ros.distortion,
+            Distortion::PlumbBob([0.11, -0.23, 0.001, -0.002, 0.05, 0.0, 0.0, 0.0])
+        );
+        let cv = Intrinsics::parse(OPENCV).expect("opencv");
+        assert_eq!((cv.width, cv.fx, cv.cy), (1280, 910.0, 360.0));
+        assert!(matches!(cv.distortion, Distortion::PlumbBob(_)));
+        let msg = Intrinsics::parse(ROS2_MESSAGE).expect("message");
+        assert_eq!(
+            (msg.width, msg.fx, msg.distortion),
+            (640, 600.0, Distortion::None)
+        );
+    }
+
+    #[test]
+    fn broken_files_say_what_is_wrong() {
+        let cases = [
+            ("[1, 2", "not YAML"),
+            ("- 1\n- 2\n", "mapping"),
+            ("image_width: 640\n", "image_height"),
+            (
+                "image_width: 640\nimage_height: 480\ncamera_matrix: [1, 0, 0]\n",
+                "3 values",
+            ),
+            (
+                "image_width: 640\nimage_height: 480\ncamera_matrix: [.nan, 0, 1, 0, 1, 1, 0, 0, 1]\n",
+                "non-finite",
+            ),
+            (
+                "image_width: 640\nimage_height: 480\ncamera_matrix: [-5, 0, 1, 0, 1, 1, 0, 0, 1]\n",
+                "positive",
+            ),
+            (
+                "image_width: 640\nimage_height: 480\ncamera_matrix: [5, 0, 1, 0, 5, 1, 0, 0, 1]\ndistortion_model: kannala\ndistortion_coefficients: [0.1, 0, 0, 0]\n",
+                "unsupported",
+            ),
+        ];
+        for (text, needle) in cases {
+            let e = Intrinsics::parse(text).expect_err(text).to_string();
+            assert!(e.contains(needle), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn undistort_inverts_distort_over_the_image() {
+        for distortion in [
+            Distortion::PlumbBob([-0.35, 0.15, 0.001, -0.0008, -0.03, 0.0, 0.0, 0.0]),
+            Distortion::PlumbBob([0.2, -0.1, 0.0, 0.0, 0.01, 0.1, 0.01, 0.0]),
+            Distortion::Equidistant([0.05, -0.01, 0.002, 0.0]),
+        ] {
+            let cam = Intrinsics {
+                distortion,
+                ..Intrinsics::ideal(640, 480, 70.0)
+            };
+            for u in (0..=640).step_by(40) {
+                for v in (0..=480).step_by(40) {
+                    let px = Vector2::new(f64::from(u), f64::from(v));
+                    let n = cam.undistort(px).expect("converges");
+                    let back = cam.to_pixel(cam.distort(n));
+                    assert!((back - px).norm() < 1e-6, "{px:?} → {n:?} → {back:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_pan_tilt_head_moves_the_camera() {
+        let head = Extrinsics::PanTilt {
+            base: Isometry3::translation(0.0, 0.0, 1.0),
+            camera_in_tilt: Isometry3::translation(0.1, 0.0, 0.0),
+        };
+        let p = head.camera_in_table(std::f64::consts::FRAC_PI_2, 0.0);
+        assert!((p.translation.vector - Vector3::new(0.0, 0.1, 1.0)).norm() < 1e-12);
+        let p = head.camera_in_table(0.0, std::f64::consts::FRAC_PI_2);
+        assert!((p.translation.vector - Vector3::new(0.0, 0.0, 0.9)).norm() < 1e-12);
+    }
+}

@@ -1,0 +1,352 @@
+//! A synthetic camera: renders planar textured quads (tags generated from
+//! their family's codes, part faces, the table, occluding hands) into a
+//! grey image through a pinhole camera with distortion, supersampled, then
+//! blurred and with sensor noise. Deterministic for a seed.
+//!
+//! Rays are cast per sample through the undistorted ray of the sample's
+//! pixel position (precomputed once per camera in [`Renderer::new`]), so
+//! the render follows the same lens model the pose solver undoes.
+
+use nalgebra::{Isometry3, Point3, Vector2, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+use crate::apriltag::TagBitmap;
+use crate::camera::Intrinsics;
+use crate::images::Grey;
+
+/// What a quad shows.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Texture {
+    /// One grey level.
+    Uniform(u8),
+    /// A tag: its bitmap, scaled so the black square's edge is `size` m;
+    /// the quad is the whole bitmap (white border included).
+    Tag {
+        /// The bitmap.
+        bitmap: TagBitmap,
+        /// Edge of the black square, m.
+        size: f64,
+    },
+}
+
+/// A planar rectangle in the camera frame: centred at its pose's origin,
+/// in its xy plane, `half` extents along x and y (for a tag: derived from
+/// the bitmap, see [`Quad::tag`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Quad {
+    /// The quad's frame in the camera frame.
+    pub pose: Isometry3<f64>,
+    /// Half extents along x and y, m.
+    pub half: Vector2<f64>,
+    /// Its texture.
+    pub texture: Texture,
+}
+
+impl Quad {
+    /// A tag quad (the tag frame of [`crate::pose`]: x along columns, y up
+    /// the rows, z out of the face).
+    #[must_use]
+    pub fn tag(pose: Isometry3<f64>, bitmap: TagBitmap, size: f64) -> Self {
+        let cell = size / bitmap.edge_cells() as f64;
+        let h = cell * bitmap.size as f64 / 2.0;
+        Self {
+            pose,
+            half: Vector2::new(h, h),
+            texture: Texture::Tag { bitmap, size },
+        }
+    }
+
+    /// The grey level at local coordinates `(x, y)`, `None` outside.
+    fn shade(&self, x: f64, y: f64, light: &Light) -> Option<f32> {
+        if x.abs() > self.half.x || y.abs() > self.half.y {
+            return None;
+        }
+        match &self.texture {
+            Texture::Uniform(g) => Some(f32::from(*g)),
+            Texture::Tag { bitmap, size } => {
+                let cell = size / bitmap.edge_cells() as f64;
+                let h = cell * bitmap.size as f64 / 2.0;
+                let col = ((x + h) / cell).floor();
+                let row = ((h - y) / cell).floor();
+                let n = bitmap.size as f64;
+                if !(0.0..n).contains(&col) || !(0.0..n).contains(&row) {
+                    return None;
+                }
+                let v = bitmap.cells[row as usize * bitmap.size + col as usize];
+                Some(if v >= 128 { light.white } else { light.black })
+            }
+        }
+    }
+}
+
+/// Ink and paper grey levels of a printed tag.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Light {
+    /// Grey of the black cells.
+    pub black: f32,
+    /// Grey of the white cells.
+    pub white: f32,
+}
+
+/// Rendering options.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderOptions {
+    /// Samples per pixel side (antialiasing).
+    pub supersample: u32,
+    /// Gaussian blur σ, pixels (defocus), 0 for none.
+    pub blur_px: f64,
+    /// Sensor noise σ, grey levels, 0 for none.
+    pub noise: f64,
+    /// Background grey (where no quad is hit).
+    pub background: u8,
+    /// Tag ink and paper.
+    pub light: Light,
+    /// Seed of the noise.
+    pub seed: u64,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            supersample: 3,
+            blur_px: 0.6,
+            noise: 2.0,
+            background: 90,
+            light: Light {
+                black: 25.0,
+                white: 230.0,
+            },
+            seed: 0,
+        }
+    }
+}
+
+/// A renderer for one camera and sampling (rays precomputed).
+#[derive(Debug, Clone)]
+pub struct Renderer {
+    camera: Intrinsics,
+    ss: usize,
+    /// Undistorted ray directions (z = 1) per sample, row-major over
+    /// samples; NaN where the lens model has no inverse.
+    rays: Vec<Vector2<f64>>,
+}
+
+impl Renderer {
+    /// A renderer for `camera` with `supersample` samples per pixel side.
+    #[must_use]
+    pub fn new(camera: &Intrinsics, supersample: u32) -> Self {
+        let ss = supersample.clamp(1, 8) as usize;
+        let (w, h) = (camera.width as usize, camera.height as usize);
+        let mut rays = Vec::with_capacity(w * h * ss * ss);
+        for sy in 0..h * ss {
+            for sx in 0..w * ss {
+                // Sample positions spread evenly within the pixel, whose
+                // centre is at integer coordinates (OpenCV convention).
+                let u = (sx as f64 + 0.5) / ss as f64 - 0.5;
+                let v = (sy as f64 + 0.5) / ss as f64 - 0.5;
+                rays.push(
+                    camera
+                        .undistort(Vector2::new(u, v))
+                        .unwrap_or(Vector2::new(f64::NAN, f64::NAN)),
+                );
+            }
+        }
+        Self {
+            camera: camera.clone(),
+            ss,
+            rays,
+        }
+    }
+
+    /// The camera.
+    #[must_use]
+    pub fn camera(&self) -> &Intrinsics {
+        &self.camera
+    }
+
+    /// Render the quads (nearest wins where they overlap).
+    #[must_use]
+    pub fn render(&self, quads: &[Quad], options: &RenderOptions) -> Grey {
+        let (w, h, ss) = (
+            self.camera.width as usize,
+            self.camera.height as usize,
+            self.ss,
+        );
+        let (sw, sh) = (w * ss, h * ss);
+        let mut value = vec![f32::from(options.background); sw * sh];
+        let mut depth = vec![f64::INFINITY; sw * sh];
+        for quad in quads {
+            let Some((x0, y0, x1, y1)) = self.footprint(quad) else {
+                continue;
+            };
+            let inv = quad.pose.inverse();
+            let origin = inv * Point3::origin();
+            let normal = quad.pose.rotation * Vector3::z();
+            let centre = quad.pose.translation.vector;
+            let denom_of = |d: &Vector3<f64>| normal.dot(d);
+            let num = normal.dot(&centre);
+            for sy in y0 * ss..y1 * ss {
+                for sx in x0 * ss..x1 * ss {
+                    let i = sy * sw + sx;
+                    let r = self.rays[i];
+                    let d = Vector3::new(r.x, r.y, 1.0);
+                    let den = denom_of(&d);
+                    if den.abs() < 1e-12 || !den.is_finite() {
+                        continue;
+                    }
+                    let t = num / den;
+                    if t <= 0.0 || t >= depth[i] {
+                        continue;
+                    }
+                    let local = inv.rotation * d * t + origin.coords;
+                    if let Some(g) = quad.shade(local.x, local.y, &options.light) {
+                        value[i] = g;
+                        depth[i] = t;
+                    }
+                }
+            }
+        }
+        // Box-filter the samples into pixels.
+        let mut px = vec![0f32; w * h];
+        let norm = 1.0 / (ss * ss) as f32;
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                for dy in 0..ss {
+                    let row = (y * ss + dy) * sw + x * ss;
+                    s += value[row..row + ss].iter().sum::<f32>();
+                }
+                px[y * w + x] = s * norm;
+            }
+        }
+        if options.blur_px > 0.0 {
+            px = blur(&px, w, h, options.blur_px);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(options.seed);
+        let noise = Normal::new(0.0, options.noise.max(0.0)).ok();
+        let pixels = px
+            .iter()
+            .map(|v| {
+                let n = match (&noise, options.noise > 0.0) {
+                    (Some(d), true) => d.sample(&mut rng) as f32,
+                    _ => 0.0,
+                };
+                (v + n).round().clamp(0.0, 255.0) as u8
+            })
+            .collect();
+        Grey {
+            width: w,
+            height: h,
+            pixels,
+        }
+    }
+
+    /// The pixel box a quad can cover (`None` if wholly outside), with a
+    /// margin for the lens; the whole image if a corner is behind the
+    /// camera.
+    fn footprint(&self, quad: &Quad) -> Option<(usize, usize, usize, usize)> {
+        let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
+        let mut lo = Vector2::new(f64::INFINITY, f64::INFINITY);
+        let mut hi = -lo;
+        for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+            let p = quad.pose * Point3::new(sx * quad.half.x, sy * quad.half.y, 0.0);
+            let Some(uv) = self.camera.project(&p) else {
+                return Some((0, 0, w as usize, h as usize));
+            };
+            lo = lo.inf(&uv);
+            hi = hi.sup(&uv);
+        }
+        let margin = 2.0 + 0.02 * w.max(h);
+        let x0 = (lo.x - margin).floor().clamp(0.0, w);
+        let y0 = (lo.y - margin).floor().clamp(0.0, h);
+        let x1 = (hi.x + margin).ceil().clamp(0.0, w);
+        let y1 = (hi.y + margin).ceil().clamp(0.0, h);
+        (x1 > x0 && y1 > y0).then_some((x0 as usize, y0 as usize, x1 as usize, y1 as usize))
+    }
+}
+
+/// Separable Gaussian blur (edges clamped).
+fn blur(px: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
+    let r = (3.0 * sigma).ceil() as isize;
+    let kernel: Vec<f32> = (-r..=r)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+        .collect();
+    let total: f32 = kernel.iter().sum();
+    let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
+    let pass = |src: &[f32], horizontal: bool| {
+        let mut out = vec![0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut s = 0.0;
+                for (k, kv) in kernel.iter().enumerate() {
+                    let o = k as isize - r;
+                    let (xx, yy) = if horizontal {
+                        ((x as isize + o).clamp(0, w as isize - 1) as usize, y)
+                    } else {
+                        (x, (y as isize + o).clamp(0, h as isize - 1) as usize)
+                    };
+                    s += kv * src[yy * w + xx];
+                }
+                out[y * w + x] = s;
+            }
+        }
+        out
+    };
+    pass(&pass(px, true), false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::apriltag::Family;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn a_frontal_quad_covers_the_pixels_it_projects_to() {
+        let cam = Intrinsics::ideal(64, 48, 60.0);
+        let r = Renderer::new(&cam, 2);
+        // A 0.2 m square 1 m ahead, facing the camera.
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 1.0),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        );
+        let quad = Quad {
+            pose,
+            half: Vector2::new(0.1, 0.1),
+            texture: Texture::Uniform(200),
+        };
+        let opts = RenderOptions {
+            blur_px: 0.0,
+            noise: 0.0,
+            ..RenderOptions::default()
+        };
+        let g = r.render(&[quad], &opts);
+        let half_px = 0.1 * cam.fx;
+        let inside = |x: usize, y: usize| {
+            (x as f64 - cam.cx).abs() < half_px - 1.0 && (y as f64 - cam.cy).abs() < half_px - 1.0
+        };
+        let outside = |x: usize, y: usize| {
+            (x as f64 - cam.cx).abs() > half_px + 1.0 || (y as f64 - cam.cy).abs() > half_px + 1.0
+        };
+        for y in 0..48 {
+            for x in 0..64 {
+                let v = g.pixels[y * 64 + x];
+                if inside(x, y) {
+                    assert_eq!(v, 200, "({x}, {y})");
+                } else if outside(x, y) {
+                    assert_eq!(v, 90, "({x}, {y})");
+                }
+            }
+        }
+        // Deterministic for a seed, different for another.
+        let noisy = RenderOptions::default();
+        let a = r.render(&[], &noisy);
+        assert_eq!(a, r.render(&[], &noisy));
+        assert_ne!(a, r.render(&[], &RenderOptions { seed: 9, ..noisy }));
+        let bitmap = Family::Tag36h11.bitmap(3).expect("bitmap");
+        let t = Quad::tag(pose, bitmap, 0.08);
+        assert!((t.half.x - 0.05).abs() < 1e-12, "10 cells of 1 cm");
+    }
+}

@@ -1,0 +1,311 @@
+//! Detection from images: the AprilTag C library's own photographs with
+//! their published corners, and rendered tags whose corners are known.
+
+use std::path::PathBuf;
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
+use tag_filter::apriltag::{Detection, Detector, DetectorConfig, Family};
+use tag_filter::camera::Intrinsics;
+use tag_filter::images;
+use tag_filter::pose::tag_corners;
+use tag_filter::render::{Quad, RenderOptions, Renderer, Texture};
+
+fn data(name: &str) -> PathBuf {
+    [
+        env!("CARGO_MANIFEST_DIR"),
+        "tests",
+        "data",
+        "apriltag",
+        name,
+    ]
+    .iter()
+    .collect()
+}
+
+/// `id, (x y), (x y), (x y), (x y)` lines.
+fn expected(name: &str) -> Vec<(u32, [[f64; 2]; 4])> {
+    let text = std::fs::read_to_string(data(name)).expect("expected corners");
+    text.lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let nums: Vec<f64> = l
+                .split(|c: char| !(c.is_ascii_digit() || c == '.' || c == '-'))
+                .filter(|s| !s.is_empty())
+                .map(|s| s.parse().expect("number"))
+                .collect();
+            assert_eq!(nums.len(), 9, "{l}");
+            let p = |k: usize| [nums[1 + 2 * k], nums[2 + 2 * k]];
+            (nums[0] as u32, [p(0), p(1), p(2), p(3)])
+        })
+        .collect()
+}
+
+fn corner_error(a: &[[f64; 2]; 4], b: &[[f64; 2]; 4]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p[0] - q[0]).hypot(p[1] - q[1]))
+        .fold(0.0, f64::max)
+}
+
+// The C library's own JPEG reader (compiled into the vendored static
+// library; `apriltag-sys` has no bindings for it), used here only on the
+// library's own test photographs: it asserts on data it cannot read, so it
+// is no reader for untrusted files.
+#[allow(unsafe_code)]
+mod pjpeg {
+    use tag_filter::images::Grey;
+    extern "C" {
+        fn pjpeg_create_from_file(
+            path: *const std::os::raw::c_char,
+            flags: u32,
+            error: *mut i32,
+        ) -> *mut std::ffi::c_void;
+        fn pjpeg_to_u8_baseline(pj: *mut std::ffi::c_void) -> *mut apriltag_sys::image_u8_t;
+        fn pjpeg_destroy(pj: *mut std::ffi::c_void);
+    }
+
+    /// The grey image the library's `test_detection.c` detects in.
+    pub fn grey(path: &std::path::Path) -> Grey {
+        let c = std::ffi::CString::new(path.to_str().expect("utf-8 path")).expect("path");
+        let mut error = 0;
+        // SAFETY: a valid C string; the returned objects are checked for
+        // null, read within their width, height and stride, and freed.
+        unsafe {
+            let pj = pjpeg_create_from_file(c.as_ptr(), 0, &mut error);
+            assert!(!pj.is_null() && error == 0, "pjpeg error {error}");
+            let im = pjpeg_to_u8_baseline(pj);
+            assert!(!im.is_null());
+            let img = &*im;
+            let (w, h, stride) = (img.width as usize, img.height as usize, img.stride as usize);
+            let mut pixels = Vec::with_capacity(w * h);
+            for y in 0..h {
+                pixels.extend_from_slice(std::slice::from_raw_parts(img.buf.add(y * stride), w));
+            }
+            apriltag_sys::image_u8_destroy(im);
+            pjpeg_destroy(pj);
+            Grey {
+                width: w,
+                height: h,
+                pixels,
+            }
+        }
+    }
+}
+
+const PHOTOS: [&str; 3] = [
+    "33369213973_9d9bb4cc96_c",
+    "34085369442_304b6bafd9_c",
+    "34139872896_defdb2f8d9_c",
+];
+
+/// The settings of the library's test_detection.c.
+fn c_test_detector() -> Detector {
+    let config = DetectorConfig {
+        quad_decimate: 1.0,
+        refine_edges: false,
+        ..DetectorConfig::default()
+    };
+    Detector::new(&[Family::Tag36h11], config).expect("detector")
+}
+
+/// For each published detection, the corner difference of the nearest
+/// detection of the same id (infinite if none).
+fn against_published(detector: &mut Detector, name: &str, grey: &images::Grey) -> Vec<f64> {
+    let found = detector.detect(grey.view()).expect("detect");
+    expected(&format!("{name}.txt"))
+        .iter()
+        .map(|(id, corners)| {
+            found
+                .iter()
+                .filter(|d| d.id == *id)
+                .map(|d| corner_error(&d.corners, corners))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect()
+}
+
+#[test]
+fn the_c_librarys_photographs_give_its_published_corners() {
+    // With the library's own grey image: its published corners, to the
+    // 0.1 px its own test allows.
+    let mut detector = c_test_detector();
+    for name in PHOTOS {
+        let grey = pjpeg::grey(&data(&format!("{name}.jpg")));
+        let found = detector.detect(grey.view()).expect("detect").len();
+        let errors = against_published(&mut detector, name, &grey);
+        assert_eq!(found, errors.len(), "{name}: detections");
+        for (k, e) in errors.iter().enumerate() {
+            assert!(*e < 0.1, "{name}: published detection {k} off by {e} px");
+        }
+    }
+}
+
+#[test]
+fn our_jpeg_grey_differs_from_the_librarys_by_one_level_and_moves_corners_by_tenths() {
+    // Our decoder's luma differs from the library's by rounding in the
+    // inverse DCT (at most one grey level, on about 2 % of the pixels);
+    // that moves the detected corners by tenths of a pixel and can cost a
+    // marginal detection.
+    let mut detector = c_test_detector();
+    let mut errors = Vec::new();
+    for name in PHOTOS {
+        let path = data(&format!("{name}.jpg"));
+        let ours = images::load(&path).expect("photo");
+        let theirs = pjpeg::grey(&path);
+        assert_eq!((ours.width, ours.height), (theirs.width, theirs.height));
+        let worst = ours
+            .pixels
+            .iter()
+            .zip(&theirs.pixels)
+            .map(|(a, b)| a.abs_diff(*b))
+            .max()
+            .unwrap_or(0);
+        assert!(worst <= 1, "{name}: grey differs by {worst} levels");
+        errors.extend(against_published(&mut detector, name, &ours));
+    }
+    errors.sort_by(f64::total_cmp);
+    let matched: Vec<f64> = errors.iter().copied().filter(|e| *e < 0.5).collect();
+    let median = matched[matched.len() / 2];
+    eprintln!(
+        "our JPEG grey: {}/{} published detections within 0.5 px, median corner difference {median:.3} px, worst {:.3} px",
+        matched.len(),
+        errors.len(),
+        matched.last().copied().unwrap_or(0.0)
+    );
+    assert!(matched.len() + 2 >= errors.len(), "{errors:?}");
+    assert!(median < 0.05, "{errors:?}");
+}
+
+/// A camera looking straight at a plane 1 m ahead, cells pixel-aligned.
+fn frontal(cam: &Intrinsics, at: Vector2<f64>, spin: f64) -> Isometry3<f64> {
+    let z = 1.0;
+    let face = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+        * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), spin);
+    Isometry3::from_parts(
+        Translation3::new(
+            (at.x - cam.cx) / cam.fx * z,
+            (at.y - cam.cy) / cam.fy * z,
+            z,
+        ),
+        face,
+    )
+}
+
+fn projected_corners(cam: &Intrinsics, pose: &Isometry3<f64>, size: f64) -> [[f64; 2]; 4] {
+    tag_corners(size).map(|p: Point3<f64>| {
+        let uv = cam.project(&(pose * p)).expect("in front");
+        [uv.x, uv.y]
+    })
+}
+
+fn clean() -> RenderOptions {
+    RenderOptions {
+        blur_px: 0.0,
+        noise: 0.0,
+        ..RenderOptions::default()
+    }
+}
+
+#[test]
+fn rendered_tags_at_exact_scales_give_their_ids_and_corners() {
+    let cam = Intrinsics::ideal(640, 480, 60.0);
+    let renderer = Renderer::new(&cam, 4);
+    let mut detector = Detector::new(
+        &[Family::Tag36h11],
+        DetectorConfig {
+            quad_decimate: 1.0,
+            ..DetectorConfig::default()
+        },
+    )
+    .expect("detector");
+    // Cells of 4, 6 and 10 pixels, several tags per image, turned by
+    // multiples of 90° (corner order follows the tag) and by 30°.
+    let mut worst: f64 = 0.0;
+    for (cell_px, spin) in [
+        (4.0, 0.0),
+        (6.0, std::f64::consts::FRAC_PI_2),
+        (10.0, std::f64::consts::FRAC_PI_6),
+        (6.0, std::f64::consts::PI),
+    ] {
+        let size = 8.0 * cell_px / cam.fx; // the black square, m at 1 m
+        let spots = [
+            Vector2::new(160.0, 140.0),
+            Vector2::new(470.0, 150.0),
+            Vector2::new(320.0, 340.0),
+        ];
+        let ids = [0u32, 41, 586];
+        let mut quads = Vec::new();
+        let mut truth = Vec::new();
+        for (at, id) in spots.iter().zip(ids) {
+            let pose = frontal(&cam, *at, spin);
+            quads.push(Quad::tag(
+                pose,
+                Family::Tag36h11.bitmap(id).expect("bitmap"),
+                size,
+            ));
+            truth.push((id, projected_corners(&cam, &pose, size)));
+        }
+        let g = renderer.render(&quads, &clean());
+        let found = detector.detect(g.view()).expect("detect");
+        assert_eq!(found.len(), 3, "cell {cell_px} px: {found:?}");
+        for (id, corners) in truth {
+            let d: &Detection = found.iter().find(|d| d.id == id).expect("each id");
+            assert_eq!(d.hamming, 0);
+            let e = corner_error(&d.corners_cv(), &corners);
+            worst = worst.max(e);
+            assert!(
+                e < 0.15,
+                "cell {cell_px} px, spin {spin}: tag {id} corners off by {e} px"
+            );
+        }
+    }
+    eprintln!("worst corner error on clean renders {worst:.4} px");
+}
+
+#[test]
+fn another_family_is_not_detected_and_both_are_when_asked() {
+    let cam = Intrinsics::ideal(320, 240, 60.0);
+    let renderer = Renderer::new(&cam, 3);
+    let size = 8.0 * 6.0 / cam.fx;
+    let quads = [
+        Quad::tag(
+            frontal(&cam, Vector2::new(90.0, 120.0), 0.0),
+            Family::Tag25h9.bitmap(7).expect("bitmap"),
+            size * 7.0 / 8.0,
+        ),
+        Quad::tag(
+            frontal(&cam, Vector2::new(230.0, 120.0), 0.0),
+            Family::Tag36h11.bitmap(7).expect("bitmap"),
+            size,
+        ),
+    ];
+    let g = renderer.render(&quads, &clean());
+    let mut only36 =
+        Detector::new(&[Family::Tag36h11], DetectorConfig::default()).expect("detector");
+    let found = only36.detect(g.view()).expect("detect");
+    assert_eq!(found.len(), 1);
+    assert_eq!((found[0].family, found[0].id), (Family::Tag36h11, 7));
+    let mut both = Detector::new(
+        &[Family::Tag36h11, Family::Tag25h9],
+        DetectorConfig::default(),
+    )
+    .expect("detector");
+    let mut fams: Vec<_> = both
+        .detect(g.view())
+        .expect("detect")
+        .iter()
+        .map(|d| (d.family.name(), d.id))
+        .collect();
+    fams.sort_unstable();
+    assert_eq!(fams, vec![("tag25h9", 7), ("tag36h11", 7)]);
+    // A uniform image has no tags; a textureless quad is no tag.
+    let blank = renderer.render(
+        &[Quad {
+            pose: quads[0].pose,
+            half: Vector2::new(0.05, 0.05),
+            texture: Texture::Uniform(30),
+        }],
+        &clean(),
+    );
+    assert!(both.detect(blank.view()).expect("detect").is_empty());
+}
