@@ -7,12 +7,16 @@
 //!   extrinsics;
 //! - [`pose`]: pose of one tag or a bundle of a component's tags (IPPE and
 //!   orthogonal iteration, both planar solutions, the table prior);
+//! - [`bundle`]: a component's pose from all its visible tags;
+//! - [`bench`]: accuracy and cost on rendered scenes (`tag-filter bench`);
 //! - [`render`]: a synthetic camera rendering tags, parts and hands;
 //! - [`fusion`], [`filter`]: consistency, averaging and the α-β filter;
 //! - [`detect`]: `tag-filter detect IMAGE...`;
 //! - [`service`]: the `tag-filter` process on the bus.
 
 pub mod apriltag;
+pub mod bench;
+pub mod bundle;
 pub mod camera;
 pub mod detect;
 pub mod filter;

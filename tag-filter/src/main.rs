@@ -11,14 +11,26 @@ struct DetectCli {
     args: tag_filter::detect::DetectArgs,
 }
 
+/// `tag-filter bench`: accuracy and cost of detection and pose on
+/// rendered scenes at known poses.
+#[derive(Debug, Parser)]
+#[command(name = "tag-filter bench", version)]
+struct BenchCli {
+    #[command(flatten)]
+    args: tag_filter::bench::BenchArgs,
+}
+
 fn main() -> std::process::ExitCode {
     bus::cli::init_logging();
-    // `tag-filter detect ...` works on files; anything else is the bus
+    // `tag-filter detect ...` works on files, `tag-filter bench` on renders; anything else is the bus
     // process (whose command line deployments already use).
-    let detect = std::env::args_os().nth(1).is_some_and(|a| a == "detect");
-    let result = if detect {
+    let first = std::env::args_os().nth(1);
+    let result = if first.as_deref() == Some("detect".as_ref()) {
         let cli = DetectCli::parse_from(std::env::args_os().skip(1));
         tag_filter::detect::run(&cli.args)
+    } else if first.as_deref() == Some("bench".as_ref()) {
+        let cli = BenchCli::parse_from(std::env::args_os().skip(1));
+        tag_filter::bench::run_all(&cli.args)
     } else {
         let args = tag_filter::service::Args::parse();
         tokio::runtime::Runtime::new()

@@ -121,16 +121,35 @@ pub fn solve(points: &[Correspondence], seeds: &[Isometry3<f64>]) -> Result<Solu
         return Err(PoseError::Degenerate("non-planar points and no seed"));
     }
     let oi = OrthogonalIteration::new(points)?;
-    let mut found: Vec<Solution> = Vec::new();
+    // Orthogonal iteration from every start; distinct minima kept by their
+    // object-space error; the two best polished on the image.
+    let mut minima: Vec<(Isometry3<f64>, f64)> = Vec::new();
     for r in starts {
-        let Some(s) = oi.refine(r, points) else {
+        let Some((pose, error)) = oi.refine(r, points) else {
+            continue;
+        };
+        if !minima
+            .iter()
+            .any(|(m, _)| m.rotation.angle_to(&pose.rotation) < 1e-2)
+        {
+            minima.push((pose, error));
+        }
+    }
+    minima.sort_by(|a, b| a.1.total_cmp(&b.1));
+    let mut found: Vec<Solution> = Vec::new();
+    for (pose, object_error) in minima.into_iter().take(2) {
+        let Some((pose, image_error)) = polish(points, &pose) else {
             continue;
         };
         if !found
             .iter()
-            .any(|f| f.pose.rotation.angle_to(&s.pose.rotation) < 1e-3)
+            .any(|f| f.pose.rotation.angle_to(&pose.rotation) < 1e-3)
         {
-            found.push(s);
+            found.push(Solution {
+                pose,
+                image_error,
+                object_error,
+            });
         }
     }
     found.sort_by(|a, b| a.image_error.total_cmp(&b.image_error));
@@ -247,7 +266,8 @@ fn ippe(
     Ok(candidates
         .iter()
         .map(|m| {
-            let plane_in_camera = UnitQuaternion::from_matrix(&(rv * m));
+            let plane_in_camera =
+                UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rv * m));
             plane_in_camera * plane.rotation.inverse()
         })
         .collect())
@@ -361,14 +381,19 @@ impl OrthogonalIteration {
             .sum()
     }
 
-    /// Refine from rotation `r` (at most 100 iterations); `None` if the
-    /// result puts a point behind the camera.
-    fn refine(&self, mut r: UnitQuaternion<f64>, points: &[Correspondence]) -> Option<Solution> {
+    /// Refine from rotation `r` (at most 20 iterations, to a relative
+    /// change of 1e-8: the image-space polish finishes the job); `None` if
+    /// the result puts a point behind the camera.
+    fn refine(
+        &self,
+        mut r: UnitQuaternion<f64>,
+        points: &[Correspondence],
+    ) -> Option<(Isometry3<f64>, f64)> {
         let mut t = self.translation(&r, points);
         let mut error = self.object_error(&r, &t, points);
         let n = points.len() as f64;
         let p_mean = points.iter().map(|c| c.object.coords).sum::<Vector3<f64>>() / n;
-        for _ in 0..100 {
+        for _ in 0..20 {
             let q: Vec<Vector3<f64>> = self
                 .projectors
                 .iter()
@@ -384,23 +409,22 @@ impl OrthogonalIteration {
             let (u, v_t) = (svd.u?, svd.v_t?);
             let mut fix = Matrix3::identity();
             fix[(2, 2)] = (u * v_t).determinant().signum();
-            r = UnitQuaternion::from_matrix(&(u * fix * v_t));
+            r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+                u * fix * v_t,
+            ));
             t = self.translation(&r, points);
             let next = self.object_error(&r, &t, points);
-            let done = (error - next).abs() <= 1e-12 * error.max(1e-30);
+            let done = (error - next).abs() <= 1e-8 * error.max(1e-30);
             error = next;
             if done {
                 break;
             }
         }
-        let oi_pose = Isometry3::from_parts(Translation3::from(t), r);
-        image_residuals(points, &oi_pose)?;
-        let (pose, image_error) = polish(points, &oi_pose)?;
-        Some(Solution {
-            pose,
-            image_error,
-            object_error: error,
-        })
+        let pose = Isometry3::from_parts(Translation3::from(t), r);
+        points
+            .iter()
+            .all(|c| (pose * c.object).z > 1e-9)
+            .then_some((pose, error))
     }
 }
 
@@ -506,24 +530,26 @@ pub fn on_table(
         x.y.atan2(x.x)
     };
     let t = start.translation.vector;
-    let pose_of = |x: &[f64]| {
-        let (z, yaw) = match height {
-            Some(h) => (h, x[2]),
-            None => (x[2], x[3]),
-        };
+    let flat = |x: f64, y: f64, z: f64, yaw: f64| {
         Isometry3::from_parts(
-            Translation3::new(x[0], x[1], z),
+            Translation3::new(x, y, z),
             UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
         )
     };
-    let x0: Vec<f64> = match height {
-        Some(_) => vec![t.x, t.y, yaw],
-        None => vec![t.x, t.y, t.z, yaw],
-    };
-    let (x, cost) = gauss_newton(&x0, |x| {
-        image_residuals(points, &(table_in_camera * pose_of(x)))
-    })?;
-    Some((pose_of(&x), cost))
+    match height {
+        Some(h) => {
+            let (x, cost) = gauss_newton([t.x, t.y, yaw], |x, r| {
+                image_residuals(points, &(table_in_camera * flat(x[0], x[1], h, x[2])), r)
+            })?;
+            Some((flat(x[0], x[1], h, x[2]), cost))
+        }
+        None => {
+            let (x, cost) = gauss_newton([t.x, t.y, t.z, yaw], |x, r| {
+                image_residuals(points, &(table_in_camera * flat(x[0], x[1], x[2], x[3])), r)
+            })?;
+            Some((flat(x[0], x[1], x[2], x[3]), cost))
+        }
+    }
 }
 
 /// Refine a pose by Gauss-Newton on the image-space error (6 degrees of
@@ -531,83 +557,99 @@ pub fn on_table(
 /// result to the image-space optimum in a few steps.
 #[must_use]
 pub fn polish(points: &[Correspondence], start: &Isometry3<f64>) -> Option<(Isometry3<f64>, f64)> {
-    let pose_of = |x: &[f64]| {
+    let pose_of = |x: &[f64; 6]| {
         Isometry3::from_parts(
             Translation3::new(x[0], x[1], x[2]),
             UnitQuaternion::from_scaled_axis(Vector3::new(x[3], x[4], x[5])),
         ) * start
     };
-    let (x, cost) = gauss_newton(&[0.0; 6], |x| image_residuals(points, &pose_of(x)))?;
+    let (x, cost) = gauss_newton([0.0; 6], |x, r| image_residuals(points, &pose_of(x), r))?;
     Some((pose_of(&x), cost))
 }
 
-/// Image-space residuals of a pose; `None` with a point behind the camera.
+/// Image-space residuals of a pose into `r`; false with a point behind
+/// the camera.
 fn image_residuals(
     points: &[Correspondence],
     object_in_camera: &Isometry3<f64>,
-) -> Option<Vec<f64>> {
-    let mut r = Vec::with_capacity(2 * points.len());
+    r: &mut Vec<f64>,
+) -> bool {
+    r.clear();
     for c in points {
         let p = object_in_camera * c.object;
         if p.z <= 1e-9 {
-            return None;
+            return false;
         }
         r.push(p.x / p.z - c.image.x);
         r.push(p.y / p.z - c.image.y);
     }
-    Some(r)
+    true
 }
 
 /// Gauss-Newton with a forward-difference Jacobian and step halving, at
-/// most 20 steps. Returns the parameters and the sum of squared residuals.
-fn gauss_newton(
-    x0: &[f64],
-    residuals: impl Fn(&[f64]) -> Option<Vec<f64>>,
-) -> Option<(Vec<f64>, f64)> {
+/// most 20 steps, on `N` parameters; `residuals` fills its buffer and
+/// returns false where the parameters are invalid (a point behind the
+/// camera). Returns the parameters and the sum of squared residuals.
+fn gauss_newton<const N: usize>(
+    x0: [f64; N],
+    residuals: impl Fn(&[f64; N], &mut Vec<f64>) -> bool,
+) -> Option<([f64; N], f64)> {
     let sq = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
-    let n = x0.len();
-    let mut x = x0.to_vec();
-    let mut r = residuals(&x)?;
+    let mut x = x0;
+    let mut r = Vec::new();
+    if !residuals(&x, &mut r) {
+        return None;
+    }
     let mut cost = sq(&r);
+    let mut columns: Vec<Vec<f64>> = vec![Vec::new(); N];
+    let mut trial = Vec::new();
     for _ in 0..20 {
-        let mut jac = DMatrix::<f64>::zeros(r.len(), n);
-        for k in 0..n {
+        for (k, col) in columns.iter_mut().enumerate() {
             let h = 1e-8 * x[k].abs().max(1.0);
-            let mut xk = x.clone();
+            let mut xk = x;
             xk[k] += h;
-            let rk = residuals(&xk)?;
-            for (i, (a, b)) in rk.iter().zip(&r).enumerate() {
-                jac[(i, k)] = (a - b) / h;
+            if !residuals(&xk, col) {
+                return Some((x, cost));
+            }
+            for (c, b) in col.iter_mut().zip(&r) {
+                *c = (*c - b) / h;
             }
         }
-        let jt = jac.transpose();
-        let Some(inv) = (&jt * &jac).try_inverse() else {
+        let mut jtj = nalgebra::SMatrix::<f64, N, N>::zeros();
+        let mut jtr = nalgebra::SVector::<f64, N>::zeros();
+        for i in 0..N {
+            jtr[i] = columns[i].iter().zip(&r).map(|(a, b)| a * b).sum();
+            for j in i..N {
+                let v: f64 = columns[i].iter().zip(&columns[j]).map(|(a, b)| a * b).sum();
+                jtj[(i, j)] = v;
+                jtj[(j, i)] = v;
+            }
+        }
+        let Some(step) = jtj.cholesky().map(|c| c.solve(&jtr)) else {
             break;
         };
-        let step = inv * (jt * nalgebra::DVector::from_column_slice(&r));
         let mut scale = 1.0;
         let mut improved = None;
         for _ in 0..8 {
-            let next: Vec<f64> = x
-                .iter()
-                .zip(step.iter())
-                .map(|(a, d)| a - scale * d)
-                .collect();
-            if let Some(rn) = residuals(&next) {
-                let cn = sq(&rn);
+            let mut next = x;
+            for (n, d) in next.iter_mut().zip(step.iter()) {
+                *n -= scale * d;
+            }
+            if residuals(&next, &mut trial) {
+                let cn = sq(&trial);
                 if cn <= cost {
-                    improved = Some((next, rn, cn));
+                    improved = Some((next, cn));
                     break;
                 }
             }
             scale /= 2.0;
         }
-        let Some((next, rn, cn)) = improved else {
+        let Some((next, cn)) = improved else {
             break;
         };
-        let converged = cost - cn <= 1e-12 * cost.max(1e-300);
+        let converged = cost - cn <= 1e-10 * cost.max(1e-300);
         x = next;
-        r = rn;
+        std::mem::swap(&mut r, &mut trial);
         cost = cn;
         if converged {
             break;

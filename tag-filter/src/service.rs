@@ -21,7 +21,7 @@ use crate::fusion::{component_from_tag, fuse, Consistency};
     name = "tag-filter",
     version,
     about,
-    after_help = "Images: `tag-filter detect IMAGE... [--json]` (see `tag-filter detect --help`)."
+    after_help = "Images: `tag-filter detect IMAGE... [--json]`; figures: `tag-filter bench` (each has --help)."
 )]
 pub struct Args {
     /// Scenario file (TOML): cameras, tags and their offsets.

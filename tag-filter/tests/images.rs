@@ -309,3 +309,48 @@ fn another_family_is_not_detected_and_both_are_when_asked() {
     );
     assert!(both.detect(blank.view()).expect("detect").is_empty());
 }
+
+#[test]
+fn perspective_scenes_at_known_poses_bundle_and_table_prior_make_yaw_trustworthy() {
+    use tag_filter::bench::{quantile, run, BenchConfig};
+    for frontal in [true, false] {
+        let config = BenchConfig {
+            resolution: (1280, 720),
+            hfov_deg: 70.0,
+            scenes: 16,
+            frontal,
+            tag_size: 0.0336,
+            seed: 7,
+            decimate: 2.0,
+        };
+        let r = run(&config).expect("bench");
+        let rate = r.tags_detected as f64 / r.tags_in_view as f64;
+        assert!(rate >= 0.95, "frontal {frontal}: detection rate {rate}");
+        assert_eq!(r.false_detections, 0);
+        assert!(
+            quantile(&r.corner_px, 0.5) < 0.2,
+            "{:?}",
+            quantile(&r.corner_px, 0.5)
+        );
+        let p95 = |v: &[f64]| quantile(v, 0.95);
+        let med = |v: &[f64]| quantile(v, 0.5);
+        // A lone tag: the component's position within millimetres (its
+        // orientation error, levered by the tag's offset, is what spreads it).
+        assert!(med(&r.single.position) < 0.005, "{:?}", r.single.position);
+        // The bundle on the table: sub-millimetre and a tenth of a degree.
+        assert!(!r.bundle_table.position.is_empty());
+        assert!(
+            p95(&r.bundle_table.position) < 0.001,
+            "{:?}",
+            r.bundle_table.position
+        );
+        assert!(
+            p95(&r.bundle_table.yaw_deg) < 0.1,
+            "{:?}",
+            r.bundle_table.yaw_deg
+        );
+        // Each step helps: the prior on one tag, and the bundle over one tag.
+        assert!(med(&r.single_table.rotation_deg) < med(&r.single.rotation_deg));
+        assert!(med(&r.bundle_table.position) <= med(&r.single_table.position));
+    }
+}

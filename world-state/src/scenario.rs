@@ -280,8 +280,20 @@ pub struct TagSpec {
     pub id: u32,
     /// The component carrying it.
     pub component: ComponentId,
-    /// Tag pose in the component frame.
+    /// Tag pose in the component frame (the tag frame: x along the
+    /// printed tag's columns, y up its rows, z out of its face).
     pub offset: Isometry3<f64>,
+    /// Edge of the tag's black square, m (the printed tag with its white
+    /// border is 10/8 of this for tag36h11).
+    pub size: f64,
+}
+
+/// The default tag size of a component: the largest tag36h11 whose
+/// printed square (white border included, 10/8 of the black square) fits
+/// the narrower side of the top face.
+#[must_use]
+pub fn default_tag_size(c: &ComponentSpec) -> f64 {
+    0.8 * c.size.x.min(c.size.y)
 }
 
 /// Simulated detection noise of the camera.
@@ -408,6 +420,7 @@ struct RawTag {
     id: u32,
     component: String,
     offset: [f64; 4],
+    size: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -805,10 +818,18 @@ impl Checker<'_> {
                     format!("tag id {} is used twice", t.id),
                 ));
             }
+            let size = match t.size {
+                Some(s) => {
+                    self.positive(&format!("{field}.size"), s)?;
+                    s
+                }
+                None => default_tag_size(c),
+            };
             tags.push(TagSpec {
                 id: t.id,
                 component: c.id,
                 offset: self.pose(&format!("{field}.offset"), t.offset)?,
+                size,
             });
         }
         if tags.is_empty() {
@@ -826,6 +847,7 @@ impl Checker<'_> {
                         id,
                         component: c.id,
                         offset: table_pose(dx, 0.0, top, 0.0),
+                        size: default_tag_size(c),
                     });
                     id += 1;
                 }
@@ -1107,6 +1129,23 @@ max = [1.0, 1.0, 0.6]
                 .unwrap_or_else(|| e.to_string()),
             Ok(_) => panic!("accepted an invalid scenario"),
         }
+    }
+
+    #[test]
+    fn tags_have_a_size_by_default_and_a_bad_one_is_refused() {
+        let s = Scenario::parse(MINIMAL, "<test>").expect("parses");
+        let tags = &s.perception.tags;
+        assert_eq!(tags.len(), 2, "a beam carries two tags");
+        assert!(tags.iter().all(|t| (t.size - 0.8 * 0.042).abs() < 1e-12));
+        let with = |size: &str| {
+            format!(
+                "{MINIMAL}\n[[perception.tag]]\nid = 4\ncomponent = \"b\"\noffset = [0.1, 0.0, 0.021, 0.0]\n{size}"
+            )
+        };
+        let s = Scenario::parse(&with("size = 0.03\n"), "<test>").expect("parses");
+        assert_eq!(s.perception.tags[0].size, 0.03);
+        assert_eq!(field_of(&with("size = 0.0\n")), "perception.tag[0].size");
+        assert_eq!(field_of(&with("size = nan\n")), "perception.tag[0].size");
     }
 
     #[test]

@@ -1,0 +1,385 @@
+//! `tag-filter bench`: detection and pose accuracy on rendered scenes at
+//! known poses, and the per-frame cost, printed as figures.
+//!
+//! A scene: a beam (0.5 × 0.042 × 0.042 m, two tags at ±¼ of its length,
+//! as the scenarios place them) lying on the table at a random pose and yaw
+//! inside the view of a camera about 1 m away, looking down either straight
+//! (frontal: the planar ambiguity's hard case) or obliquely (20-35°).
+//! Rendered with blur and sensor noise ([`crate::render`]), detected with
+//! the library's default settings, then solved one tag at a time and as a
+//! bundle, with and without the table prior.
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::apriltag::{Detector, DetectorConfig, Family};
+use crate::bundle::{estimate, TablePrior, TagModel};
+use crate::camera::Intrinsics;
+use crate::detect::reject_duplicates;
+use crate::pose::{tag_corners, Choice};
+use crate::render::{Quad, RenderOptions, Renderer, Texture};
+
+/// What to measure.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BenchConfig {
+    /// Image width and height, pixels.
+    pub resolution: (u32, u32),
+    /// Horizontal field of view, degrees.
+    pub hfov_deg: f64,
+    /// Scenes.
+    pub scenes: usize,
+    /// Camera straight above (true) or oblique.
+    pub frontal: bool,
+    /// Edge of each tag's black square, m.
+    pub tag_size: f64,
+    /// Seed of the scenes.
+    pub seed: u64,
+    /// Detector decimation.
+    pub decimate: f32,
+}
+
+/// Errors of one estimate kind over the scenes where it had a result.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Errors {
+    /// Position errors, m.
+    pub position: Vec<f64>,
+    /// Rotation errors (full rotation angle), degrees.
+    pub rotation_deg: Vec<f64>,
+    /// Yaw errors (about the table normal), degrees.
+    pub yaw_deg: Vec<f64>,
+}
+
+/// The results of a bench run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BenchResult {
+    /// Tags fully in view.
+    pub tags_in_view: usize,
+    /// Of them detected with the right id.
+    pub tags_detected: usize,
+    /// Detections with an id not in the scene.
+    pub false_detections: usize,
+    /// Corner errors of detected tags, pixels.
+    pub corner_px: Vec<f64>,
+    /// One tag alone, no prior.
+    pub single: Errors,
+    /// One tag with the table prior (flat, resting height known).
+    pub single_table: Errors,
+    /// Both tags as a bundle, no prior.
+    pub bundle: Errors,
+    /// Both tags as a bundle with the table prior (flat, resting).
+    pub bundle_table: Errors,
+    /// Detection time per frame, µs.
+    pub detect_us: Vec<f64>,
+    /// Bundle estimation time per component, µs (table prior included).
+    pub estimate_us: Vec<f64>,
+}
+
+const BEAM: Vector3<f64> = Vector3::new(0.5, 0.042, 0.042);
+
+fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
+    let x = q * Vector3::x();
+    x.y.atan2(x.x)
+}
+
+fn wrap_deg(a: f64) -> f64 {
+    let mut d = a.to_degrees() % 360.0;
+    if d > 180.0 {
+        d -= 360.0;
+    } else if d < -180.0 {
+        d += 360.0;
+    }
+    d.abs()
+}
+
+fn record(errors: &mut Errors, got: &Isometry3<f64>, truth: &Isometry3<f64>) {
+    errors
+        .position
+        .push((got.translation.vector - truth.translation.vector).norm());
+    errors
+        .rotation_deg
+        .push(got.rotation.angle_to(&truth.rotation).to_degrees());
+    errors
+        .yaw_deg
+        .push(wrap_deg(yaw_of(&got.rotation) - yaw_of(&truth.rotation)));
+}
+
+/// `tag-filter bench`'s options.
+#[derive(Debug, clap::Args)]
+pub struct BenchArgs {
+    /// Scenes per resolution and view.
+    #[arg(long, default_value_t = 200)]
+    pub scenes: usize,
+    /// Seed of the scenes.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Edge of the tags' black square, m (default: the scenarios' default
+    /// for a 42 mm beam).
+    #[arg(long, default_value_t = 0.0336)]
+    pub tag_size: f64,
+    /// Horizontal field of view, degrees.
+    #[arg(long, default_value_t = 70.0)]
+    pub hfov_deg: f64,
+    /// Detector decimation.
+    #[arg(long, default_value_t = 2.0)]
+    pub decimate: f32,
+}
+
+/// Run the bench at 640×480 and 1280×720, frontal and oblique, and print.
+///
+/// # Errors
+/// Bad options or a detector failure.
+pub fn run_all(args: &BenchArgs) -> anyhow::Result<()> {
+    if !(args.tag_size.is_finite() && args.tag_size > 0.0) {
+        anyhow::bail!(
+            "--tag-size {}: must be a positive length in metres",
+            args.tag_size
+        );
+    }
+    if !(args.hfov_deg.is_finite() && args.hfov_deg > 1.0 && args.hfov_deg < 170.0) {
+        anyhow::bail!("--hfov-deg {}: must be in (1, 170)", args.hfov_deg);
+    }
+    for resolution in [(640, 480), (1280, 720)] {
+        for frontal in [true, false] {
+            let config = BenchConfig {
+                resolution,
+                hfov_deg: args.hfov_deg,
+                scenes: args.scenes,
+                frontal,
+                tag_size: args.tag_size,
+                seed: args.seed,
+                decimate: args.decimate,
+            };
+            print(&config, &run(&config)?);
+        }
+    }
+    Ok(())
+}
+
+/// Run the bench.
+///
+/// # Errors
+/// Detector creation failure.
+pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectError> {
+    let (w, h) = config.resolution;
+    let camera = Intrinsics::ideal(w, h, config.hfov_deg);
+    let renderer = Renderer::new(&camera, 2);
+    let mut detector = Detector::new(
+        &[Family::Tag36h11],
+        DetectorConfig {
+            quad_decimate: config.decimate,
+            ..DetectorConfig::default()
+        },
+    )?;
+    let mut rng = ChaCha8Rng::seed_from_u64(config.seed);
+    let mut out = BenchResult::default();
+    let top = BEAM.z / 2.0;
+    let tags = [
+        TagModel {
+            id: 0,
+            size: config.tag_size,
+            offset: Isometry3::translation(-BEAM.x / 4.0, 0.0, top),
+        },
+        TagModel {
+            id: 1,
+            size: config.tag_size,
+            offset: Isometry3::translation(BEAM.x / 4.0, 0.0, top),
+        },
+    ];
+    let choice = Choice::default();
+    for scene in 0..config.scenes {
+        // Camera ~1 m from the part, looking down (optical z = −table z).
+        let tilt = if config.frontal {
+            0.0
+        } else {
+            rng.random_range(20.0f64..35.0).to_radians()
+        };
+        let heading = rng.random_range(-std::f64::consts::PI..std::f64::consts::PI);
+        let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let camera_in_table = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 1.0),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading)
+                * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), tilt)
+                * down,
+        );
+        // The beam where the optical axis meets the table, shifted within
+        // the central part of the view, at a random yaw.
+        let axis = camera_in_table.rotation * Vector3::z();
+        let hit = camera_in_table.translation.vector + axis * (1.0 - top) / -axis.z;
+        let spread = 0.15;
+        let truth = Isometry3::from_parts(
+            Translation3::new(
+                hit.x + rng.random_range(-spread..spread),
+                hit.y + rng.random_range(-spread..spread) * 0.6,
+                top,
+            ),
+            UnitQuaternion::from_axis_angle(
+                &Vector3::z_axis(),
+                rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
+            ),
+        );
+        let table_in_camera = camera_in_table.inverse();
+        let beam_in_camera = table_in_camera * truth;
+        let mut quads = vec![
+            // The table.
+            Quad {
+                pose: table_in_camera,
+                half: nalgebra::Vector2::new(3.0, 3.0),
+                texture: Texture::Uniform(70),
+            },
+            // The beam's top face.
+            Quad {
+                pose: beam_in_camera * Isometry3::translation(0.0, 0.0, top),
+                half: nalgebra::Vector2::new(BEAM.x / 2.0, BEAM.y / 2.0),
+                texture: Texture::Uniform(160),
+            },
+        ];
+        let mut visible = Vec::new();
+        for tag in &tags {
+            // A hair above the face, so the tag wins the depth test.
+            let pose = beam_in_camera * tag.offset * Isometry3::translation(0.0, 0.0, 1e-4);
+            let bitmap = Family::Tag36h11
+                .bitmap(tag.id)
+                .map_err(|_| crate::apriltag::DetectError::Allocation("a tag bitmap"))?;
+            quads.push(Quad::tag(pose, bitmap, tag.size));
+            let corners: Vec<nalgebra::Vector2<f64>> = tag_corners(tag.size)
+                .iter()
+                .filter_map(|p| camera.project(&(beam_in_camera * tag.offset * p)))
+                .collect();
+            let inside = corners.len() == 4
+                && corners.iter().all(|c| {
+                    c.x > 2.0 && c.y > 2.0 && c.x < f64::from(w) - 3.0 && c.y < f64::from(h) - 3.0
+                });
+            if inside {
+                visible.push((tag, corners));
+            }
+        }
+        let options = RenderOptions {
+            seed: config
+                .seed
+                .wrapping_mul(1_000_003)
+                .wrapping_add(scene as u64),
+            ..RenderOptions::default()
+        };
+        let image = renderer.render(&quads, &options);
+        let t0 = Instant::now();
+        let found = detector.detect(image.view())?;
+        out.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        let (found, _) = reject_duplicates(found);
+        out.false_detections += found.iter().filter(|d| d.id > 1).count();
+        out.tags_in_view += visible.len();
+        for (tag, corners) in &visible {
+            let Some(d) = found.iter().find(|d| d.id == tag.id) else {
+                continue;
+            };
+            out.tags_detected += 1;
+            for (c, t) in d.corners_cv().iter().zip(corners) {
+                out.corner_px.push((c[0] - t.x).hypot(c[1] - t.y));
+            }
+            let alone = [**tag];
+            for (prior, errors) in [
+                (TablePrior::Free, &mut out.single),
+                (TablePrior::Resting(top), &mut out.single_table),
+            ] {
+                if let Ok(e) = estimate(
+                    &alone,
+                    &found,
+                    &camera,
+                    &camera_in_table,
+                    None,
+                    prior,
+                    &choice,
+                ) {
+                    record(errors, &e.pose, &truth);
+                }
+            }
+        }
+        if visible.len() == 2 && found.iter().filter(|d| d.id <= 1).count() == 2 {
+            for (prior, errors) in [
+                (TablePrior::Free, &mut out.bundle),
+                (TablePrior::Resting(top), &mut out.bundle_table),
+            ] {
+                let t0 = Instant::now();
+                let e = estimate(
+                    &tags,
+                    &found,
+                    &camera,
+                    &camera_in_table,
+                    None,
+                    prior,
+                    &choice,
+                );
+                if matches!(prior, TablePrior::Resting(_)) {
+                    out.estimate_us.push(t0.elapsed().as_secs_f64() * 1e6);
+                }
+                if let Ok(e) = e {
+                    record(errors, &e.pose, &truth);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The `q` quantile (nearest rank) of values; NaN for none.
+#[must_use]
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let k = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1;
+    v[k]
+}
+
+/// Print a result as figure lines.
+pub fn print(config: &BenchConfig, r: &BenchResult) {
+    let (w, h) = config.resolution;
+    let view = if config.frontal { "frontal" } else { "oblique" };
+    println!(
+        "{w}x{h} hfov {}° {view}, tag {:.1} mm, {} scenes, decimate {}",
+        config.hfov_deg,
+        config.tag_size * 1000.0,
+        config.scenes,
+        config.decimate
+    );
+    println!(
+        "  detection rate {}/{} = {:.3}, false detections {}",
+        r.tags_detected,
+        r.tags_in_view,
+        r.tags_detected as f64 / r.tags_in_view.max(1) as f64,
+        r.false_detections
+    );
+    println!(
+        "  corner error px median {:.3} p95 {:.3}",
+        quantile(&r.corner_px, 0.5),
+        quantile(&r.corner_px, 0.95)
+    );
+    for (name, e) in [
+        ("one tag", &r.single),
+        ("one tag + table", &r.single_table),
+        ("bundle", &r.bundle),
+        ("bundle + table", &r.bundle_table),
+    ] {
+        println!(
+            "  {name:<16} n {:>4}  position mm median {:>6.2} p95 {:>7.2}  rotation deg median {:>6.2} p95 {:>7.2}  yaw deg median {:>6.2} p95 {:>7.2}",
+            e.position.len(),
+            quantile(&e.position, 0.5) * 1000.0,
+            quantile(&e.position, 0.95) * 1000.0,
+            quantile(&e.rotation_deg, 0.5),
+            quantile(&e.rotation_deg, 0.95),
+            quantile(&e.yaw_deg, 0.5),
+            quantile(&e.yaw_deg, 0.95),
+        );
+    }
+    println!(
+        "  detect per frame us median {:.0} p99 {:.0}; bundle + table per component us median {:.1} p99 {:.1}",
+        quantile(&r.detect_us, 0.5),
+        quantile(&r.detect_us, 0.99),
+        quantile(&r.estimate_us, 0.5),
+        quantile(&r.estimate_us, 0.99),
+    );
+}

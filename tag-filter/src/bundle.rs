@@ -1,0 +1,149 @@
+//! One component's pose from all visible corners of its tags (a bundle):
+//! the paper's "poses from consistent April tags", solved jointly rather
+//! than tag by tag.
+//!
+//! 1. Each visible tag's corners are undistorted and put in the
+//!    component's frame through the tag's offset;
+//! 2. seeds: both planar solutions of each tag alone, moved to the
+//!    component; for coplanar tags IPPE on the whole bundle as well;
+//! 3. orthogonal iteration and a Gauss-Newton polish on all corners from
+//!    every seed ([`crate::pose::solve`]); the two best distinct minima
+//!    kept;
+//! 4. [`crate::pose::choose`]: the clearly better fit, else the one lying
+//!    flatter on the table, else the one nearer the previous filtered pose;
+//! 5. with the table prior, roll and pitch are fixed to the table's (and z
+//!    too for a part resting at a known height) and `(x, y, [z,] yaw)`
+//!    re-solved on the image ([`crate::pose::on_table`]).
+//!
+//! Quality published with the pose: tags seen, RMS reprojection error in
+//! pixels, the ambiguity ratio, and why the solution was chosen.
+
+use nalgebra::{Isometry3, Point3, Vector2};
+
+use crate::apriltag::Detection;
+use crate::camera::Intrinsics;
+use crate::detect::{reprojection_px, tag_correspondences};
+use crate::pose::{self, choose, on_table, Choice, Chosen, Correspondence, Solutions};
+
+/// A tag of a component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TagModel {
+    /// Tag id.
+    pub id: u32,
+    /// Edge of the black square, m.
+    pub size: f64,
+    /// The tag's frame in the component's frame.
+    pub offset: Isometry3<f64>,
+}
+
+/// How much the table constrains a component.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TablePrior {
+    /// No constraint: the full 6-degree-of-freedom bundle pose.
+    Free,
+    /// Parts lie flat: roll and pitch are the table's.
+    Flat,
+    /// Flat and resting with the component's origin at this height, m.
+    Resting(f64),
+}
+
+/// A component's pose from one camera frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// The component in the table frame.
+    pub pose: Isometry3<f64>,
+    /// The bundle's solutions (camera frame) before the table prior.
+    pub solutions: Solutions,
+    /// Why this solution.
+    pub chosen: Chosen,
+    /// Tags of the component used.
+    pub tags_seen: usize,
+    /// RMS reprojection error of the published pose over all used
+    /// corners, pixels.
+    pub reprojection_px: f64,
+    /// [`Solutions::ambiguity`] of the bundle.
+    pub ambiguity: f64,
+}
+
+/// Why a frame gave no pose for a component.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BundleError {
+    /// None of its tags is in the frame.
+    #[error("no tag of the component seen")]
+    NotSeen,
+    /// A corner could not be undistorted, or the geometry is degenerate.
+    #[error("{0}")]
+    Geometry(String),
+}
+
+/// Estimate a component's pose from a frame's detections (already free of
+/// duplicated ids). `detections` in the OpenCV pixel convention is what
+/// [`Detection::corners_cv`] gives.
+///
+/// # Errors
+/// [`BundleError::NotSeen`] when none of `tags` is detected;
+/// [`BundleError::Geometry`] for corners outside the lens model or
+/// degenerate geometry.
+pub fn estimate(
+    tags: &[TagModel],
+    detections: &[Detection],
+    camera: &Intrinsics,
+    camera_in_table: &Isometry3<f64>,
+    previous: Option<&Isometry3<f64>>,
+    prior: TablePrior,
+    choice: &Choice,
+) -> Result<Estimate, BundleError> {
+    let mut points: Vec<Correspondence> = Vec::new();
+    let mut pixels: Vec<Vector2<f64>> = Vec::new();
+    let mut seeds: Vec<Isometry3<f64>> = Vec::new();
+    let mut tags_seen = 0;
+    for tag in tags {
+        let Some(d) = detections.iter().find(|d| d.id == tag.id) else {
+            continue;
+        };
+        let corners = d.corners_cv();
+        let own = tag_correspondences(camera, &corners, &Isometry3::identity(), tag.size)
+            .map_err(BundleError::Geometry)?;
+        // Each tag alone: both of its planar solutions seed the bundle.
+        if let Ok(s) = pose::solve(&own, &[]) {
+            let inv = tag.offset.inverse();
+            seeds.push(s.best.pose * inv);
+            if let Some(second) = s.second {
+                seeds.push(second.pose * inv);
+            }
+        }
+        points.extend(own.iter().map(|c| Correspondence {
+            object: tag.offset * c.object,
+            image: c.image,
+        }));
+        pixels.extend(corners.iter().map(|c| Vector2::new(c[0], c[1])));
+        tags_seen += 1;
+    }
+    if tags_seen == 0 {
+        return Err(BundleError::NotSeen);
+    }
+    let solutions =
+        pose::solve(&points, &seeds).map_err(|e| BundleError::Geometry(e.to_string()))?;
+    let (chosen_solution, chosen) = choose(&solutions, camera_in_table, previous, choice);
+    let mut in_table = camera_in_table * chosen_solution.pose;
+    let height = match prior {
+        TablePrior::Free => None,
+        TablePrior::Flat => Some(None),
+        TablePrior::Resting(h) => Some(Some(h)),
+    };
+    if let Some(height) = height {
+        if let Some((flat, _)) = on_table(&points, camera_in_table, &in_table, height) {
+            in_table = flat;
+        }
+    }
+    let object: Vec<Point3<f64>> = points.iter().map(|c| c.object).collect();
+    let in_camera = camera_in_table.inverse() * in_table;
+    Ok(Estimate {
+        pose: in_table,
+        reprojection_px: reprojection_px(camera, &in_camera, &object, &pixels),
+        ambiguity: solutions.ambiguity(),
+        solutions,
+        chosen,
+        tags_seen,
+    })
+}
