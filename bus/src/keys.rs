@@ -171,6 +171,18 @@ impl Keys {
         format!("{}/arm/*/joints", self.prefix)
     }
 
+    /// `<prefix>/camera/<camera>/image`: grey camera frames.
+    #[must_use]
+    pub fn camera_image(&self, camera: &str) -> String {
+        format!("{}/camera/{camera}/image", self.prefix)
+    }
+
+    /// `<prefix>/camera/*/image`.
+    #[must_use]
+    pub fn all_images(&self) -> String {
+        format!("{}/camera/*/image", self.prefix)
+    }
+
     /// `<prefix>/camera/<camera>/detections`: raw tag detections.
     #[must_use]
     pub fn camera_detections(&self, camera: &str) -> String {

@@ -344,6 +344,61 @@ impl Message for JointStateMsg {
     }
 }
 
+/// `<prefix>/camera/<camera>/image`: one grey camera frame, 8 bits per
+/// pixel (mono8), rows top to bottom, no padding. A frame must fit the
+/// codec's bound ([`crate::MAX_PAYLOAD`], 1 MiB): mono8 up to 1280×800.
+#[derive(Clone, PartialEq, Serialize, Deserialize)]
+pub struct Frame {
+    /// Per-camera frame sequence number.
+    pub seq: u64,
+    /// Capture stamp, µs since the Unix epoch.
+    pub stamp_us: u64,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// The camera head's pan and tilt at capture, rad (a fixed camera:
+    /// `None`).
+    pub pan_tilt: Option<[f64; 2]>,
+    /// `width × height` grey levels.
+    pub pixels: Vec<u8>,
+}
+
+impl std::fmt::Debug for Frame {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Frame")
+            .field("seq", &self.seq)
+            .field("stamp_us", &self.stamp_us)
+            .field("width", &self.width)
+            .field("height", &self.height)
+            .field("pan_tilt", &self.pan_tilt)
+            .field("pixels", &format_args!("<{} bytes>", self.pixels.len()))
+            .finish()
+    }
+}
+
+impl Message for Frame {
+    const KIND: u16 = 9;
+    const NAME: &'static str = "bgbg.Frame";
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.width == 0 || self.height == 0 {
+            return Err(Invalid::OutOfRange("frame size"));
+        }
+        let n = u64::from(self.width) * u64::from(self.height);
+        if n != self.pixels.len() as u64 {
+            return Err(Invalid::OutOfRange("frame pixel count"));
+        }
+        if let Some([pan, tilt]) = self.pan_tilt {
+            finite("pan", pan)?;
+            finite("tilt", tilt)?;
+            if pan.abs() > 2.0 * std::f64::consts::PI || tilt.abs() > std::f64::consts::PI {
+                return Err(Invalid::OutOfRange("pan/tilt"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One AprilTag detection in the camera frame.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TagDetection {

@@ -129,6 +129,9 @@ pub enum Stream {
     WorldState,
     /// Raw detections: data priority, latest value.
     Detections,
+    /// Camera frames: low data priority (large; a late frame is dropped,
+    /// never queued ahead of control traffic).
+    Frames,
     /// Progress: background priority, every sample kept.
     Progress,
 }
@@ -145,6 +148,7 @@ pub fn qos_for(stream: Stream) -> Qos {
         // Snapshots start every arm's replanning: sent at once.
         Stream::WorldState => (Priority::DataHigh, CongestionControl::Drop, true),
         Stream::Detections => (Priority::DataHigh, CongestionControl::Drop, false),
+        Stream::Frames => (Priority::DataLow, CongestionControl::Drop, false),
         Stream::Progress => (Priority::Background, CongestionControl::Block, false),
     };
     Qos {

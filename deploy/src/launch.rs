@@ -59,6 +59,17 @@ pub struct LaunchArgs {
     /// docs/kinova.md).
     #[arg(long, value_enum, default_value = "sim")]
     pub arm_backend: ArmBackendChoice,
+    /// What the cell's cameras publish: `detections` (simulated tag poses
+    /// with noise) or `synthetic` (sim-world renders grey frames and
+    /// tag-filter detects the tags in them; docs/perception.md).
+    #[arg(long, value_enum, default_value = "detections")]
+    pub camera: sim::world::CameraMode,
+    /// Synthetic frames per second of simulated time (`--camera synthetic`).
+    #[arg(long, default_value_t = 5.0)]
+    pub frame_hz: f64,
+    /// Draw the hands into synthetic frames, hiding the tags under them.
+    #[arg(long)]
+    pub occlude_hands: bool,
 }
 
 /// `bgbg launch --arm-backend`.
@@ -189,16 +200,30 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
         v
     };
     let seed = args.seed.to_string();
+    let frame_hz = args.frame_hz.to_string();
+    let mut world = vec!["--seed", &seed];
+    if args.camera == sim::world::CameraMode::Synthetic {
+        world.extend(["--camera", "synthetic", "--frame-hz", &frame_hz]);
+        if args.occlude_hands {
+            world.push("--occlude-hands");
+        }
+    }
     let mut out = vec![
         Spec {
             name: "sim-world".into(),
             program: binary("sim-world")?,
-            args: common(&["--seed", &seed]),
+            args: common(&world),
         },
         Spec {
             name: "tag-filter".into(),
             program: binary("tag-filter")?,
-            args: common(&[]),
+            // Tags of the default size are about 20 pixels wide in the
+            // synthetic 1280×720 frames: too few cells for decimation.
+            args: common(if args.camera == sim::world::CameraMode::Synthetic {
+                &["--decimate", "1"]
+            } else {
+                &[]
+            }),
         },
         Spec {
             name: "world-state".into(),

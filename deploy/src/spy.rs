@@ -5,8 +5,8 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use bus::codec::peek_kind;
 use bus::{
-    decode, BusConfig, ComponentPoses, Detections, HandStateMsg, HandTarget, JointStateMsg, Keys,
-    Message, Node, Progress, Role, SubGoalMsg, WorldSnapshot,
+    decode, BusConfig, ComponentPoses, Detections, Frame, HandStateMsg, HandTarget, JointStateMsg,
+    Keys, Message, Node, Progress, Role, SubGoalMsg, WorldSnapshot,
 };
 use serde::Serialize;
 
@@ -45,6 +45,7 @@ macro_rules! by_kind {
             Some(HandStateMsg::KIND) => Some($f::<HandStateMsg>($bytes)),
             Some(JointStateMsg::KIND) => Some($f::<JointStateMsg>($bytes)),
             Some(Detections::KIND) => Some($f::<Detections>($bytes)),
+            Some(Frame::KIND) => Some($f::<Frame>($bytes)),
             Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes)),
             _ => None,
         }

@@ -1,6 +1,9 @@
 //! The `sim-world` process: owns the simulated table, moves hands (and what
-//! they grasp) to the poses the bridges report, and publishes simulated tag
-//! detections with noise, dropout and latency, exactly where a camera would.
+//! they grasp) to the poses the bridges report, and publishes what its
+//! cameras see: simulated tag detections with noise, dropout and latency
+//! (`--camera detections`, the default), or rendered grey frames of the
+//! table, parts, tags and (optionally) hands (`--camera synthetic`,
+//! `docs/perception.md`), exactly where a camera would.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -8,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{Detections, HandStateMsg, Node, Role, Stream, TagDetection, WirePose};
-use clap::Parser;
+use bus::{Detections, Frame, HandStateMsg, Node, Role, Stream, TagDetection, WirePose};
+use clap::{Parser, ValueEnum};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -29,14 +32,41 @@ pub struct Args {
     /// Seed of the initial poses and of the camera noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// What the cameras publish.
+    #[arg(long, value_enum, default_value_t = CameraMode::Detections)]
+    pub camera: CameraMode,
+    /// Synthetic frames per second of simulated time (rendering costs
+    /// about a core at 1280×720 and 10 Hz).
+    #[arg(long, default_value_t = 5.0)]
+    pub frame_hz: f64,
+    /// Draw the hands into synthetic frames (they then hide tags).
+    #[arg(long)]
+    pub occlude_hands: bool,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
 }
 
+/// What the cameras of the simulated cell publish.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum CameraMode {
+    /// Tag poses with noise (`<prefix>/camera/<name>/detections`).
+    Detections,
+    /// Rendered grey frames (`<prefix>/camera/<name>/image`).
+    Synthetic,
+}
+
 struct Camera<'a> {
     spec: &'a world_state::CameraSpec,
     publisher: bus::TypedPublisher<Detections>,
+    seq: u64,
+}
+
+/// A synthetic camera: its renderer and frame publisher.
+struct Synthetic<'a> {
+    spec: &'a world_state::CameraSpec,
+    renderer: tag_filter::render::Renderer,
+    publisher: bus::TypedPublisher<Frame>,
     seq: u64,
 }
 
@@ -57,16 +87,46 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut cameras = Vec::new();
+    let mut synthetic = Vec::new();
     for spec in &scenario.perception.cameras {
-        let publisher = node
-            .publisher::<Detections>(keys.camera_detections(&spec.name), Stream::Detections)
-            .await?;
-        cameras.push(Camera {
-            spec,
-            publisher,
-            seq: 0,
-        });
+        match args.camera {
+            CameraMode::Detections => {
+                let publisher = node
+                    .publisher::<Detections>(keys.camera_detections(&spec.name), Stream::Detections)
+                    .await?;
+                cameras.push(Camera {
+                    spec,
+                    publisher,
+                    seq: 0,
+                });
+            }
+            CameraMode::Synthetic => {
+                let intrinsics =
+                    tag_filter::camera::Intrinsics::ideal(spec.width, spec.height, spec.hfov_deg);
+                let publisher = node
+                    .publisher::<Frame>(keys.camera_image(&spec.name), Stream::Frames)
+                    .await?;
+                synthetic.push(Synthetic {
+                    spec,
+                    renderer: tag_filter::render::Renderer::new(&intrinsics, 1),
+                    publisher,
+                    seq: 0,
+                });
+            }
+        }
     }
+    if !(args.frame_hz.is_finite() && args.frame_hz > 0.0) {
+        anyhow::bail!("--frame-hz {}: must be positive", args.frame_hz);
+    }
+    let bitmaps = scenario
+        .perception
+        .tags
+        .iter()
+        .map(|t| tag_filter::apriltag::Family::Tag36h11.bitmap(t.id))
+        .collect::<Result<Vec<_>, _>>()
+        .context("tag ids of the scenario (tag36h11 has ids 0..587)")?;
+    let frame_period_s = 1.0 / args.frame_hz;
+    let mut next_frame_s = 0.0;
     let noise = scenario.perception.noise;
     let position_noise = Normal::new(0.0, noise.position_m.max(0.0)).context("noise")?;
     let yaw_noise = Normal::new(0.0, noise.yaw_deg.max(0.0).to_radians()).context("noise")?;
@@ -160,6 +220,60 @@ pub async fn run(args: Args) -> Result<()> {
                     tags,
                 },
             ));
+        }
+        if !synthetic.is_empty() && sim_s >= next_frame_s {
+            next_frame_s = sim_s + frame_period_s;
+            let scene = tag_filter::render::TableScene {
+                parts: table
+                    .poses()
+                    .iter()
+                    .zip(table.specs())
+                    .map(|(p, c)| (*p, c.size))
+                    .collect(),
+                tags: scenario
+                    .perception
+                    .tags
+                    .iter()
+                    .zip(&bitmaps)
+                    .map(|(t, b)| {
+                        let pose = table.poses()[usize::from(t.component.0)] * t.offset;
+                        (b.clone(), t.size, pose)
+                    })
+                    .collect(),
+                hands: if args.occlude_hands {
+                    table
+                        .hands()
+                        .iter()
+                        .map(|h| {
+                            let p = h.pose.translation.vector;
+                            let yaw = world_state::yaw_of(&h.pose);
+                            (world_state::table_pose(p.x, p.y, p.z + 0.08, yaw), 0.04)
+                        })
+                        .collect()
+                } else {
+                    Vec::new()
+                },
+            };
+            for cam in &mut synthetic {
+                let options = tag_filter::render::RenderOptions {
+                    seed: args.seed ^ NOISE_SALT ^ cam.seq,
+                    ..tag_filter::render::RenderOptions::default()
+                };
+                let image = cam.renderer.render(&scene.quads(&cam.spec.pose), &options);
+                cam.seq += 1;
+                let frame = Frame {
+                    seq: cam.seq,
+                    stamp_us,
+                    width: cam.spec.width,
+                    height: cam.spec.height,
+                    pan_tilt: None,
+                    pixels: image.pixels,
+                };
+                if let Err(e) = cam.publisher.put(&frame).await {
+                    node.set_error(format!("publish frame: {e}"));
+                }
+                node.count("frames");
+            }
         }
         while outbox
             .front()

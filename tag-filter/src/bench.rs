@@ -301,6 +301,7 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
                 (TablePrior::Free, &mut out.bundle),
                 (TablePrior::Resting(top), &mut out.bundle_table),
             ] {
+                let resting = matches!(prior, TablePrior::Resting(_));
                 let t0 = Instant::now();
                 let e = estimate(
                     &tags,
@@ -311,7 +312,7 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
                     prior,
                     &choice,
                 );
-                if matches!(prior, TablePrior::Resting(_)) {
+                if resting {
                     out.estimate_us.push(t0.elapsed().as_secs_f64() * 1e6);
                 }
                 if let Ok(e) = e {

@@ -12,8 +12,9 @@
 //! 4. [`crate::pose::choose`]: the clearly better fit, else the one lying
 //!    flatter on the table, else the one nearer the previous filtered pose;
 //! 5. with the table prior, roll and pitch are fixed to the table's (and z
-//!    too for a part resting at a known height) and `(x, y, [z,] yaw)`
-//!    re-solved on the image ([`crate::pose::on_table`]).
+//!    too for a part resting at a known height, or at the support height —
+//!    table or another part's top — the image agrees with) and
+//!    `(x, y, [z,] yaw)` re-solved on the image ([`crate::pose::on_table`]).
 //!
 //! Quality published with the pose: tags seen, RMS reprojection error in
 //! pixels, the ambiguity ratio, and why the solution was chosen.
@@ -37,7 +38,7 @@ pub struct TagModel {
 }
 
 /// How much the table constrains a component.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum TablePrior {
     /// No constraint: the full 6-degree-of-freedom bundle pose.
     Free,
@@ -45,6 +46,18 @@ pub enum TablePrior {
     Flat,
     /// Flat and resting with the component's origin at this height, m.
     Resting(f64),
+    /// Flat, and resting at one of these heights (m) if the image allows:
+    /// the support's height nearest the flat solution's z, within
+    /// `within` m, is taken when fixing z there costs at most twice the
+    /// flat solution's image error plus 0.5 px² per corner (noise); else
+    /// the flat solution (a carried part).
+    Supported {
+        /// Candidate heights of the component's origin (on the table, on
+        /// top of each other part).
+        heights: Vec<f64>,
+        /// Largest distance of the flat z from a support height, m.
+        within: f64,
+    },
 }
 
 /// A component's pose from one camera frame.
@@ -126,14 +139,32 @@ pub fn estimate(
         pose::solve(&points, &seeds).map_err(|e| BundleError::Geometry(e.to_string()))?;
     let (chosen_solution, chosen) = choose(&solutions, camera_in_table, previous, choice);
     let mut in_table = camera_in_table * chosen_solution.pose;
-    let height = match prior {
+    let height = match &prior {
         TablePrior::Free => None,
-        TablePrior::Flat => Some(None),
-        TablePrior::Resting(h) => Some(Some(h)),
+        TablePrior::Flat | TablePrior::Supported { .. } => Some(None),
+        TablePrior::Resting(h) => Some(Some(*h)),
     };
     if let Some(height) = height {
-        if let Some((flat, _)) = on_table(&points, camera_in_table, &in_table, height) {
+        if let Some((flat, cost)) = on_table(&points, camera_in_table, &in_table, height) {
             in_table = flat;
+            if let TablePrior::Supported { heights, within } = &prior {
+                // Normalised-coordinate noise of 0.5 px² per corner.
+                let noise = 0.5 * points.len() as f64 / (camera.fx * camera.fy);
+                let z = in_table.translation.vector.z;
+                let nearest = heights
+                    .iter()
+                    .copied()
+                    .filter(|h| (h - z).abs() <= *within)
+                    .min_by(|a, b| (a - z).abs().total_cmp(&(b - z).abs()));
+                if let Some(h) = nearest {
+                    if let Some((rest, c)) = on_table(&points, camera_in_table, &in_table, Some(h))
+                    {
+                        if c <= 2.0 * cost + noise {
+                            in_table = rest;
+                        }
+                    }
+                }
+            }
         }
     }
     let object: Vec<Point3<f64>> = points.iter().map(|c| c.object).collect();

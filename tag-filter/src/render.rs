@@ -90,11 +90,9 @@ pub struct Light {
     pub white: f32,
 }
 
-/// Rendering options.
+/// Rendering options (the sampling is the [`Renderer`]'s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderOptions {
-    /// Samples per pixel side (antialiasing).
-    pub supersample: u32,
     /// Gaussian blur σ, pixels (defocus), 0 for none.
     pub blur_px: f64,
     /// Sensor noise σ, grey levels, 0 for none.
@@ -110,7 +108,6 @@ pub struct RenderOptions {
 impl Default for RenderOptions {
     fn default() -> Self {
         Self {
-            supersample: 3,
             blur_px: 0.6,
             noise: 2.0,
             background: 90,
@@ -264,6 +261,57 @@ impl Renderer {
         let x1 = (hi.x + margin).ceil().clamp(0.0, w);
         let y1 = (hi.y + margin).ceil().clamp(0.0, h);
         (x1 > x0 && y1 > y0).then_some((x0 as usize, y0 as usize, x1 as usize, y1 as usize))
+    }
+}
+
+/// What a camera above the table sees, as quads in the camera frame.
+#[derive(Debug, Clone, Default)]
+pub struct TableScene {
+    /// Parts: pose in the table frame and size (the top face is drawn).
+    pub parts: Vec<(Isometry3<f64>, Vector3<f64>)>,
+    /// Tags: bitmap, edge of the black square (m) and pose in the table
+    /// frame.
+    pub tags: Vec<(TagBitmap, f64, Isometry3<f64>)>,
+    /// Hands: the gripper seen from above as a dark square of this half
+    /// extent (m) at each pose in the table frame; empty for no occlusion.
+    pub hands: Vec<(Isometry3<f64>, f64)>,
+}
+
+impl TableScene {
+    /// The quads seen by a camera at `camera_in_table`: the table, each
+    /// part's top face, its tags just above it, and the hands.
+    #[must_use]
+    pub fn quads(&self, camera_in_table: &Isometry3<f64>) -> Vec<Quad> {
+        let to_camera = camera_in_table.inverse();
+        let mut out = Vec::with_capacity(1 + self.parts.len() + self.tags.len() + self.hands.len());
+        out.push(Quad {
+            pose: to_camera,
+            half: Vector2::new(5.0, 5.0),
+            texture: Texture::Uniform(70),
+        });
+        for (pose, size) in &self.parts {
+            out.push(Quad {
+                pose: to_camera * pose * Isometry3::translation(0.0, 0.0, size.z / 2.0),
+                half: Vector2::new(size.x / 2.0, size.y / 2.0),
+                texture: Texture::Uniform(160),
+            });
+        }
+        for (bitmap, size, pose) in &self.tags {
+            // A hair above the face, so the tag wins the depth test.
+            out.push(Quad::tag(
+                to_camera * pose * Isometry3::translation(0.0, 0.0, 1e-4),
+                bitmap.clone(),
+                *size,
+            ));
+        }
+        for (pose, half) in &self.hands {
+            out.push(Quad {
+                pose: to_camera * pose,
+                half: Vector2::new(*half, *half),
+                texture: Texture::Uniform(40),
+            });
+        }
+        out
     }
 }
 

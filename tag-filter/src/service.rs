@@ -6,14 +6,19 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{ComponentPose, ComponentPoses, Detections, Keys, Node, Role, Stream, WirePose};
+use bus::{ComponentPose, ComponentPoses, Detections, Frame, Keys, Node, Role, Stream, WirePose};
 use clap::Parser;
 use nalgebra::Isometry3;
 use world_state::{ComponentId, Scenario};
 use zenoh::handlers::FifoChannel;
 
+use crate::apriltag::{Detector, DetectorConfig, Family, GreyView};
+use crate::bundle::{estimate, TablePrior, TagModel};
+use crate::camera::Intrinsics;
+use crate::detect::reject_duplicates;
 use crate::filter::{AlphaBeta, Gains};
 use crate::fusion::{component_from_tag, fuse, Consistency};
+use crate::pose::Choice;
 
 /// tag-filter: AprilTag detections to filtered component poses.
 #[derive(Debug, Parser)]
@@ -33,10 +38,16 @@ pub struct Args {
     /// Largest angular disagreement, degrees.
     #[arg(long, default_value_t = 5.0)]
     pub max_angle_error_deg: f64,
+    /// Detector decimation for camera frames (1 = full resolution).
+    #[arg(long, default_value_t = 2.0)]
+    pub decimate: f32,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
 }
+
+/// One frame's estimates of each component's pose, weighted.
+type Estimates = HashMap<ComponentId, Vec<(Isometry3<f64>, f64)>>;
 
 /// Run the filter.
 ///
@@ -54,6 +65,42 @@ pub async fn run(args: Args) -> Result<()> {
         .with(FifoChannel::new(256))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    // Camera frames (`--camera synthetic` in a simulated cell, or a camera
+    // process): only the latest frame of each camera is kept.
+    let images = node
+        .session()
+        .declare_subscriber(keys.all_images())
+        .with(FifoChannel::new(4))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let mut detector = Detector::new(
+        &[Family::Tag36h11],
+        DetectorConfig {
+            quad_decimate: args.decimate,
+            ..DetectorConfig::default()
+        },
+    )?;
+    let intrinsics: HashMap<&str, Intrinsics> = scenario
+        .perception
+        .cameras
+        .iter()
+        .map(|c| {
+            (
+                c.name.as_str(),
+                Intrinsics::ideal(c.width, c.height, c.hfov_deg),
+            )
+        })
+        .collect();
+    // Each component's tags, as the bundle solver wants them.
+    let mut models: Vec<Vec<TagModel>> = vec![Vec::new(); scenario.components.len()];
+    for t in &scenario.perception.tags {
+        models[usize::from(t.component.0)].push(TagModel {
+            id: t.id,
+            size: t.size,
+            offset: t.offset,
+        });
+    }
+    let choice = Choice::default();
     let publisher = node
         .publisher::<ComponentPoses>(keys.tags_components(), Stream::WorldState)
         .await?;
@@ -96,6 +143,8 @@ pub async fn run(args: Args) -> Result<()> {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
             _ = publish_every.tick() => {}
         }
+        // Estimates per frame: (stamp, per component [(pose, weight)]).
+        let mut frames: Vec<(u64, Estimates)> = Vec::new();
         while let Ok(Some(sample)) = detections.try_recv() {
             let Some(frame) = node.decode_sample::<Detections>(&sample) else {
                 continue;
@@ -105,8 +154,7 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("unknown_camera");
                 continue;
             };
-            let mut per_component: HashMap<ComponentId, Vec<(Isometry3<f64>, f64)>> =
-                HashMap::new();
+            let mut per_component = Estimates::new();
             for tag in &frame.tags {
                 let Some((component, offset)) = tags.get(&tag.tag_id) else {
                     node.count("unknown_tag");
@@ -120,6 +168,103 @@ pub async fn run(args: Args) -> Result<()> {
                     tag.quality.max(1e-3),
                 ));
             }
+            frames.push((frame.stamp_us, per_component));
+        }
+        // Frames: the latest per camera; older ones are dropped (counted).
+        let mut latest: HashMap<String, Frame> = HashMap::new();
+        while let Ok(Some(sample)) = images.try_recv() {
+            let Some(frame) = node.decode_sample::<Frame>(&sample) else {
+                continue;
+            };
+            let camera_name = Keys::segment_from_end(sample.key_expr().as_str(), 1)
+                .unwrap_or("")
+                .to_owned();
+            if latest.insert(camera_name, frame).is_some() {
+                node.count("dropped_frames");
+            }
+        }
+        let mut names: Vec<String> = latest.keys().cloned().collect();
+        names.sort();
+        for name in names {
+            let Some(frame) = latest.remove(&name) else {
+                continue;
+            };
+            let (Some(camera_in_table), Some(intrinsics)) =
+                (cameras.get(name.as_str()), intrinsics.get(name.as_str()))
+            else {
+                node.count("unknown_camera");
+                continue;
+            };
+            if (frame.width, frame.height) != (intrinsics.width, intrinsics.height) {
+                node.set_error(format!(
+                    "camera {name}: frame {}×{} but the scenario says {}×{}",
+                    frame.width, frame.height, intrinsics.width, intrinsics.height
+                ));
+                continue;
+            }
+            let found = match detector.detect(GreyView {
+                width: frame.width as usize,
+                height: frame.height as usize,
+                pixels: &frame.pixels,
+            }) {
+                Ok(f) => f,
+                Err(e) => {
+                    node.set_error(format!("camera {name}: {e}"));
+                    continue;
+                }
+            };
+            let (found, rejected) = reject_duplicates(found);
+            for _ in &rejected {
+                node.count("duplicated_tag");
+            }
+            node.count("frames_detected");
+            for _ in &found {
+                node.count("tags_detected");
+            }
+            let mut per_component = Estimates::new();
+            // Parts rest on the table or on other parts: the heights their
+            // origins can rest at, from the filtered poses.
+            let tops: Vec<f64> = filters
+                .iter()
+                .zip(&scenario.components)
+                .filter_map(|(f, c)| {
+                    f.as_ref()
+                        .map(|(f, _)| f.pose().translation.vector.z + c.size.z / 2.0)
+                })
+                .collect();
+            for (c, model) in models.iter().enumerate() {
+                if model.is_empty() {
+                    continue;
+                }
+                let half = scenario.components[c].size.z / 2.0;
+                let mut heights = vec![half];
+                heights.extend(tops.iter().map(|t| t + half));
+                let previous = filters[c].as_ref().map(|(f, _)| f.pose());
+                match estimate(
+                    model,
+                    &found,
+                    intrinsics,
+                    camera_in_table,
+                    previous.as_ref(),
+                    TablePrior::Supported {
+                        heights,
+                        within: 0.015,
+                    },
+                    &choice,
+                ) {
+                    Ok(e) => {
+                        let id = ComponentId(u16::try_from(c).unwrap_or(u16::MAX));
+                        // Weight: tags seen, less for a poor fit.
+                        let weight = e.tags_seen as f64 / (1.0 + e.reprojection_px);
+                        per_component.entry(id).or_default().push((e.pose, weight));
+                    }
+                    Err(crate::bundle::BundleError::NotSeen) => {}
+                    Err(_) => node.count("unsolved_component"),
+                }
+            }
+            frames.push((frame.stamp_us, per_component));
+        }
+        for (stamp_us, per_component) in frames {
             // Fixed order: the filter state must not depend on hash order.
             let mut ids: Vec<ComponentId> = per_component.keys().copied().collect();
             ids.sort();
@@ -131,14 +276,14 @@ pub async fn run(args: Args) -> Result<()> {
                 for _ in 0..rejected {
                     node.count("rejected_tag");
                 }
-                let t = frame.stamp_us as f64 / 1e6;
+                let t = stamp_us as f64 / 1e6;
                 let slot = &mut filters[usize::from(id.0)];
                 match slot {
                     Some((f, seen)) => {
                         f.update(&pose, t, &gains);
-                        *seen = (*seen).max(frame.stamp_us);
+                        *seen = (*seen).max(stamp_us);
                     }
-                    None => *slot = Some((AlphaBeta::new(&pose, t), frame.stamp_us)),
+                    None => *slot = Some((AlphaBeta::new(&pose, t), stamp_us)),
                 }
             }
         }
@@ -161,6 +306,7 @@ pub async fn run(args: Args) -> Result<()> {
         }
         seq += 1;
         let stale = components.iter().filter(|c| c.stale).count();
+        let perceived = components.len();
         if let Err(e) = publisher
             .put(&ComponentPoses {
                 seq,
@@ -172,5 +318,6 @@ pub async fn run(args: Args) -> Result<()> {
             node.set_error(format!("publish: {e}"));
         }
         node.set_field("stale_components", serde_json::json!(stale));
+        node.set_field("perceived_components", serde_json::json!(perceived));
     }
 }

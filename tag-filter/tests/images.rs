@@ -354,3 +354,103 @@ fn perspective_scenes_at_known_poses_bundle_and_table_prior_make_yaw_trustworthy
         assert!(med(&r.bundle_table.position) <= med(&r.single_table.position));
     }
 }
+
+#[test]
+fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() {
+    use tag_filter::bundle::{estimate, TablePrior, TagModel};
+    use tag_filter::pose::Choice;
+    use tag_filter::render::TableScene;
+    let path: PathBuf = [
+        env!("CARGO_MANIFEST_DIR"),
+        "..",
+        "tests",
+        "data",
+        "square-in-view.toml",
+    ]
+    .iter()
+    .collect();
+    let scenario = world_state::Scenario::load(&path).expect("scenario");
+    let cam_spec = &scenario.perception.cameras[0];
+    let cam = Intrinsics::ideal(cam_spec.width, cam_spec.height, cam_spec.hfov_deg);
+    let goals: Vec<Isometry3<f64>> = scenario.components.iter().map(|c| c.goal).collect();
+    let scene = TableScene {
+        parts: scenario
+            .components
+            .iter()
+            .map(|c| (c.goal, c.size))
+            .collect(),
+        tags: scenario
+            .perception
+            .tags
+            .iter()
+            .map(|t| {
+                let b = Family::Tag36h11.bitmap(t.id).expect("bitmap");
+                (b, t.size, goals[usize::from(t.component.0)] * t.offset)
+            })
+            .collect(),
+        hands: Vec::new(),
+    };
+    let image =
+        Renderer::new(&cam, 2).render(&scene.quads(&cam_spec.pose), &RenderOptions::default());
+    let mut detector = Detector::new(
+        &[Family::Tag36h11],
+        DetectorConfig {
+            quad_decimate: 1.0,
+            ..DetectorConfig::default()
+        },
+    )
+    .expect("detector");
+    let found = detector.detect(image.view()).expect("detect");
+    assert_eq!(
+        found.len(),
+        scenario.perception.tags.len(),
+        "every tag seen"
+    );
+    for c in &scenario.components {
+        let model: Vec<TagModel> = scenario
+            .perception
+            .tags
+            .iter()
+            .filter(|t| t.component == c.id)
+            .map(|t| TagModel {
+                id: t.id,
+                size: t.size,
+                offset: t.offset,
+            })
+            .collect();
+        // The supports: the table, and the top of every other part.
+        let half = c.size.z / 2.0;
+        let mut heights = vec![half];
+        heights.extend(
+            scenario
+                .components
+                .iter()
+                .filter(|o| o.id != c.id)
+                .map(|o| o.goal.translation.vector.z + o.size.z / 2.0 + half),
+        );
+        let prior = TablePrior::Supported {
+            heights,
+            within: 0.015,
+        };
+        let e = estimate(
+            &model,
+            &found,
+            &cam,
+            &cam_spec.pose,
+            None,
+            prior,
+            &Choice::default(),
+        )
+        .expect("estimate");
+        let dp = (e.pose.translation.vector - c.goal.translation.vector).norm();
+        let dr = e.pose.rotation.angle_to(&c.goal.rotation).to_degrees();
+        // (The pins' goals sit 2 mm into the beams they stand on; seen
+        // resting on a beam top, a pin is put 2 mm above its goal.)
+        assert!(
+            dp < 0.0025 && dr < 0.2,
+            "{}: {dp} m, {dr}° ({:?})",
+            c.name,
+            e.chosen
+        );
+    }
+}

@@ -50,18 +50,28 @@ impl Cell {
     }
 
     fn start_for(scenario: &str, seed: u64, timeout_s: u32, extra: &[&str]) -> Self {
+        Self::launch(
+            &tests::scenario_path(scenario),
+            seed,
+            timeout_s,
+            10.0,
+            extra,
+        )
+    }
+
+    fn launch(scenario: &Path, seed: u64, timeout_s: u32, speed: f64, extra: &[&str]) -> Self {
         let dir = tempfile::tempdir().expect("run dir");
         let port = free_port();
         let hub = format!("tcp/127.0.0.1:{port}");
         let prefix = format!("test-{port}");
         let child = Command::new(bgbg())
             .args(["launch", "--scenario"])
-            .arg(tests::scenario_path(scenario))
+            .arg(scenario)
             .args([
                 "--seed",
                 &seed.to_string(),
                 "--speed",
-                "10",
+                &speed.to_string(),
                 "--timeout",
                 &timeout_s.to_string(),
             ])
@@ -1060,4 +1070,38 @@ fn a_recorded_cell_run_reads_back_in_bgbg_inspect_and_in_pythons_mcap() {
         serde_json::json!(["x-bgbg", "bgbg.WorldSnapshot"])
     );
     assert_eq!(theirs["meta"]["bgbg"]["seed"], "1");
+}
+
+/// Perception from pixels: sim-world renders its camera's frames, tag-filter
+/// detects the tags in them and solves each part's pose, and the arms work
+/// on what it publishes. (The whole square from pixels is not yet reliable:
+/// docs/perception.md.)
+#[test]
+fn with_a_synthetic_camera_the_parts_are_perceived_from_rendered_frames_and_arms_place_them() {
+    let _serial = one_cell_at_a_time();
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/square-in-view.toml");
+    let cell = Cell::launch(&scenario, 1, 90, 2.0, &["--camera", "synthetic"]);
+    let keys = Keys::new(&cell.prefix).expect("keys");
+    let rt = runtime();
+    rt.block_on(async {
+        let session = client(&cell.hub).await;
+        let filter_key = keys.status(bus::Role::TagFilter, "main");
+        let perceived = wait_for("all 8 parts perceived from frames", Duration::from_secs(40), async || {
+            let s = status(&session, &filter_key).await?;
+            (s["perceived_components"] == 8 && s["stale_components"] == 0)
+                .then_some(s)
+        })
+        .await;
+        let tags = perceived["counters"]["tags_detected"].as_u64().unwrap_or(0);
+        let frames = perceived["counters"]["frames_detected"].as_u64().unwrap_or(0);
+        assert!(frames > 0 && tags >= 8 * frames, "{perceived}");
+        // Progress on what the camera saw: one more part placed than when
+        // perception first covered them all.
+        let before = placed(&session, &keys).await;
+        wait_for("a part placed", Duration::from_secs(60), async || {
+            (placed(&session, &keys).await > before).then_some(())
+        })
+        .await;
+        eprintln!("synthetic camera: {frames} frames, {tags} tags detected, {before} placed at first full view");
+    });
 }

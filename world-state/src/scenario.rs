@@ -269,9 +269,22 @@ impl Default for RuntimeParams {
 pub struct CameraSpec {
     /// Name (a bus key segment).
     pub name: String,
-    /// Camera pose in the table frame (extrinsics).
+    /// Camera pose in the table frame (extrinsics): the optical frame (x
+    /// right, y down, z forward).
     pub pose: Isometry3<f64>,
+    /// Image width, pixels (the synthetic camera's, and the frame size
+    /// tag-filter expects).
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Horizontal field of view of the ideal pinhole model, degrees.
+    pub hfov_deg: f64,
 }
+
+/// Default camera image size and field of view: 1280×720 (a mono8 frame of
+/// 900 KiB, inside the bus's 1 MiB bound) and 70° (a RealSense D435's
+/// colour camera is 69°, Intel's datasheet).
+pub const DEFAULT_CAMERA: (u32, u32, f64) = (1280, 720, 70.0);
 
 /// An AprilTag fixed to a component.
 #[derive(Debug, Clone, PartialEq)]
@@ -412,6 +425,9 @@ struct RawCamera {
     name: String,
     /// `[x, y, z, roll_deg, pitch_deg, yaw_deg]`.
     pose: [f64; 6],
+    width: Option<u32>,
+    height: Option<u32>,
+    hfov_deg: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -780,8 +796,25 @@ impl Checker<'_> {
             }
             self.finite(&format!("{field}.pose"), &c.pose)?;
             let [x, y, z, roll, pitch, yaw] = c.pose;
+            let (width, height) = (
+                c.width.unwrap_or(DEFAULT_CAMERA.0),
+                c.height.unwrap_or(DEFAULT_CAMERA.1),
+            );
+            let hfov_deg = c.hfov_deg.unwrap_or(DEFAULT_CAMERA.2);
+            if width == 0 || height == 0 || width > 16_384 || height > 16_384 {
+                return Err(self.fail(
+                    format!("{field}.width"),
+                    format!("{width}×{height}: sides must be 1..=16384 pixels"),
+                ));
+            }
+            if !(hfov_deg.is_finite() && hfov_deg > 1.0 && hfov_deg < 170.0) {
+                return Err(self.fail(format!("{field}.hfov_deg"), "must be in (1, 170)"));
+            }
             cameras.push(CameraSpec {
                 name: c.name.clone(),
+                width,
+                height,
+                hfov_deg,
                 pose: Isometry3::from_parts(
                     nalgebra::Translation3::new(x, y, z),
                     nalgebra::UnitQuaternion::from_euler_angles(
@@ -796,6 +829,9 @@ impl Checker<'_> {
             // Default: one camera 1.5 m above the table origin, looking down.
             cameras.push(CameraSpec {
                 name: "top".into(),
+                width: DEFAULT_CAMERA.0,
+                height: DEFAULT_CAMERA.1,
+                hfov_deg: DEFAULT_CAMERA.2,
                 pose: Isometry3::from_parts(
                     nalgebra::Translation3::new(0.0, 0.0, 1.5),
                     nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
