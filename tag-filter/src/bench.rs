@@ -20,7 +20,8 @@ use crate::bundle::{estimate, TablePrior, TagModel};
 use crate::camera::Intrinsics;
 use crate::detect::reject_duplicates;
 use crate::pose::{tag_corners, Choice};
-use crate::render::{Quad, RenderOptions, Renderer, Texture};
+use crate::render::{RenderOptions, Renderer, TableScene};
+use world_state::{wrap_angle, yaw_of};
 
 /// What to measure.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,21 +80,6 @@ pub struct BenchResult {
 
 const BEAM: Vector3<f64> = Vector3::new(0.5, 0.042, 0.042);
 
-fn yaw_of(q: &UnitQuaternion<f64>) -> f64 {
-    let x = q * Vector3::x();
-    x.y.atan2(x.x)
-}
-
-fn wrap_deg(a: f64) -> f64 {
-    let mut d = a.to_degrees() % 360.0;
-    if d > 180.0 {
-        d -= 360.0;
-    } else if d < -180.0 {
-        d += 360.0;
-    }
-    d.abs()
-}
-
 fn record(errors: &mut Errors, got: &Isometry3<f64>, truth: &Isometry3<f64>) {
     errors
         .position
@@ -103,7 +89,7 @@ fn record(errors: &mut Errors, got: &Isometry3<f64>, truth: &Isometry3<f64>) {
         .push(got.rotation.angle_to(&truth.rotation).to_degrees());
     errors
         .yaw_deg
-        .push(wrap_deg(yaw_of(&got.rotation) - yaw_of(&truth.rotation)));
+        .push(wrap_angle(yaw_of(got) - yaw_of(truth)).abs().to_degrees());
 }
 
 /// `tag-filter bench`'s options.
@@ -189,7 +175,7 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
         },
     ];
     let choice = Choice::default();
-    for scene in 0..config.scenes {
+    for index in 0..config.scenes {
         // Camera ~1 m from the part, looking down (optical z = −table z).
         let tilt = if config.frontal {
             0.0
@@ -220,30 +206,17 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
                 rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             ),
         );
-        let table_in_camera = camera_in_table.inverse();
-        let beam_in_camera = table_in_camera * truth;
-        let mut quads = vec![
-            // The table.
-            Quad {
-                pose: table_in_camera,
-                half: nalgebra::Vector2::new(3.0, 3.0),
-                texture: Texture::Uniform(70),
-            },
-            // The beam's top face.
-            Quad {
-                pose: beam_in_camera * Isometry3::translation(0.0, 0.0, top),
-                half: nalgebra::Vector2::new(BEAM.x / 2.0, BEAM.y / 2.0),
-                texture: Texture::Uniform(160),
-            },
-        ];
+        let beam_in_camera = camera_in_table.inverse() * truth;
+        let mut scene = TableScene {
+            parts: vec![(truth, BEAM)],
+            ..TableScene::default()
+        };
         let mut visible = Vec::new();
         for tag in &tags {
-            // A hair above the face, so the tag wins the depth test.
-            let pose = beam_in_camera * tag.offset * Isometry3::translation(0.0, 0.0, 1e-4);
             let bitmap = Family::Tag36h11
                 .bitmap(tag.id)
                 .map_err(|_| crate::apriltag::DetectError::Allocation("a tag bitmap"))?;
-            quads.push(Quad::tag(pose, bitmap, tag.size));
+            scene.tags.push((bitmap, tag.size, truth * tag.offset));
             let corners: Vec<nalgebra::Vector2<f64>> = tag_corners(tag.size)
                 .iter()
                 .filter_map(|p| camera.project(&(beam_in_camera * tag.offset * p)))
@@ -256,11 +229,12 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
                 visible.push((tag, corners));
             }
         }
+        let quads = scene.quads(&camera_in_table);
         let options = RenderOptions {
             seed: config
                 .seed
                 .wrapping_mul(1_000_003)
-                .wrapping_add(scene as u64),
+                .wrapping_add(index as u64),
             ..RenderOptions::default()
         };
         let image = renderer.render(&quads, &options);

@@ -222,23 +222,10 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("tags_detected");
             }
             let mut per_component = Estimates::new();
-            // Parts rest on the table or on other parts: the heights their
-            // origins can rest at, from the filtered poses.
-            let tops: Vec<f64> = filters
-                .iter()
-                .zip(&scenario.components)
-                .filter_map(|(f, c)| {
-                    f.as_ref()
-                        .map(|(f, _)| f.pose().translation.vector.z + c.size.z / 2.0)
-                })
-                .collect();
             for (c, model) in models.iter().enumerate() {
                 if model.is_empty() {
                     continue;
                 }
-                let half = scenario.components[c].size.z / 2.0;
-                let mut heights = vec![half];
-                heights.extend(tops.iter().map(|t| t + half));
                 let previous = filters[c].as_ref().map(|(f, _)| f.pose());
                 match estimate(
                     model,
@@ -246,10 +233,10 @@ pub async fn run(args: Args) -> Result<()> {
                     intrinsics,
                     camera_in_table,
                     previous.as_ref(),
-                    TablePrior::Supported {
-                        heights,
-                        within: 0.015,
-                    },
+                    // Flat, z free: the support prior would snap a carried
+                    // part passing a support's height onto it (tag-filter
+                    // does not know what is held; docs/perception.md).
+                    TablePrior::Flat,
                     &choice,
                 ) {
                     Ok(e) => {

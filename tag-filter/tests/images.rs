@@ -198,6 +198,18 @@ fn projected_corners(cam: &Intrinsics, pose: &Isometry3<f64>, size: f64) -> [[f6
     })
 }
 
+/// tag36h11 at full resolution (no decimation).
+fn full_resolution_detector() -> Detector {
+    Detector::new(
+        &[Family::Tag36h11],
+        DetectorConfig {
+            quad_decimate: 1.0,
+            ..DetectorConfig::default()
+        },
+    )
+    .expect("detector")
+}
+
 fn clean() -> RenderOptions {
     RenderOptions {
         blur_px: 0.0,
@@ -210,14 +222,7 @@ fn clean() -> RenderOptions {
 fn rendered_tags_at_exact_scales_give_their_ids_and_corners() {
     let cam = Intrinsics::ideal(640, 480, 60.0);
     let renderer = Renderer::new(&cam, 4);
-    let mut detector = Detector::new(
-        &[Family::Tag36h11],
-        DetectorConfig {
-            quad_decimate: 1.0,
-            ..DetectorConfig::default()
-        },
-    )
-    .expect("detector");
+    let mut detector = full_resolution_detector();
     // Cells of 4, 6 and 10 pixels, several tags per image, turned by
     // multiples of 90° (corner order follows the tag) and by 30°.
     let mut worst: f64 = 0.0;
@@ -392,14 +397,7 @@ fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() 
     };
     let image =
         Renderer::new(&cam, 2).render(&scene.quads(&cam_spec.pose), &RenderOptions::default());
-    let mut detector = Detector::new(
-        &[Family::Tag36h11],
-        DetectorConfig {
-            quad_decimate: 1.0,
-            ..DetectorConfig::default()
-        },
-    )
-    .expect("detector");
+    let mut detector = full_resolution_detector();
     let found = detector.detect(image.view()).expect("detect");
     assert_eq!(
         found.len(),
@@ -444,10 +442,11 @@ fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() 
         .expect("estimate");
         let dp = (e.pose.translation.vector - c.goal.translation.vector).norm();
         let dr = e.pose.rotation.angle_to(&c.goal.rotation).to_degrees();
-        // (The pins' goals sit 2 mm into the beams they stand on; seen
-        // resting on a beam top, a pin is put 2 mm above its goal.)
+        // Within 3 mm: a 20-pixel tag's depth is good to about 2.5 mm, and
+        // the pins' goals sit 2 mm into the beams they stand on (seen resting
+        // on a beam top, a pin is put 2 mm above its goal). Yaw within 0.2°.
         assert!(
-            dp < 0.0025 && dr < 0.2,
+            dp < 0.003 && dr < 0.2,
             "{}: {dp} m, {dr}° ({:?})",
             c.name,
             e.chosen

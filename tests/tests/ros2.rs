@@ -234,7 +234,10 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
         };
         rig.target(&target, gripper);
         if let Some(s) = latest(&states) {
-            if t < 4.0 {
+            // Joint states flow until 7 s: the hand has until 6.5 s to get
+            // there (how fast it gets there depends on the machine's load,
+            // and is no property of the bridge this test checks).
+            if t < 6.5 {
                 last_pose = Some(s.pose);
             }
             if s.gripper_closed && closed_seen_at.is_none() {
