@@ -23,8 +23,7 @@ use nalgebra::{Isometry3, Point3, Vector2};
 
 use crate::apriltag::Detection;
 use crate::camera::Intrinsics;
-use crate::detect::{reprojection_px, tag_correspondences};
-use crate::pose::{self, choose, on_table, Choice, Chosen, Correspondence, Solutions};
+use crate::pose::{self, choose, on_table, tag_corners, Choice, Chosen, Correspondence, Solutions};
 
 /// A tag of a component.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -78,6 +77,51 @@ pub struct Estimate {
     pub ambiguity: f64,
 }
 
+/// The correspondences of one tag's corners (undistorted), or why not.
+///
+/// # Errors
+/// A corner outside the lens model's valid field.
+pub fn tag_correspondences(
+    camera: &Intrinsics,
+    corners_cv: &[[f64; 2]; 4],
+    tag_in_object: &Isometry3<f64>,
+    size: f64,
+) -> Result<[Correspondence; 4], String> {
+    let object = tag_corners(size);
+    let mut out = [Correspondence {
+        object: Point3::origin(),
+        image: Vector2::zeros(),
+    }; 4];
+    for (k, (c, o)) in corners_cv.iter().zip(object).enumerate() {
+        let image = camera
+            .undistort(Vector2::new(c[0], c[1]))
+            .ok_or_else(|| format!("corner {k} outside the lens model"))?;
+        out[k] = Correspondence {
+            object: tag_in_object * o,
+            image,
+        };
+    }
+    Ok(out)
+}
+
+/// RMS reprojection error of a pose, pixels (through the lens model).
+#[must_use]
+pub fn reprojection_px(
+    camera: &Intrinsics,
+    pose: &Isometry3<f64>,
+    object: &[Point3<f64>],
+    pixels: &[Vector2<f64>],
+) -> f64 {
+    let mut sum = 0.0;
+    for (o, p) in object.iter().zip(pixels) {
+        match camera.project(&(pose * o)) {
+            Some(uv) => sum += (uv - p).norm_squared(),
+            None => return f64::INFINITY,
+        }
+    }
+    (sum / object.len().max(1) as f64).sqrt()
+}
+
 /// Why a frame gave no pose for a component.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BundleError {
@@ -110,6 +154,7 @@ pub fn estimate(
     let mut pixels: Vec<Vector2<f64>> = Vec::new();
     let mut seeds: Vec<Isometry3<f64>> = Vec::new();
     let mut tags_seen = 0;
+    let mut single: Option<Solutions> = None;
     for tag in tags {
         let Some(d) = detections.iter().find(|d| d.id == tag.id) else {
             continue;
@@ -120,10 +165,19 @@ pub fn estimate(
         // Each tag alone: both of its planar solutions seed the bundle.
         if let Ok(s) = pose::solve(&own, &[]) {
             let inv = tag.offset.inverse();
-            seeds.push(s.best.pose * inv);
+            let moved = |x: pose::Solution| pose::Solution {
+                pose: x.pose * inv,
+                ..x
+            };
+            let s = pose::Solutions {
+                best: moved(s.best),
+                second: s.second.map(moved),
+            };
+            seeds.push(s.best.pose);
             if let Some(second) = s.second {
-                seeds.push(second.pose * inv);
+                seeds.push(second.pose);
             }
+            single = Some(s);
         }
         points.extend(own.iter().map(|c| Correspondence {
             object: tag.offset * c.object,
@@ -135,8 +189,12 @@ pub fn estimate(
     if tags_seen == 0 {
         return Err(BundleError::NotSeen);
     }
-    let solutions =
-        pose::solve(&points, &seeds).map_err(|e| BundleError::Geometry(e.to_string()))?;
+    // One tag: its own solutions are the bundle's (moved to the component);
+    // several: solved jointly from every tag's seeds.
+    let solutions = match (tags_seen, single) {
+        (1, Some(s)) => s,
+        _ => pose::solve(&points, &seeds).map_err(|e| BundleError::Geometry(e.to_string()))?,
+    };
     let (chosen_solution, chosen) = choose(&solutions, camera_in_table, previous, choice);
     let mut in_table = camera_in_table * chosen_solution.pose;
     let height = match &prior {

@@ -5,13 +5,14 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Result};
 use clap::Args as ClapArgs;
-use nalgebra::{Isometry3, Point3, Vector2};
+use nalgebra::{Isometry3, Vector2};
 use serde_json::{json, Value};
 
 use crate::apriltag::{Detection, Detector, DetectorConfig, Family};
+use crate::bundle::{reprojection_px, tag_correspondences};
 use crate::camera::Intrinsics;
 use crate::images;
-use crate::pose::{self, tag_corners, Correspondence, Solution};
+use crate::pose::{self, tag_corners, Solution};
 
 /// Detect AprilTags in image files.
 #[derive(Debug, ClapArgs)]
@@ -241,51 +242,6 @@ pub fn reject_duplicates(
         }
     }
     (kept, rejected)
-}
-
-/// The correspondences of one tag's corners (undistorted), or why not.
-///
-/// # Errors
-/// A corner outside the lens model's valid field.
-pub fn tag_correspondences(
-    camera: &Intrinsics,
-    corners_cv: &[[f64; 2]; 4],
-    tag_in_object: &Isometry3<f64>,
-    size: f64,
-) -> Result<[Correspondence; 4], String> {
-    let object = tag_corners(size);
-    let mut out = [Correspondence {
-        object: Point3::origin(),
-        image: Vector2::zeros(),
-    }; 4];
-    for (k, (c, o)) in corners_cv.iter().zip(object).enumerate() {
-        let image = camera
-            .undistort(Vector2::new(c[0], c[1]))
-            .ok_or_else(|| format!("corner {k} outside the lens model"))?;
-        out[k] = Correspondence {
-            object: tag_in_object * o,
-            image,
-        };
-    }
-    Ok(out)
-}
-
-/// RMS reprojection error of a pose, pixels (through the lens model).
-#[must_use]
-pub fn reprojection_px(
-    camera: &Intrinsics,
-    pose: &Isometry3<f64>,
-    object: &[Point3<f64>],
-    pixels: &[Vector2<f64>],
-) -> f64 {
-    let mut sum = 0.0;
-    for (o, p) in object.iter().zip(pixels) {
-        match camera.project(&(pose * o)) {
-            Some(uv) => sum += (uv - p).norm_squared(),
-            None => return f64::INFINITY,
-        }
-    }
-    (sum / object.len().max(1) as f64).sqrt()
 }
 
 fn tag_pose(camera: &Intrinsics, size: f64, d: &Detection) -> Result<Value, String> {

@@ -525,10 +525,7 @@ pub fn on_table(
     height: Option<f64>,
 ) -> Option<(Isometry3<f64>, f64)> {
     let table_in_camera = camera_in_table.inverse();
-    let yaw = {
-        let x = start.rotation * Vector3::x();
-        x.y.atan2(x.x)
-    };
+    let yaw = world_state::yaw_of(start);
     let t = start.translation.vector;
     let flat = |x: f64, y: f64, z: f64, yaw: f64| {
         Isometry3::from_parts(
