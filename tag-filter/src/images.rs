@@ -119,7 +119,7 @@ fn decode_jpeg_luma(bytes: &[u8]) -> Result<Grey, String> {
     probe.read_info().map_err(|e| e.to_string())?;
     let info = probe.info().ok_or("no JPEG header")?;
     let (w, h) = (usize::from(info.width), usize::from(info.height));
-    if w > MAX_SIDE || h > MAX_SIDE {
+    if w == 0 || h == 0 || w > MAX_SIDE || h > MAX_SIDE {
         return Err(format!("{w}×{h} pixels (sides must be 1..={MAX_SIDE})"));
     }
     let three = info.pixel_format == jpeg_decoder::PixelFormat::RGB24;

@@ -286,6 +286,10 @@ pub struct CameraSpec {
 /// colour camera is 69°, Intel's datasheet).
 pub const DEFAULT_CAMERA: (u32, u32, f64) = (1280, 720, 70.0);
 
+/// Most pixels of a camera frame: a mono8 frame travels on the bus in one
+/// payload of at most [`bus::MAX_PAYLOAD`], less its header and fields.
+pub const MAX_FRAME_PIXELS: u64 = bus::MAX_PAYLOAD as u64 - 64;
+
 /// An AprilTag fixed to a component.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TagSpec {
@@ -801,10 +805,16 @@ impl Checker<'_> {
                 c.height.unwrap_or(DEFAULT_CAMERA.1),
             );
             let hfov_deg = c.hfov_deg.unwrap_or(DEFAULT_CAMERA.2);
-            if width == 0 || height == 0 || width > 16_384 || height > 16_384 {
+            // A mono8 frame must fit the bus's 1 MiB payload bound (its
+            // 5-byte header and a few bytes of fields included).
+            if width == 0 || height == 0 || u64::from(width) * u64::from(height) > MAX_FRAME_PIXELS
+            {
                 return Err(self.fail(
                     format!("{field}.width"),
-                    format!("{width}×{height}: sides must be 1..=16384 pixels"),
+                    format!(
+                        "{width}×{height}: a frame must have 1 to {MAX_FRAME_PIXELS} pixels \
+                         (a mono8 frame on the bus is at most 1 MiB; 1280×800 fits)"
+                    ),
                 ));
             }
             if !(hfov_deg.is_finite() && hfov_deg > 1.0 && hfov_deg < 170.0) {
@@ -1182,6 +1192,23 @@ max = [1.0, 1.0, 0.6]
         assert_eq!(s.perception.tags[0].size, 0.03);
         assert_eq!(field_of(&with("size = 0.0\n")), "perception.tag[0].size");
         assert_eq!(field_of(&with("size = nan\n")), "perception.tag[0].size");
+        let camera = |w: u32, h: u32| {
+            format!("{MINIMAL}\n[[perception.camera]]\nname = \"c\"\npose = [0, 0, 1.5, 180, 0, 0]\nwidth = {w}\nheight = {h}\n")
+        };
+        assert!(Scenario::parse(&camera(1280, 800), "<test>").is_ok());
+        assert_eq!(field_of(&camera(1920, 1080)), "perception.camera[0].width");
+        assert_eq!(field_of(&camera(0, 720)), "perception.camera[0].width");
+        // The largest frame the scenario allows does travel on the bus.
+        let frame = bus::Frame {
+            seq: u64::MAX,
+            stamp_us: u64::MAX,
+            width: 1,
+            height: u32::try_from(MAX_FRAME_PIXELS).expect("fits"),
+            pan_tilt: Some([1.0, 1.0]),
+            pixels: vec![7; usize::try_from(MAX_FRAME_PIXELS).expect("fits")],
+        };
+        let bytes = bus::encode(&frame).expect("fits the bound");
+        assert_eq!(bus::decode::<bus::Frame>(&bytes).expect("decodes"), frame);
     }
 
     #[test]
