@@ -10,7 +10,8 @@ use nalgebra::{Isometry3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, pose_is_finite, uprights_overlap, wrap_angle, yaw_of, ArmId, ArmSpec,
+    pose_feature, pose_is_finite, table_pose_sin_cos, uprights_overlap, yaw_of,
+    yaw_sin_cos, ArmId, ArmSpec,
     ComponentId, ComponentState, Feature, GraspAxis, PlannerParams, Scenario, Workspace,
 };
 
@@ -270,6 +271,8 @@ pub struct Planner {
     grasps: Vec<GraspAxis>,
     /// `sim.contact_slop`: the overlap touching parts may have, m.
     slop: f64,
+    /// `(sin, cos)` of `params.max_rotation` ([`clamped_turn`]).
+    max_turn: (f64, f64),
 }
 
 impl Planner {
@@ -286,6 +289,7 @@ impl Planner {
             shapes: Vec::new(),
             grasps: Vec::new(),
             slop: 0.0,
+            max_turn: params.max_rotation.clamp(0.0, std::f64::consts::PI).sin_cos(),
         }
     }
 
@@ -486,7 +490,7 @@ impl Planner {
                 d2,
                 in_contact(hand_f, &grasp, p.contact_threshold),
                 p.contact_scale,
-            ) * p.repeat_cost.powf(f64::from(repeats));
+            ) * repeat_factor(p.repeat_cost, repeats);
             let rank = if clear_goals {
                 (0, 0.0, f)
             } else {
@@ -686,7 +690,7 @@ impl Planner {
         if grasp == &c.feature {
             return c.goal_feature;
         }
-        let offset = c.pose.inverse() * feature_pose(grasp, yaw_of(&c.pose));
+        let offset = c.pose.inverse() * feature_pose(grasp, &c.pose);
         shifted(&c.goal_feature, &self.grasp_shift(&offset))
     }
 
@@ -849,7 +853,7 @@ impl Planner {
             attractor[4] = c.feature[4];
         }
         let next_c_f = c.feature - p.step_size * goal_loss_gradient(&c.feature, &attractor);
-        let next_c = feature_pose(&next_c_f, yaw_of(&c.pose));
+        let next_c = feature_pose(&next_c_f, &c.pose);
         let desired = next_c * grasp;
         let target = self.constrained_step(hand, &desired);
         TickOutput {
@@ -873,7 +877,7 @@ impl Planner {
     ) -> Isometry3<f64> {
         let p = &self.params;
         let ascent = contact_log_gradient(hand_f, attractor, p.contact_scale) * p.contact_scale;
-        let desired = feature_pose(&(hand_f + p.step_size * ascent), yaw_of(&hand.pose));
+        let desired = feature_pose(&(hand_f + p.step_size * ascent), &hand.pose);
         self.constrained_step(hand, &desired)
     }
 
@@ -891,10 +895,9 @@ impl Planner {
             delta *= p.max_translation / len;
         }
         let alpha = fraction_to_boundary(&self.workspace, &from, &delta, FRACTION_TO_BOUNDARY);
-        let yaw0 = yaw_of(&hand.pose);
-        let dyaw = wrap_angle(yaw_of(desired) - yaw0).clamp(-p.max_rotation, p.max_rotation);
         let to = from + delta * alpha;
-        world_state::table_pose(to.x, to.y, to.z, yaw0 + dyaw)
+        let (sin, cos) = clamped_turn(&hand.pose, desired, self.max_turn);
+        table_pose_sin_cos(to.x, to.y, to.z, sin, cos)
     }
 
     /// Feasibility restoration: a hand found outside its set (a workspace
@@ -999,12 +1002,44 @@ fn aligned_to_place(part: &Feature, place: &Feature, p: &PlannerParams) -> bool 
     position < p.preplace_switch && yaw < p.pregrasp_switch
 }
 
+/// `(sin, cos)` of the yaw a hand at `from` turns to on its way to `to`:
+/// `to`'s, unless that is more than `max_rotation` away (given as its
+/// `(sin m, cos m)`, `m ∈ [0, π]`), then `m` from `from`'s toward it, the
+/// shorter way round (a half turn counts as positive, as `wrap_angle` has
+/// it). The same as clamping `wrap_angle(ψ_to − ψ_from)` to `±m`, in sines
+/// and cosines: the turn `(sin Δ, cos Δ)` is the complex quotient of the
+/// two headings, and `|Δ| ≤ m` exactly when `cos Δ ≥ cos m`.
+fn clamped_turn(
+    from: &Isometry3<f64>,
+    to: &Isometry3<f64>,
+    (m_sin, m_cos): (f64, f64),
+) -> (f64, f64) {
+    let (s0, c0) = yaw_sin_cos(from);
+    let (s1, c1) = yaw_sin_cos(to);
+    let (turn_sin, turn_cos) = (s1 * c0 - c1 * s0, c1 * c0 + s1 * s0);
+    if turn_cos >= m_cos {
+        return (s1, c1);
+    }
+    let m_sin = if turn_sin >= 0.0 { m_sin } else { -m_sin };
+    (s0 * m_cos + c0 * m_sin, c0 * m_cos - s0 * m_sin)
+}
+
+/// The repeat cost `ρ^r` of a part let go of `r` times; `r = 0`, nearly
+/// every part every tick, without a call to `powf`.
+fn repeat_factor(repeat_cost: f64, repeats: u32) -> f64 {
+    if repeats == 0 {
+        1.0
+    } else {
+        repeat_cost.powf(f64::from(repeats))
+    }
+}
+
 /// The pose `f` (features) moved by `shift` in its own frame.
 fn shifted(f: &Feature, shift: &Vector3<f64>) -> Feature {
     if shift == &Vector3::zeros() {
         return *f;
     }
-    pose_feature(&(feature_pose(f, 0.0) * Translation3::from(*shift)))
+    pose_feature(&(feature_pose(f, &Isometry3::identity()) * Translation3::from(*shift)))
 }
 
 /// Whether a goal loss says "not placed yet": finite and above `ε_g`. A

@@ -13,7 +13,8 @@ pub mod workspace;
 
 pub use feature::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, table_pose, wrap_angle, yaw_of, Feature, FEATURE_DIM,
+    pose_feature, table_pose, table_pose_sin_cos, wrap_angle, yaw_of, yaw_sin_cos, Feature,
+    FEATURE_DIM,
 };
 pub use grasp::{GraspAxis, FINGER_MARGIN};
 pub use model::{

@@ -8,7 +8,7 @@
 
 use nalgebra::{Isometry3, Vector2, Vector3};
 
-use crate::feature::yaw_of;
+use crate::feature::yaw_sin_cos;
 use crate::model::{ComponentId, ComponentSpec};
 
 /// Whether the footprints of two upright cuboids (their rectangles in the
@@ -23,12 +23,19 @@ pub fn footprints_overlap(
     b_half: &Vector3<f64>,
     margin: f64,
 ) -> bool {
+    let d = (b.translation.vector - a.translation.vector).xy();
+    // Footprints whose circumscribed circles are apart are apart along one
+    // of the four normals too (by at least `margin` when it is not
+    // negative): the test most pairs end at, without their headings.
+    let reach = a_half.xy().norm() + b_half.xy().norm();
+    if margin >= 0.0 && d.norm_squared() >= reach * reach {
+        return false;
+    }
     let axes = |pose: &Isometry3<f64>| {
-        let (s, c) = yaw_of(pose).sin_cos();
+        let (s, c) = yaw_sin_cos(pose);
         [Vector2::new(c, s), Vector2::new(-s, c)]
     };
     let (ua, ub) = (axes(a), axes(b));
-    let d = (b.translation.vector - a.translation.vector).xy();
     let radius = |u: &Vector2<f64>, axes: &[Vector2<f64>; 2], half: &Vector3<f64>| {
         half.x * axes[0].dot(u).abs() + half.y * axes[1].dot(u).abs()
     };

@@ -139,23 +139,27 @@ impl Workspace {
     /// without allocating.
     #[must_use]
     pub fn slacks(&self, p: &Vector3<f64>) -> Slacks {
-        let mut out = Slacks {
-            values: [0.0; MAX_CONSTRAINTS],
-            len: 0,
+        let mut values = [0.0; MAX_CONSTRAINTS];
+        for axis in 0..3 {
+            values[2 * axis] = p[axis] - self.min[axis];
+            values[2 * axis + 1] = self.max[axis] - p[axis];
+        }
+        let len = match &self.reach {
+            Some(reach) => {
+                values[6] = reach.radius - (p - reach.base).norm();
+                7
+            }
+            None => 6,
         };
-        self.for_each_constraint(p, |s, _| {
-            out.values[out.len] = s;
-            out.len += 1;
-        });
-        out
+        Slacks { values, len }
     }
 
     /// The smallest slack at `p`: positive strictly inside, negative outside.
+    /// (The slacks of [`Workspace::for_each_constraint`] without their
+    /// gradients: every planner tick asks it of each part.)
     #[must_use]
     pub fn min_slack(&self, p: &Vector3<f64>) -> f64 {
-        let mut least = f64::INFINITY;
-        self.for_each_constraint(p, |s, _| least = least.min(s));
-        least
+        self.slacks(p).iter().fold(f64::INFINITY, |least, s| least.min(*s))
     }
 
     /// Whether `p` lies inside the set shrunk by `margin` metres.
