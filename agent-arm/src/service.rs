@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    HandStateMsg, HandTarget, Keys, Node, Role, Stream, SubGoalMsg, TypedPublisher, WirePose,
+    HandStateMsg, HandTarget, Keys, Node, Role, SubGoalMsg, TypedPublisher, WirePose,
     WorldSnapshot,
 };
 use clap::Parser;
@@ -403,10 +403,10 @@ pub async fn run(args: Args) -> Result<()> {
             .await
             .map_err(err)?,
         subgoal_pub: node
-            .publisher::<SubGoalMsg>(keys.arm_subgoal(&arm.name), Stream::SubGoal)
+            .publisher::<SubGoalMsg>(keys.arm_subgoal(&arm.name))
             .await?,
         target_pub: node
-            .publisher::<HandTarget>(keys.arm_target(&arm.name), Stream::HandTarget)
+            .publisher::<HandTarget>(keys.arm_target(&arm.name))
             .await?,
         arm,
     };

@@ -5,6 +5,7 @@
 
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
+use crate::session::Stream;
 
 /// Largest coordinate accepted on the bus, m. A cell is a few metres; a
 /// bigger number is a fault, not a pose.
@@ -101,6 +102,10 @@ pub trait Message: Serialize + for<'de> Deserialize<'de> {
     const KIND: u16;
     /// Type name used in the zenoh encoding schema, e.g. `bgbg.SubGoal`.
     const NAME: &'static str;
+    /// The stream it travels on: its priority, congestion control and
+    /// express flag ([`crate::qos_for`]), for every publisher of it, a
+    /// replay's included.
+    const STREAM: Stream;
     /// Semantic checks after decoding.
     ///
     /// # Errors
@@ -141,6 +146,7 @@ pub struct WorldSnapshot {
 impl Message for WorldSnapshot {
     const KIND: u16 = 1;
     const NAME: &'static str = "bgbg.WorldSnapshot";
+    const STREAM: Stream = Stream::WorldState;
     fn validate(&self) -> Result<(), Invalid> {
         for c in &self.components {
             c.pose.to_isometry("component pose")?;
@@ -171,6 +177,7 @@ pub struct Progress {
 impl Message for Progress {
     const KIND: u16 = 2;
     const NAME: &'static str = "bgbg.Progress";
+    const STREAM: Stream = Stream::Progress;
     fn validate(&self) -> Result<(), Invalid> {
         finite("normalised loss", self.normalised_loss)?;
         if self.placed > self.total {
@@ -246,6 +253,7 @@ pub struct SubGoalMsg {
 impl Message for SubGoalMsg {
     const KIND: u16 = 3;
     const NAME: &'static str = "bgbg.SubGoal";
+    const STREAM: Stream = Stream::SubGoal;
     fn validate(&self) -> Result<(), Invalid> {
         if self.energy.is_nan() || self.energy < 0.0 {
             return Err(Invalid::OutOfRange("energy"));
@@ -281,6 +289,7 @@ pub struct HandTarget {
 impl Message for HandTarget {
     const KIND: u16 = 4;
     const NAME: &'static str = "bgbg.HandTarget";
+    const STREAM: Stream = Stream::HandTarget;
     fn validate(&self) -> Result<(), Invalid> {
         self.pose.to_isometry("hand target").map(|_| ())
     }
@@ -306,6 +315,7 @@ pub struct HandStateMsg {
 impl Message for HandStateMsg {
     const KIND: u16 = 5;
     const NAME: &'static str = "bgbg.HandState";
+    const STREAM: Stream = Stream::HandState;
     fn validate(&self) -> Result<(), Invalid> {
         self.pose.to_isometry("hand state").map(|_| ())
     }
@@ -333,6 +343,7 @@ pub struct JointStateMsg {
 impl Message for JointStateMsg {
     const KIND: u16 = 8;
     const NAME: &'static str = "bgbg.JointState";
+    const STREAM: Stream = Stream::HandState;
     fn validate(&self) -> Result<(), Invalid> {
         if self.position.len() > MAX_JOINTS || self.velocity.len() != self.position.len() {
             return Err(Invalid::OutOfRange("joint count"));
@@ -380,6 +391,7 @@ impl std::fmt::Debug for Frame {
 impl Message for Frame {
     const KIND: u16 = 9;
     const NAME: &'static str = "bgbg.Frame";
+    const STREAM: Stream = Stream::Frames;
     fn validate(&self) -> Result<(), Invalid> {
         if self.width == 0 || self.height == 0 {
             return Err(Invalid::OutOfRange("frame size"));
@@ -424,6 +436,7 @@ pub struct Detections {
 impl Message for Detections {
     const KIND: u16 = 6;
     const NAME: &'static str = "bgbg.Detections";
+    const STREAM: Stream = Stream::Detections;
     fn validate(&self) -> Result<(), Invalid> {
         for t in &self.tags {
             t.pose.to_isometry("tag pose")?;
@@ -462,6 +475,7 @@ pub struct ComponentPoses {
 impl Message for ComponentPoses {
     const KIND: u16 = 7;
     const NAME: &'static str = "bgbg.ComponentPoses";
+    const STREAM: Stream = Stream::WorldState;
     fn validate(&self) -> Result<(), Invalid> {
         for c in &self.components {
             c.pose.to_isometry("component pose")?;

@@ -17,7 +17,7 @@ use zenoh::Session;
 use crate::codec::{decode, encode, DecodeError};
 use crate::keys::{Keys, Role};
 use crate::messages::Message;
-use crate::session::{encoding_of, qos_for, BusConfig, Stream};
+use crate::session::{encoding_of, qos_for, BusConfig};
 
 /// How often a process logs about bad samples at most (the count is exact).
 const BAD_SAMPLE_LOG_INTERVAL: Duration = Duration::from_secs(5);
@@ -247,17 +247,13 @@ impl Node {
         }
     }
 
-    /// Declare a publisher for `M` on `key` with the stream's QoS and the
-    /// message type's encoding.
+    /// Declare a publisher for `M` on `key` with the QoS of its stream
+    /// ([`Message::STREAM`]) and the message type's encoding.
     ///
     /// # Errors
     /// [`NodeError::Zenoh`].
-    pub async fn publisher<M: Message>(
-        &self,
-        key: String,
-        stream: Stream,
-    ) -> Result<TypedPublisher<M>, NodeError> {
-        let qos = qos_for(stream);
+    pub async fn publisher<M: Message>(&self, key: String) -> Result<TypedPublisher<M>, NodeError> {
+        let qos = qos_for(M::STREAM);
         let publisher = self
             .session
             .declare_publisher(key)

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{Gripper, HandStateMsg, HandTarget, JointStateMsg, Node, Role, Stream, WirePose};
+use bus::{Gripper, HandStateMsg, HandTarget, JointStateMsg, Node, Role, WirePose};
 use clap::{Parser, ValueEnum};
 use world_state::Scenario;
 use zenoh::handlers::FifoChannel;
@@ -201,7 +201,7 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let state_pub = node
-        .publisher::<HandStateMsg>(keys.arm_state(&arm.name), Stream::HandState)
+        .publisher::<HandStateMsg>(keys.arm_state(&arm.name))
         .await?;
     // Our agent's liveliness: when it is gone for `agent_lost_release_ms`,
     // a halted hand lets go of its part (see `Bridge::release_abandoned`).
@@ -228,7 +228,7 @@ pub async fn run(args: Args) -> Result<()> {
         .filter_map(|a| a.mount.as_ref().map(|m| (a.id.0, m.base)))
         .collect();
     let joints_pub = node
-        .publisher::<JointStateMsg>(keys.arm_joints(&arm.name), Stream::HandState)
+        .publisher::<JointStateMsg>(keys.arm_joints(&arm.name))
         .await?;
     let peer_joints = node
         .session()

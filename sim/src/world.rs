@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{Detections, Frame, HandStateMsg, Node, Role, Stream, TagDetection, WirePose};
+use bus::{Detections, Frame, HandStateMsg, Node, Role, TagDetection, WirePose};
 use clap::{Parser, ValueEnum};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -92,7 +92,7 @@ pub async fn run(args: Args) -> Result<()> {
         match args.camera {
             CameraMode::Detections => {
                 let publisher = node
-                    .publisher::<Detections>(keys.camera_detections(&spec.name), Stream::Detections)
+                    .publisher::<Detections>(keys.camera_detections(&spec.name))
                     .await?;
                 cameras.push(Camera {
                     spec,
@@ -104,7 +104,7 @@ pub async fn run(args: Args) -> Result<()> {
                 let intrinsics =
                     tag_filter::camera::Intrinsics::ideal(spec.width, spec.height, spec.hfov_deg);
                 let publisher = node
-                    .publisher::<Frame>(keys.camera_image(&spec.name), Stream::Frames)
+                    .publisher::<Frame>(keys.camera_image(&spec.name))
                     .await?;
                 synthetic.push(Synthetic {
                     spec,

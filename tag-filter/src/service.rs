@@ -6,7 +6,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{ComponentPose, ComponentPoses, Detections, Frame, Keys, Node, Role, Stream, WirePose};
+use bus::{ComponentPose, ComponentPoses, Detections, Frame, Keys, Node, Role, WirePose};
 use clap::Parser;
 use nalgebra::Isometry3;
 use world_state::{ComponentId, Scenario};
@@ -102,7 +102,7 @@ pub async fn run(args: Args) -> Result<()> {
     }
     let choice = Choice::default();
     let publisher = node
-        .publisher::<ComponentPoses>(keys.tags_components(), Stream::WorldState)
+        .publisher::<ComponentPoses>(keys.tags_components())
         .await?;
     let tags: HashMap<u32, (ComponentId, Isometry3<f64>)> = scenario
         .perception

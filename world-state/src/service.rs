@@ -9,7 +9,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, Stream, WirePose,
+    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, WirePose,
     WorldSnapshot,
 };
 use clap::Parser;
@@ -385,10 +385,10 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let snapshot_pub = node
-        .publisher::<WorldSnapshot>(keys.world_snapshot(), Stream::WorldState)
+        .publisher::<WorldSnapshot>(keys.world_snapshot())
         .await?;
     let progress_pub = node
-        .publisher::<Progress>(keys.world_progress(), Stream::Progress)
+        .publisher::<Progress>(keys.world_progress())
         .await?;
     let mut interval = tokio::time::interval(args.bus.period(scenario.runtime.snapshot_hz));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
