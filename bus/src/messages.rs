@@ -3,9 +3,9 @@
 //! host can compare ages. Each type validates itself after decoding:
 //! non-finite or out-of-range numbers are rejected, never acted on.
 
+use crate::session::Stream;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
-use crate::session::Stream;
 
 /// Largest coordinate accepted on the bus, m. A cell is a few metres; a
 /// bigger number is a fault, not a pose.
@@ -111,6 +111,9 @@ pub trait Message: Serialize + for<'de> Deserialize<'de> {
     /// # Errors
     /// [`Invalid`] when a field is not acceptable.
     fn validate(&self) -> Result<(), Invalid>;
+    /// Its `stamp_us` (µs since the Unix epoch, set by the sender), which
+    /// receivers judge staleness by; a replay may set it anew.
+    fn stamp_us_mut(&mut self) -> &mut u64;
 }
 
 /// One component in a world snapshot.
@@ -147,6 +150,9 @@ impl Message for WorldSnapshot {
     const KIND: u16 = 1;
     const NAME: &'static str = "bgbg.WorldSnapshot";
     const STREAM: Stream = Stream::WorldState;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         for c in &self.components {
             c.pose.to_isometry("component pose")?;
@@ -178,6 +184,9 @@ impl Message for Progress {
     const KIND: u16 = 2;
     const NAME: &'static str = "bgbg.Progress";
     const STREAM: Stream = Stream::Progress;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         finite("normalised loss", self.normalised_loss)?;
         if self.placed > self.total {
@@ -254,6 +263,9 @@ impl Message for SubGoalMsg {
     const KIND: u16 = 3;
     const NAME: &'static str = "bgbg.SubGoal";
     const STREAM: Stream = Stream::SubGoal;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         if self.energy.is_nan() || self.energy < 0.0 {
             return Err(Invalid::OutOfRange("energy"));
@@ -290,6 +302,9 @@ impl Message for HandTarget {
     const KIND: u16 = 4;
     const NAME: &'static str = "bgbg.HandTarget";
     const STREAM: Stream = Stream::HandTarget;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         self.pose.to_isometry("hand target").map(|_| ())
     }
@@ -316,6 +331,9 @@ impl Message for HandStateMsg {
     const KIND: u16 = 5;
     const NAME: &'static str = "bgbg.HandState";
     const STREAM: Stream = Stream::HandState;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         self.pose.to_isometry("hand state").map(|_| ())
     }
@@ -344,6 +362,9 @@ impl Message for JointStateMsg {
     const KIND: u16 = 8;
     const NAME: &'static str = "bgbg.JointState";
     const STREAM: Stream = Stream::HandState;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         if self.position.len() > MAX_JOINTS || self.velocity.len() != self.position.len() {
             return Err(Invalid::OutOfRange("joint count"));
@@ -392,6 +413,9 @@ impl Message for Frame {
     const KIND: u16 = 9;
     const NAME: &'static str = "bgbg.Frame";
     const STREAM: Stream = Stream::Frames;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         if self.width == 0 || self.height == 0 {
             return Err(Invalid::OutOfRange("frame size"));
@@ -437,6 +461,9 @@ impl Message for Detections {
     const KIND: u16 = 6;
     const NAME: &'static str = "bgbg.Detections";
     const STREAM: Stream = Stream::Detections;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         for t in &self.tags {
             t.pose.to_isometry("tag pose")?;
@@ -476,6 +503,9 @@ impl Message for ComponentPoses {
     const KIND: u16 = 7;
     const NAME: &'static str = "bgbg.ComponentPoses";
     const STREAM: Stream = Stream::WorldState;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
     fn validate(&self) -> Result<(), Invalid> {
         for c in &self.components {
             c.pose.to_isometry("component pose")?;

@@ -45,6 +45,8 @@ pub enum Command {
     Record(crate::record::RecordArgs),
     /// What an MCAP recording holds: counts per key, time spans, gaps, decode errors.
     Inspect(InspectArgs),
+    /// Publish a recording's messages again at their recorded pace (`docs/recording.md`).
+    Replay(crate::replay::ReplayArgs),
     /// Goal sets: record the current component poses as goals.
     #[command(subcommand)]
     Goals(GoalsCommand),
@@ -233,6 +235,11 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
         }
         Command::Inspect(args) => {
             out!("{}", crate::record::inspect_file(&args.file, args.json)?);
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Replay(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::replay::replay(&args))?;
             Ok(ExitCode::SUCCESS)
         }
     }

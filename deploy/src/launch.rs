@@ -70,6 +70,10 @@ pub struct LaunchArgs {
     /// Draw the hands into synthetic frames, hiding the tags under them.
     #[arg(long)]
     pub occlude_hands: bool,
+    /// Record the cell's bus to this MCAP file (`bgbg record`, started
+    /// before the cell and finished after it; `docs/recording.md`).
+    #[arg(long)]
+    pub record: Option<PathBuf>,
 }
 
 /// `bgbg launch --arm-backend`.
@@ -162,6 +166,9 @@ pub struct DeadProcess {
     pub at_s: f64,
 }
 
+/// Process name of `--record`'s recorder.
+const RECORDER: &str = "record";
+
 struct Spec {
     name: String,
     program: PathBuf,
@@ -208,7 +215,28 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
             world.push("--occlude-hands");
         }
     }
-    let mut out = vec![
+    let mut out = Vec::new();
+    if let Some(file) = &args.record {
+        // First, so that it subscribes before anyone publishes.
+        out.push(Spec {
+            name: RECORDER.into(),
+            program: std::env::current_exe().context("locating bgbg")?,
+            args: vec![
+                "record".into(),
+                "--out".into(),
+                file.display().to_string(),
+                "--prefix".into(),
+                args.prefix.clone(),
+                "--hub".into(),
+                args.hub.clone(),
+                "--scenario".into(),
+                scenario_path.clone(),
+                "--seed".into(),
+                seed.clone(),
+            ],
+        });
+    }
+    out.extend([
         Spec {
             name: "sim-world".into(),
             program: binary("sim-world")?,
@@ -230,7 +258,7 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
             program: binary("world-state")?,
             args: common(&[]),
         },
-    ];
+    ]);
     for arm in &scenario.arms {
         let bridge = match args.arm_backend {
             ArmBackendChoice::Sim => common(&["--arm", &arm.name, "--backend", "sim"]),
@@ -311,6 +339,43 @@ fn spawn(spec: &Spec, run_dir: &Path) -> Result<Child> {
     Ok(child)
 }
 
+/// Wait until `--record`'s recorder is subscribed (its status says
+/// [`crate::record::RECORDING_FIELD`]), at most 10 s.
+async fn wait_for_recorder(
+    node: &Node,
+    keys: &Keys,
+    child: &mut Child,
+    run_dir: &Path,
+) -> Result<()> {
+    let pid = child.id().context("the recorder has no pid")?;
+    let status_key = keys.status(Role::Tool, &format!("record-{pid}"));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while Instant::now() < deadline {
+        if let Ok(Some(status)) = child.try_wait() {
+            bail!(
+                "the recorder exited ({status}) before the cell started: see {}",
+                run_dir
+                    .join("logs")
+                    .join(format!("{RECORDER}.log"))
+                    .display()
+            );
+        }
+        let statuses = crate::spy::statuses(node.session(), keys, Duration::from_millis(200))
+            .await
+            .unwrap_or_default();
+        let subscribed = statuses.iter().any(|(key, text)| {
+            key == &status_key
+                && serde_json::from_str::<serde_json::Value>(text)
+                    .is_ok_and(|v| v.get(crate::record::RECORDING_FIELD).is_some())
+        });
+        if subscribed {
+            return Ok(());
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    bail!("the recorder did not join the bus within 10 s")
+}
+
 fn terminate(children: &mut BTreeMap<String, Child>) {
     for child in children.values_mut() {
         if let Some(pid) = child.id() {
@@ -361,7 +426,11 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     let specs = specs(args, &scenario)?;
     let mut children = BTreeMap::new();
     for spec in &specs {
-        children.insert(spec.name.clone(), spawn(spec, &args.run_dir)?);
+        let mut child = spawn(spec, &args.run_dir)?;
+        if spec.name == RECORDER {
+            wait_for_recorder(&node, &keys, &mut child, &args.run_dir).await?;
+        }
+        children.insert(spec.name.clone(), child);
     }
     tracing::info!(processes = children.len(), hub = %args.hub, "cell started");
     eprintln!(
@@ -415,7 +484,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
         }
         for name in restart {
             children.remove(&name);
-            if args.restart {
+            // A restarted recorder would start its file over.
+            if args.restart && name != RECORDER {
                 if let Some(spec) = specs.iter().find(|s| s.name == name) {
                     eprintln!("bgbg: restarting {name}");
                     children.insert(name.clone(), spawn(spec, &args.run_dir)?);
@@ -452,13 +522,22 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
         died,
         ended_by: ended_by.to_owned(),
     };
-    // Shut the cell down: SIGTERM, then SIGKILL after 2 s; no orphans.
-    terminate(&mut children);
-    let deadline = Instant::now() + Duration::from_secs(2);
-    for child in children.values_mut() {
-        let left = deadline.saturating_duration_since(Instant::now());
-        if tokio::time::timeout(left, child.wait()).await.is_err() {
-            let _ = child.kill().await;
+    // Shut the cell down: SIGTERM, then SIGKILL after 2 s; no orphans. The
+    // recorder last, so that it keeps the cell's last words, with time to
+    // finish its file.
+    let mut recorder: BTreeMap<String, Child> = children
+        .remove(RECORDER)
+        .map(|c| (RECORDER.to_owned(), c))
+        .into_iter()
+        .collect();
+    for (group, grace) in [(&mut children, 2), (&mut recorder, 10)] {
+        terminate(group);
+        let deadline = Instant::now() + Duration::from_secs(grace);
+        for child in group.values_mut() {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if tokio::time::timeout(left, child.wait()).await.is_err() {
+                let _ = child.kill().await;
+            }
         }
     }
     let text = serde_json::to_string_pretty(&result)? + "\n";

@@ -20,6 +20,7 @@ pub mod episode;
 pub mod goals;
 pub mod launch;
 pub mod record;
+pub mod replay;
 pub mod report;
 pub mod spy;
 

@@ -31,6 +31,9 @@ pub const BGBG_ENCODING: &str = "x-bgbg";
 pub const SCHEMA_ENCODING: &str = "x-bgbg-header";
 /// Topic prefix of the decoded twin of a channel.
 pub const JSON_PREFIX: &str = "json/";
+/// Status field of a recorder that is subscribed: the key expression it
+/// records.
+pub const RECORDING_FIELD: &str = "recording";
 /// Name of the metadata record that says what was recorded.
 pub const METADATA_NAME: &str = "bgbg";
 
@@ -368,6 +371,9 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
         .declare_subscriber(&key)
         .await
         .map_err(|e| anyhow::anyhow!("subscribe {key}: {e}"))?;
+    // In the status from here on: `bgbg launch --record` starts the cell
+    // once it reads this.
+    node.set_field(RECORDING_FIELD, serde_json::Value::String(key.clone()));
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("SIGTERM handler")?;
     let deadline = deadline_in(args.duration);
@@ -389,6 +395,7 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
                     now_ns(),
                 )?;
                 written += 1;
+                node.count("recorded");
             }
         }
     }
@@ -441,13 +448,14 @@ pub fn inspect_file(path: &Path, json: bool) -> Result<String> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use bus::{encode, Phase, SubGoalMsg};
 
     const KEY: &str = "bgbg/arm/left/subgoal";
 
-    fn sub_goal(stamp_us: u64) -> Vec<u8> {
+    /// A sub-goal payload with `seq` and `stamp_us` both `stamp_us`.
+    pub(crate) fn sub_goal(stamp_us: u64) -> Vec<u8> {
         encode(&SubGoalMsg {
             arm: 0,
             seq: stamp_us,

@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use bus::codec::peek_kind;
 use bus::{
     decode, BusConfig, ComponentPoses, Detections, Frame, HandStateMsg, HandTarget, JointStateMsg,
-    Keys, Message, Node, Progress, Role, SubGoalMsg, WorldSnapshot,
+    Keys, Message, Node, Progress, Role, Stream, SubGoalMsg, WorldSnapshot,
 };
 use serde::Serialize;
 
@@ -32,21 +32,21 @@ pub struct SpyArgs {
     pub duration: Option<f64>,
 }
 
-/// Apply `$f::<M>(bytes)` for the message type `M` whose kind the payload's
+/// Apply `$f::<M>(bytes, args…)` for the message type `M` whose kind the payload's
 /// header names: `Some(result)`, or `None` for a payload that is no bgbg
 /// message of a known kind. The one list of the bus's message types.
 macro_rules! by_kind {
-    ($bytes:expr, $f:ident) => {
+    ($bytes:expr, $f:ident $(, $arg:expr)*) => {
         match peek_kind($bytes) {
-            Some(WorldSnapshot::KIND) => Some($f::<WorldSnapshot>($bytes)),
-            Some(Progress::KIND) => Some($f::<Progress>($bytes)),
-            Some(SubGoalMsg::KIND) => Some($f::<SubGoalMsg>($bytes)),
-            Some(HandTarget::KIND) => Some($f::<HandTarget>($bytes)),
-            Some(HandStateMsg::KIND) => Some($f::<HandStateMsg>($bytes)),
-            Some(JointStateMsg::KIND) => Some($f::<JointStateMsg>($bytes)),
-            Some(Detections::KIND) => Some($f::<Detections>($bytes)),
-            Some(Frame::KIND) => Some($f::<Frame>($bytes)),
-            Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes)),
+            Some(WorldSnapshot::KIND) => Some($f::<WorldSnapshot>($bytes $(, $arg)*)),
+            Some(Progress::KIND) => Some($f::<Progress>($bytes $(, $arg)*)),
+            Some(SubGoalMsg::KIND) => Some($f::<SubGoalMsg>($bytes $(, $arg)*)),
+            Some(HandTarget::KIND) => Some($f::<HandTarget>($bytes $(, $arg)*)),
+            Some(HandStateMsg::KIND) => Some($f::<HandStateMsg>($bytes $(, $arg)*)),
+            Some(JointStateMsg::KIND) => Some($f::<JointStateMsg>($bytes $(, $arg)*)),
+            Some(Detections::KIND) => Some($f::<Detections>($bytes $(, $arg)*)),
+            Some(Frame::KIND) => Some($f::<Frame>($bytes $(, $arg)*)),
+            Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes $(, $arg)*)),
             _ => None,
         }
     };
@@ -74,6 +74,31 @@ fn to_json<M: Message + Serialize>(bytes: &[u8]) -> Decoded {
 #[must_use]
 pub fn decode_json(bytes: &[u8]) -> Option<Decoded> {
     by_kind!(bytes, to_json)
+}
+
+fn stream_of_type<M: Message>(_: &[u8]) -> Stream {
+    M::STREAM
+}
+
+/// The stream a payload's type travels on ([`Message::STREAM`]), from the
+/// kind in its header (`None`: no bgbg message of a known kind).
+#[must_use]
+pub fn stream_of(bytes: &[u8]) -> Option<Stream> {
+    by_kind!(bytes, stream_of_type)
+}
+
+fn restamp_type<M: Message>(bytes: &[u8], stamp_us: u64) -> Option<Vec<u8>> {
+    let mut m = decode::<M>(bytes).ok()?;
+    *m.stamp_us_mut() = stamp_us;
+    bus::encode(&m).ok()
+}
+
+/// The payload with its message's `stamp_us` set to `stamp_us`, the rest
+/// unchanged (`None`: no bgbg message of a known kind, or one that does not
+/// decode).
+#[must_use]
+pub fn restamp(bytes: &[u8], stamp_us: u64) -> Option<Vec<u8>> {
+    by_kind!(bytes, restamp_type, stamp_us).flatten()
 }
 
 /// Decode any bgbg payload by the kind in its header.

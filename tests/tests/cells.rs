@@ -970,38 +970,20 @@ with open(sys.argv[1], "rb") as f:
 print(json.dumps({"counts": counts, "back": back, "encodings": encodings, "meta": meta}))
 "#;
 
+/// `bgbg launch --record`: the recorder starts before the cell and finishes
+/// its file after it; `bgbg inspect` and Python's `mcap` read it back; and
+/// `bgbg replay` of one key of it drives `bgbg spy` through the same
+/// sequence of messages.
 #[test]
-fn a_recorded_cell_run_reads_back_in_bgbg_inspect_and_in_pythons_mcap() {
+fn a_recorded_cell_run_reads_back_in_bgbg_inspect_and_in_pythons_mcap_and_replays_to_spy() {
     let _serial = one_cell_at_a_time();
-    let cell = Cell::start("square", 1, &[]);
     let dir = tempfile::tempdir().expect("dir");
     let file = dir.path().join("cell.mcap");
-    let recorder = Command::new(bgbg())
-        .arg("record")
-        .arg("--out")
-        .arg(&file)
-        .args(["--hub", &cell.hub, "--prefix", &cell.prefix, "--seed", "1"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("bgbg record starts");
+    let file_arg = file.display().to_string();
+    let cell = Cell::start("square", 1, &["--record", &file_arg]);
     let keys = cell.keys();
     let (ok, result, _run) = cell.finish();
     assert!(ok, "{result}");
-    // SIGTERM: the recorder finishes the file and exits 0.
-    let pid = recorder.id().to_string();
-    assert!(Command::new("kill")
-        .args(["-TERM", &pid])
-        .status()
-        .expect("kill")
-        .success());
-    let out = recorder.wait_with_output().expect("recorder exits");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
 
     let inspect = Command::new(bgbg())
         .args(["inspect", "--json"])
@@ -1070,6 +1052,62 @@ fn a_recorded_cell_run_reads_back_in_bgbg_inspect_and_in_pythons_mcap() {
         serde_json::json!(["x-bgbg", "bgbg.WorldSnapshot"])
     );
     assert_eq!(theirs["meta"]["bgbg"]["seed"], "1");
+    replays_to_spy(&file, &keys);
+}
+
+/// `bgbg replay --serve --lossless` of the left arm's sub-goals, watched by
+/// `bgbg spy --json`: the same messages in the same order as recorded.
+fn replays_to_spy(file: &Path, keys: &Keys) {
+    let key = keys.arm_subgoal("left");
+    let bytes = std::fs::read(file).expect("recording");
+    let expr = zenoh::key_expr::KeyExpr::try_from(key.as_str()).expect("key");
+    let recorded: Vec<u64> = deploy::replay::plan(&bytes, &[expr])
+        .expect("plan")
+        .iter()
+        .map(|m| {
+            bus::decode::<bus::SubGoalMsg>(&m.payload)
+                .expect("decodes")
+                .seq
+        })
+        .collect();
+    assert!(recorded.len() > 10, "{}", recorded.len());
+    let hub = format!("tcp/127.0.0.1:{}", free_port());
+    let mut replay = Command::new(bgbg())
+        .arg("replay")
+        .arg(file)
+        .args(["--serve", "--hub", &hub, "--keys", &key, "--speed", "4"])
+        .args(["--lossless", "--wait-for-subscriber", "30"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("bgbg replay starts");
+    let spy = Command::new(bgbg())
+        .args([
+            "spy",
+            &key,
+            "--json",
+            "--hub",
+            &hub,
+            "--prefix",
+            keys.prefix(),
+        ])
+        .args(["--count", &recorded.len().to_string(), "--duration", "60"])
+        .output()
+        .expect("bgbg spy");
+    let replayed = replay.wait().expect("replay exits");
+    let mut err = String::new();
+    if let Some(mut e) = replay.stderr.take() {
+        let _ = std::io::Read::read_to_string(&mut e, &mut err);
+    }
+    assert!(replayed.success(), "{err}");
+    let seen: Vec<u64> = String::from_utf8_lossy(&spy.stdout)
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["key"] == key.as_str())
+        .filter_map(|v| v["sample"]["message"]["seq"].as_u64())
+        .collect();
+    assert_eq!(seen, recorded, "spy saw the replay in the recorded order");
 }
 
 /// Perception from pixels: sim-world renders its camera's frames, tag-filter
