@@ -10,9 +10,8 @@ use nalgebra::{Isometry3, Translation3, Vector3};
 use serde::{Deserialize, Serialize};
 use world_state::{
     feature_distance_sq, feature_pose, goal_loss, goal_loss_gradient, horizontal_distance_sq,
-    pose_feature, pose_is_finite, table_pose_sin_cos, uprights_overlap, yaw_of,
-    yaw_sin_cos, ArmId, ArmSpec,
-    ComponentId, ComponentState, Feature, GraspAxis, PlannerParams, Scenario, Workspace,
+    pose_feature, pose_is_finite, table_pose_sin_cos, uprights_overlap, yaw_of, yaw_sin_cos, ArmId,
+    ArmSpec, ComponentId, ComponentState, Feature, GraspAxis, PlannerParams, Scenario, Workspace,
 };
 
 use crate::energy::{
@@ -289,7 +288,10 @@ impl Planner {
             shapes: Vec::new(),
             grasps: Vec::new(),
             slop: 0.0,
-            max_turn: params.max_rotation.clamp(0.0, std::f64::consts::PI).sin_cos(),
+            max_turn: params
+                .max_rotation
+                .clamp(0.0, std::f64::consts::PI)
+                .sin_cos(),
         }
     }
 

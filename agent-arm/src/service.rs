@@ -22,8 +22,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    HandStateMsg, HandTarget, Keys, Node, Role, SubGoalMsg, TypedPublisher, WirePose,
-    WorldSnapshot,
+    HandStateMsg, HandTarget, Keys, Node, Role, SubGoalMsg, TypedPublisher, WirePose, WorldSnapshot,
 };
 use clap::Parser;
 use world_state::{ArmId, ArmSpec, ComponentId, ComponentState, RuntimeParams, Scenario};

@@ -9,8 +9,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, WirePose,
-    WorldSnapshot,
+    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, WirePose, WorldSnapshot,
 };
 use clap::Parser;
 use nalgebra::Isometry3;
@@ -387,9 +386,7 @@ pub async fn run(args: Args) -> Result<()> {
     let snapshot_pub = node
         .publisher::<WorldSnapshot>(keys.world_snapshot())
         .await?;
-    let progress_pub = node
-        .publisher::<Progress>(keys.world_progress())
-        .await?;
+    let progress_pub = node.publisher::<Progress>(keys.world_progress()).await?;
     let mut interval = tokio::time::interval(args.bus.period(scenario.runtime.snapshot_hz));
     interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);

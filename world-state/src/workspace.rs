@@ -159,7 +159,9 @@ impl Workspace {
     /// gradients: every planner tick asks it of each part.)
     #[must_use]
     pub fn min_slack(&self, p: &Vector3<f64>) -> f64 {
-        self.slacks(p).iter().fold(f64::INFINITY, |least, s| least.min(*s))
+        self.slacks(p)
+            .iter()
+            .fold(f64::INFINITY, |least, s| least.min(*s))
     }
 
     /// Whether `p` lies inside the set shrunk by `margin` metres.
