@@ -10,6 +10,7 @@ use world_state::Scenario;
 
 use crate::bench::{convergence_summary, run_many, timing_summary};
 use crate::episode::{run_episode, RunOptions, CONVERGENCE_THRESHOLD};
+use crate::evaluation::write_run_files;
 use crate::report::{
     arm_summaries, ensure_dir, holders, plot_loss_curves, write_json, write_trajectory_csv,
 };
@@ -47,9 +48,23 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Publish a recording's messages again at their recorded pace (`docs/recording.md`).
     Replay(crate::replay::ReplayArgs),
+    /// The paper's evaluation from run directories: Table I, the error violins, the loss
+    /// staircase and the planning-time boxes (`docs/report.md`).
+    Report(ReportArgs),
     /// Goal sets: record the current component poses as goals.
     #[command(subcommand)]
     Goals(GoalsCommand),
+}
+
+/// Options of `bgbg report`.
+#[derive(Debug, Clone, Args)]
+pub struct ReportArgs {
+    /// Run directories (of `bgbg run`, `bgbg bench convergence`, `bgbg launch`).
+    #[arg(required = true)]
+    pub dirs: Vec<PathBuf>,
+    /// Where to write `report.md`, `table1.json` and the figures.
+    #[arg(long, default_value = "runs/report")]
+    pub out: PathBuf,
 }
 
 /// Options of `bgbg inspect`.
@@ -237,6 +252,18 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
             out!("{}", crate::record::inspect_file(&args.file, args.json)?);
             Ok(ExitCode::SUCCESS)
         }
+        Command::Report(args) => {
+            let r = crate::evaluation::report(&args.dirs, &args.out)?;
+            out!("{}", r.table.markdown().trim_end());
+            out!(
+                "{} placed of {} components in {} runs; wrote {}",
+                r.table.placed,
+                r.table.components,
+                r.table.runs,
+                r.page.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Replay(args) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::replay::replay(&args))?;
@@ -252,6 +279,7 @@ fn run(args: &RunArgs) -> Result<ExitCode> {
     ensure_dir(&args.out)?;
     let csv = args.out.join("trajectory.csv");
     write_trajectory_csv(&csv, &scenario, &episode)?;
+    write_run_files(&args.out, &scenario, std::slice::from_ref(&episode))?;
     let png = args.out.join("loss.png");
     plot_loss_curves(
         &png,
@@ -340,6 +368,7 @@ fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
     ensure_dir(&args.out)?;
     let summary = convergence_summary(&scenario, args.seed, args.budget, &episodes);
     write_json(&args.out.join("summary.json"), &summary)?;
+    write_run_files(&args.out, &scenario, &episodes)?;
     let curves: Vec<Vec<f64>> = episodes
         .iter()
         .map(crate::episode::Episode::normalised_curve)

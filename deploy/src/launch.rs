@@ -19,6 +19,8 @@ use tokio::process::{Child, Command};
 use world_state::Scenario;
 use zenoh::handlers::RingChannel;
 
+use crate::evaluation::{write_rows, PlacementRow, PLACEMENT_CSV};
+
 /// Options of `bgbg launch`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LaunchArgs {
@@ -542,6 +544,26 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     }
     let text = serde_json::to_string_pretty(&result)? + "\n";
     std::fs::write(args.run_dir.join("result.json"), &text).context("writing result.json")?;
+    if let Some(snapshot) = &last_snapshot {
+        // Table I's rows for `bgbg report`, from the perceived poses.
+        let rows: Vec<PlacementRow> = snapshot
+            .components
+            .iter()
+            .filter_map(|c| {
+                let spec = scenario.components.get(usize::from(c.id))?;
+                let pose = c.pose.to_isometry("pose").ok()?;
+                let goal = c.goal.to_isometry("goal").ok()?;
+                Some(PlacementRow::new(
+                    &args.seed.to_string(),
+                    &spec.name,
+                    &pose,
+                    &goal,
+                    scenario.planner.goal_threshold,
+                ))
+            })
+            .collect();
+        write_rows(&args.run_dir.join(PLACEMENT_CSV), &rows)?;
+    }
     let text = serde_json::to_string_pretty(&statuses)? + "\n";
     std::fs::write(args.run_dir.join("status.json"), &text).context("writing status.json")?;
     if let Some(p) = &result.placement {

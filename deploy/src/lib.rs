@@ -17,6 +17,7 @@ pub mod bench;
 pub mod busbench;
 pub mod cli;
 pub mod episode;
+pub mod evaluation;
 pub mod goals;
 pub mod launch;
 pub mod record;

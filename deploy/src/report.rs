@@ -99,7 +99,7 @@ pub fn write_trajectory_csv(
     Ok(())
 }
 
-fn register_font() {
+pub(crate) fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The font is compiled in; failure would be a build defect, and the

@@ -253,3 +253,102 @@ fn bench_variants_summarises_every_scenario_of_a_directory() {
     let o = bgbg(&["bench", "variants", "--dir", empty.to_str().expect("utf-8")]);
     assert_eq!(o.status.code(), Some(1));
 }
+
+/// `bgbg run` leaves the files `bgbg report` reads; the report's Table I is
+/// the statistics of the run's final errors, which the run's own
+/// `farthest` line bounds.
+#[test]
+fn report_turns_run_directories_into_table_one_and_figures() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let mut runs = Vec::new();
+    for seed in ["1", "2"] {
+        let out = dir.path().join(seed);
+        let o = bgbg(&[
+            "run",
+            "--scenario",
+            "scenarios/two-arrows.toml",
+            "--seed",
+            seed,
+            "--out",
+            out.to_str().expect("utf-8"),
+        ]);
+        assert!(o.status.success(), "{}", text(&o.stderr));
+        runs.push(out);
+    }
+    let placement = std::fs::read_to_string(runs[0].join("placement.csv")).expect("placement");
+    let mut lines = placement.lines();
+    assert_eq!(
+        lines.next(),
+        Some("run,component,placed,dx_mm,dy_mm,dyaw_deg")
+    );
+    let rows: Vec<Vec<String>> = lines
+        .map(|l| l.split(',').map(str::to_owned).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "one row per part");
+    // Every part placed, within ε_g = 1e-4 of its goal: |dx|, |dy| ≤ 10 mm.
+    for r in &rows {
+        assert_eq!(r[2], "true", "{r:?}");
+        for v in &r[3..5] {
+            assert!(v.parse::<f64>().expect("number").abs() <= 10.0, "{r:?}");
+        }
+    }
+    let report = dir.path().join("report");
+    let o = bgbg(&[
+        "report",
+        runs[0].to_str().expect("utf-8"),
+        runs[1].to_str().expect("utf-8"),
+        "--out",
+        report.to_str().expect("utf-8"),
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let stdout = text(&o.stdout);
+    assert!(
+        stdout.contains("8 placed of 8 components in 2 runs"),
+        "{stdout}"
+    );
+    let table: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("table1.json")).expect("json"))
+            .expect("json");
+    // Recompute X from the two files.
+    let mut dx = Vec::new();
+    for run in &runs {
+        let text = std::fs::read_to_string(run.join("placement.csv")).expect("csv");
+        dx.extend(text.lines().skip(1).map(|l| {
+            l.split(',')
+                .nth(3)
+                .expect("dx")
+                .parse::<f64>()
+                .expect("f64")
+        }));
+    }
+    let mean = dx.iter().sum::<f64>() / 8.0;
+    let rmse = (dx.iter().map(|v| v * v).sum::<f64>() / 8.0).sqrt();
+    let x = &table["x_mm"];
+    assert!(
+        (x["mean"].as_f64().expect("mean") - mean).abs() < 1e-9,
+        "{x}"
+    );
+    assert!(
+        (x["rmse"].as_f64().expect("rmse") - rmse).abs() < 1e-9,
+        "{x}"
+    );
+    let page = std::fs::read_to_string(report.join("report.md")).expect("page");
+    for link in ["errors.png", "loss.png", "timing.png"] {
+        assert!(page.contains(link), "{page}");
+        let png = std::fs::read(report.join(link)).expect("png");
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    }
+    // No run files: an error naming the directory, exit 1.
+    let o = bgbg(&[
+        "report",
+        report.to_str().expect("utf-8"),
+        "--out",
+        report.to_str().expect("utf-8"),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        text(&o.stderr).contains("no placement.csv"),
+        "{}",
+        text(&o.stderr)
+    );
+}
