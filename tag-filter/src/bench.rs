@@ -141,7 +141,73 @@ pub fn run_all(args: &BenchArgs) -> anyhow::Result<()> {
             print(&config, &run(&config)?);
         }
     }
+    println!(
+        "fusion + filter per component (consensus, rejection, Markley average, alpha-beta update):"
+    );
+    for (tags, ns) in fusion_cost(args.seed, &[1, 2, 4, 8, 16], 20_000) {
+        println!(
+            "  {tags:>2} tag estimates: {:.0} ns per component, {:.0} ns per tag",
+            ns,
+            ns / tags as f64
+        );
+    }
     Ok(())
+}
+
+/// The cost of fusing `k` tag estimates of one component and updating its
+/// filter ([`crate::fusion::fuse`], [`crate::filter::AlphaBeta::update`]),
+/// for each `k`: nanoseconds per component, the median of `reps` calls on
+/// estimates 1 mm and 0.5° apart (all consistent, so all are averaged).
+#[must_use]
+pub fn fusion_cost(seed: u64, ks: &[usize], reps: usize) -> Vec<(usize, f64)> {
+    use crate::filter::{AlphaBeta, Gains};
+    use crate::fusion::{fuse, Consistency};
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let limits = Consistency {
+        max_position_error: 0.02,
+        max_angle_error: 10f64.to_radians(),
+    };
+    let gains = Gains::default();
+    let truth = Isometry3::from_parts(
+        Translation3::new(0.3, 0.1, 0.021),
+        UnitQuaternion::from_euler_angles(0.0, 0.0, 0.7),
+    );
+    ks.iter()
+        .map(|&k| {
+            let estimates: Vec<(Isometry3<f64>, f64)> = (0..k)
+                .map(|_| {
+                    let d = Vector3::new(
+                        rng.random_range(-1e-3..1e-3),
+                        rng.random_range(-1e-3..1e-3),
+                        rng.random_range(-1e-3..1e-3),
+                    );
+                    let r = UnitQuaternion::from_euler_angles(
+                        rng.random_range(-0.5f64..0.5).to_radians(),
+                        rng.random_range(-0.5f64..0.5).to_radians(),
+                        rng.random_range(-0.5f64..0.5).to_radians(),
+                    );
+                    (
+                        Isometry3::from_parts(
+                            (truth.translation.vector + d).into(),
+                            r * truth.rotation,
+                        ),
+                        1.0,
+                    )
+                })
+                .collect();
+            let mut filter = AlphaBeta::new(&truth, 0.0);
+            let mut times = Vec::with_capacity(reps);
+            for i in 0..reps {
+                let started = Instant::now();
+                if let Some((pose, _)) = fuse(std::hint::black_box(&estimates), &limits) {
+                    filter.update(&pose, (i + 1) as f64 * 0.1, &gains);
+                }
+                times.push(started.elapsed().as_nanos() as f64);
+            }
+            std::hint::black_box(filter.pose());
+            (k, quantile(&times, 0.5))
+        })
+        .collect()
 }
 
 /// Run the bench.
@@ -357,4 +423,16 @@ pub fn print(config: &BenchConfig, r: &BenchResult) {
         quantile(&r.estimate_us, 0.5),
         quantile(&r.estimate_us, 0.99),
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fusion_cost_times_every_count_of_estimates_it_is_asked_for() {
+        let figures = fusion_cost(3, &[1, 4], 50);
+        assert_eq!(figures.iter().map(|(k, _)| *k).collect::<Vec<_>>(), [1, 4]);
+        assert!(figures.iter().all(|(_, ns)| ns.is_finite() && *ns > 0.0));
+    }
 }

@@ -10,7 +10,7 @@ use bus::{ComponentPose, ComponentPoses, Detections, Frame, Keys, Node, Role, Wi
 use clap::Parser;
 use nalgebra::Isometry3;
 use world_state::{ComponentId, Scenario};
-use zenoh::handlers::FifoChannel;
+use zenoh::handlers::{FifoChannel, RingChannel};
 
 use crate::apriltag::{Detector, DetectorConfig, Family, GreyView};
 use crate::bundle::{estimate, TablePrior, TagModel};
@@ -66,11 +66,15 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     // Camera frames (`--camera synthetic` in a simulated cell, or a camera
-    // process): only the latest frame of each camera is kept.
+    // process): only the latest frame of each camera is kept. A ring, not a
+    // queue: while a frame is being detected, newer ones replace older ones
+    // instead of waiting behind them (a queue of 4 made poses 0.6 s old).
     let images = node
         .session()
         .declare_subscriber(keys.all_images())
-        .with(FifoChannel::new(4))
+        .with(RingChannel::new(
+            2 * scenario.perception.cameras.len().max(1),
+        ))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut detector = Detector::new(
@@ -138,14 +142,35 @@ pub async fn run(args: Args) -> Result<()> {
         cameras = cameras.len(),
         "tag filter running"
     );
+    // Woken by the first detections or frame to arrive, so that a pose is
+    // published as soon as its frame is solved (waiting for a fixed tick
+    // instead cost up to a camera period: 46 ms median at 10 Hz,
+    // docs/perception.md); the tick only publishes the staleness of a cell
+    // whose cameras have gone quiet.
+    let (mut detections_open, mut images_open) = (true, true);
+    let mut last_frame: HashMap<String, u64> = HashMap::new();
     loop {
+        let mut first_detections = None;
+        let mut first_image = None;
         tokio::select! {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
             _ = publish_every.tick() => {}
+            s = detections.recv_async(), if detections_open => match s {
+                Ok(s) => first_detections = Some(s),
+                Err(_) => detections_open = false,
+            },
+            s = images.recv_async(), if images_open => match s {
+                Ok(s) => first_image = Some(s),
+                Err(_) => images_open = false,
+            },
+        }
+        if first_detections.is_some() || first_image.is_some() {
+            publish_every.reset();
         }
         // Estimates per frame: (stamp, per component [(pose, weight)]).
         let mut frames: Vec<(u64, Estimates)> = Vec::new();
-        while let Ok(Some(sample)) = detections.try_recv() {
+        let pending = std::iter::from_fn(|| detections.try_recv().ok().flatten());
+        for sample in first_detections.into_iter().chain(pending) {
             let Some(frame) = node.decode_sample::<Detections>(&sample) else {
                 continue;
             };
@@ -172,16 +197,15 @@ pub async fn run(args: Args) -> Result<()> {
         }
         // Frames: the latest per camera; older ones are dropped (counted).
         let mut latest: HashMap<String, Frame> = HashMap::new();
-        while let Ok(Some(sample)) = images.try_recv() {
+        let pending = std::iter::from_fn(|| images.try_recv().ok().flatten());
+        for sample in first_image.into_iter().chain(pending) {
             let Some(frame) = node.decode_sample::<Frame>(&sample) else {
                 continue;
             };
             let camera_name = Keys::segment_from_end(sample.key_expr().as_str(), 1)
                 .unwrap_or("")
                 .to_owned();
-            if latest.insert(camera_name, frame).is_some() {
-                node.count("dropped_frames");
-            }
+            latest.insert(camera_name, frame);
         }
         let mut names: Vec<String> = latest.keys().cloned().collect();
         names.sort();
@@ -189,6 +213,13 @@ pub async fn run(args: Args) -> Result<()> {
             let Some(frame) = latest.remove(&name) else {
                 continue;
             };
+            // Frames skipped for this one: replaced in the ring or in the
+            // batch, or lost on the way (the camera numbers its frames).
+            let last = last_frame.entry(name.clone()).or_insert(frame.seq);
+            for _ in last.saturating_add(1)..frame.seq {
+                node.count("dropped_frames");
+            }
+            *last = (*last).max(frame.seq);
             let (Some(camera_in_table), Some(intrinsics)) =
                 (cameras.get(name.as_str()), intrinsics.get(name.as_str()))
             else {
