@@ -19,6 +19,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use anyhow::{Context, Result};
 use bus::codec::{peek_kind, FORMAT_VERSION};
 use bus::{BusConfig, Keys, Node, Role};
+use bus::{ComponentPoses, Message};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions};
 use serde::Serialize;
@@ -215,6 +216,45 @@ pub struct ChannelReport {
     pub decode_errors: u64,
 }
 
+/// Perception's delay in a recording: for every component pose that a
+/// `bgbg.ComponentPoses` message carries from a newer detection than the
+/// message before it, the message's `stamp_us` minus the detection's
+/// (`last_seen_us`, the camera frame's stamp): from the frame to the
+/// published pose, on the host's one clock.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PerceptionDelay {
+    /// Fresh component poses.
+    pub samples: usize,
+    /// Median, ms.
+    pub median_ms: f64,
+    /// 99th percentile, ms.
+    pub p99_ms: f64,
+    /// Largest, ms.
+    pub max_ms: f64,
+}
+
+impl PerceptionDelay {
+    fn of(mut delays_us: Vec<u64>) -> Option<Self> {
+        if delays_us.is_empty() {
+            return None;
+        }
+        delays_us.sort_unstable();
+        #[allow(
+            clippy::cast_precision_loss,
+            clippy::cast_possible_truncation,
+            clippy::cast_sign_loss
+        )]
+        let at =
+            |q: f64| delays_us[((delays_us.len() - 1) as f64 * q).round() as usize] as f64 / 1e3;
+        Some(Self {
+            samples: delays_us.len(),
+            median_ms: at(0.5),
+            p99_ms: at(0.99),
+            max_ms: at(1.0),
+        })
+    }
+}
+
 /// What a recording holds.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Inspection {
@@ -229,6 +269,9 @@ pub struct Inspection {
     pub finished: bool,
     /// Why reading stopped early, if it did.
     pub truncated: Option<String>,
+    /// From camera frame to published component pose, when the file has
+    /// `bgbg.ComponentPoses` messages.
+    pub perception_delay: Option<PerceptionDelay>,
 }
 
 /// Read a recording (`bytes` of an MCAP file).
@@ -256,6 +299,8 @@ pub fn inspect(bytes: &[u8]) -> Result<Inspection, RecordError> {
     let mut channels: BTreeMap<String, ChannelReport> = BTreeMap::new();
     let mut messages = 0;
     let mut truncated = None;
+    let mut last_seen: HashMap<(String, u16), u64> = HashMap::new();
+    let mut delays = Vec::new();
     for message in
         mcap::MessageStream::new_with_options(bytes, mcap::read::Options::IgnoreEndMagic.into())?
     {
@@ -291,8 +336,23 @@ pub fn inspect(bytes: &[u8]) -> Result<Inspection, RecordError> {
         report.messages += 1;
         report.first_ns = report.first_ns.min(m.log_time);
         report.last_ns = report.last_ns.max(m.log_time);
-        if report.encoding == BGBG_ENCODING && !matches!(decode_json(&m.data), Some(Ok(_))) {
-            report.decode_errors += 1;
+        if report.encoding == BGBG_ENCODING {
+            if peek_kind(&m.data) == Some(ComponentPoses::KIND) {
+                if let Ok(poses) = bus::decode::<ComponentPoses>(&m.data) {
+                    for c in &poses.components {
+                        let seen = last_seen
+                            .entry((m.channel.topic.clone(), c.id))
+                            .or_insert(0);
+                        if c.last_seen_us > *seen {
+                            *seen = c.last_seen_us;
+                            delays.push(poses.stamp_us.saturating_sub(c.last_seen_us));
+                        }
+                    }
+                }
+            }
+            if !matches!(decode_json(&m.data), Some(Ok(_))) {
+                report.decode_errors += 1;
+            }
         }
     }
     Ok(Inspection {
@@ -301,6 +361,7 @@ pub fn inspect(bytes: &[u8]) -> Result<Inspection, RecordError> {
         messages,
         finished,
         truncated,
+        perception_delay: PerceptionDelay::of(delays),
     })
 }
 
@@ -432,6 +493,12 @@ pub fn inspect_file(path: &Path, json: bool) -> Result<String> {
             c.max_gap_s,
             c.decode_errors + c.out_of_order,
             c.schema.as_deref().unwrap_or(&c.encoding)
+        );
+    }
+    if let Some(d) = &report.perception_delay {
+        out += &format!(
+            "perception delay (frame stamp to published pose): median {:.1} ms, p99 {:.1} ms, max {:.1} ms over {} fresh poses\n",
+            d.median_ms, d.p99_ms, d.max_ms, d.samples
         );
     }
     out += &format!(
@@ -570,6 +637,49 @@ pub(crate) mod tests {
         assert!(inspect(b"not an mcap file").is_err());
         let text = inspect_file_text(&bytes);
         assert!(text.contains(KEY) && text.contains("finished"), "{text}");
+    }
+
+    #[test]
+    fn inspect_measures_perception_delay_from_frame_stamp_to_published_pose() {
+        use bus::{ComponentPose, WirePose};
+        let pose = |id: u16, seen: u64| ComponentPose {
+            id,
+            pose: WirePose::from_isometry(&nalgebra::Isometry3::identity()),
+            last_seen_us: seen,
+            stale: false,
+        };
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("p.mcap");
+        let mut rec =
+            Recording::create(File::create(&path).expect("file"), BTreeMap::new()).expect("create");
+        let key = "bgbg/tags/components";
+        for (seq, stamp_us, components) in [
+            (1, 1_500, vec![pose(0, 1_000), pose(1, 1_100)]),
+            // Component 0 not seen again: no new delay for it.
+            (2, 2_300, vec![pose(0, 1_000), pose(1, 2_000)]),
+        ] {
+            let bytes = encode(&ComponentPoses {
+                seq,
+                stamp_us,
+                components,
+            })
+            .expect("encodes");
+            rec.write(key, "application/octet-stream", &bytes, stamp_us * 1000)
+                .expect("write");
+        }
+        rec.finish().expect("finish");
+        let r = inspect(&std::fs::read(&path).expect("read")).expect("inspect");
+        let d = r.perception_delay.expect("a delay");
+        assert_eq!(d.samples, 3);
+        assert!(
+            (d.median_ms - 0.4).abs() < 1e-9 && (d.max_ms - 0.5).abs() < 1e-9,
+            "{d:?}"
+        );
+        // No component poses, no delay.
+        assert!(inspect(&recorded().1)
+            .expect("inspect")
+            .perception_delay
+            .is_none());
     }
 
     fn inspect_file_text(bytes: &[u8]) -> String {
