@@ -39,6 +39,8 @@ pub enum Role {
     Launch,
     /// A tool (`bgbg spy`, benchmarks).
     Tool,
+    /// A camera process (`tag-filter camera`), named after its camera.
+    Camera,
 }
 
 impl Role {
@@ -53,6 +55,7 @@ impl Role {
             Self::Sim => "sim",
             Self::Launch => "launch",
             Self::Tool => "tool",
+            Self::Camera => "camera",
         }
     }
 }

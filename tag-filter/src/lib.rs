@@ -25,3 +25,4 @@ pub mod images;
 pub mod pose;
 pub mod render;
 pub mod service;
+pub mod source;

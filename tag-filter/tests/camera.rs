@@ -1,0 +1,120 @@
+//! `tag-filter camera` as a process: a directory of photographs published
+//! as frames on the bus, received by a subscriber that plays the cell.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use bus::{decode, BusConfig, Frame, Keys};
+use tag_filter::apriltag::{Detector, DetectorConfig, Family};
+use tag_filter::images;
+
+fn photos() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/apriltag")
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+#[test]
+fn a_directory_of_photographs_becomes_numbered_frames_in_name_order_that_detect_as_the_files_do() {
+    let port = free_port();
+    let hub = format!("tcp/127.0.0.1:{port}");
+    let keys = Keys::new(&format!("test-camera-{port}")).expect("keys");
+    let files = images::files_of(&photos()).expect("photos");
+    assert_eq!(files.len(), 3);
+    let rt = tokio::runtime::Runtime::new().expect("runtime");
+    let frames: Vec<Frame> = rt.block_on(async {
+        let config = BusConfig::hub(&hub).to_zenoh().expect("config");
+        let session = zenoh::open(config).await.expect("hub session");
+        let sub = session
+            .declare_subscriber(keys.camera_image("top"))
+            .await
+            .expect("subscriber");
+        let mut camera = Command::new(env!("CARGO_BIN_EXE_tag-filter"))
+            .arg("camera")
+            .arg("--images")
+            .arg(photos())
+            .args([
+                "--fps",
+                "20",
+                "--loop",
+                "--hub",
+                &hub,
+                "--prefix",
+                keys.prefix(),
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("tag-filter camera starts");
+        let mut frames = Vec::new();
+        // Looping: whichever frames arrive first, six cover every file twice.
+        while frames.len() < 6 {
+            let sample = tokio::time::timeout(Duration::from_secs(20), sub.recv_async())
+                .await
+                .expect("a frame within 20 s")
+                .expect("sample");
+            assert_eq!(
+                sample.encoding().to_string(),
+                "application/octet-stream;bgbg.Frame.v1"
+            );
+            frames.push(decode::<Frame>(&sample.payload().to_bytes()).expect("a frame"));
+        }
+        let _ = camera.kill();
+        let _ = camera.wait();
+        frames
+    });
+    let mut detector =
+        Detector::new(&[Family::Tag36h11], DetectorConfig::default()).expect("detector");
+    for pair in frames.windows(2) {
+        assert!(pair[1].seq > pair[0].seq && pair[1].stamp_us >= pair[0].stamp_us);
+    }
+    for f in &frames {
+        // Frame n is file (n − 1) mod 3, in name order: the same grey, byte for byte.
+        let file = &files[usize::try_from((f.seq - 1) % 3).expect("index")];
+        let grey = images::load(file).expect("load");
+        assert_eq!(
+            (f.width as usize, f.height as usize),
+            (grey.width, grey.height)
+        );
+        assert!(
+            f.pixels == grey.pixels,
+            "frame {} is not {}",
+            f.seq,
+            file.display()
+        );
+        assert!(f.pan_tilt.is_none());
+        let from_frame = detector
+            .detect(tag_filter::apriltag::GreyView {
+                width: f.width as usize,
+                height: f.height as usize,
+                pixels: &f.pixels,
+            })
+            .expect("detect");
+        assert!(!from_frame.is_empty(), "tags in {}", file.display());
+    }
+}
+
+#[test]
+fn bad_options_are_errors_before_joining_the_bus() {
+    for args in [
+        vec!["camera", "--images", "/nonexistent/dir"],
+        vec!["camera", "--images", ".", "--fps", "0"],
+        vec!["camera", "--images", ".", "--camera", "no/slash"],
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_tag-filter"))
+            .args(&args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .expect("runs");
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("error"), "{args:?}: {err}");
+    }
+}
