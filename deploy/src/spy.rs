@@ -65,9 +65,32 @@ pub type Decoded = Result<(&'static str, serde_json::Value), (&'static str, Stri
 
 fn to_json<M: Message + Serialize>(bytes: &[u8]) -> Decoded {
     let m = decode::<M>(bytes).map_err(|e| (M::NAME, e.to_string()))?;
-    serde_json::to_value(&m)
-        .map(|v| (M::NAME, v))
-        .map_err(|e| (M::NAME, e.to_string()))
+    let mut v = serde_json::to_value(&m).map_err(|e| (M::NAME, e.to_string()))?;
+    if M::KIND == Frame::KIND {
+        summarise_pixels(&mut v);
+    }
+    Ok((M::NAME, v))
+}
+
+/// A frame's pixels as their count and mean grey level instead of a
+/// million numbers (a 1280×720 frame would be 3 MB of JSON on every line of
+/// `bgbg spy --json` and in every `json/` twin of a recording); the pixels
+/// themselves stay in the payload, and in a recording's `x-bgbg` channel.
+fn summarise_pixels(v: &mut serde_json::Value) {
+    let Some(obj) = v.as_object_mut() else {
+        return;
+    };
+    let Some(serde_json::Value::Array(px)) = obj.get("pixels") else {
+        return;
+    };
+    let n = px.len();
+    let sum: u64 = px.iter().filter_map(serde_json::Value::as_u64).sum();
+    #[allow(clippy::cast_precision_loss)]
+    let mean = if n == 0 { 0.0 } else { sum as f64 / n as f64 };
+    obj.insert(
+        "pixels".to_owned(),
+        serde_json::json!({ "bytes": n, "mean": mean }),
+    );
 }
 
 /// Decode a bgbg payload of any known kind to JSON (`None`: not one).
@@ -267,6 +290,26 @@ pub async fn statuses(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_frame_in_json_is_its_pixel_count_and_mean_not_its_pixels() {
+        let frame = Frame {
+            seq: 2,
+            stamp_us: 5,
+            width: 4,
+            height: 2,
+            pan_tilt: None,
+            pixels: vec![0, 10, 20, 30, 40, 50, 60, 70],
+        };
+        let bytes = bus::encode(&frame).expect("encodes");
+        let Some(Ok((name, v))) = decode_json(&bytes) else {
+            panic!("decodes");
+        };
+        assert_eq!(name, "bgbg.Frame");
+        assert_eq!(v["width"], 4);
+        assert_eq!(v["pixels"], serde_json::json!({ "bytes": 8, "mean": 35.0 }));
+        assert!(describe(&bytes, false).contains("<8 bytes>"));
+    }
 
     #[test]
     fn describe_decodes_by_kind_and_survives_garbage() {
