@@ -534,16 +534,12 @@ pub struct Report {
 pub fn report(dirs: &[PathBuf], out: &Path) -> Result<Report, ReportError> {
     let runs = read_runs(dirs)?;
     if runs.placement.is_empty() && runs.loss.is_empty() && runs.timing.is_empty() {
-        return Err(ReportError::Io {
-            path: dirs
+        return Err(ReportError::NoRunFiles {
+            dirs: dirs
                 .iter()
                 .map(|d| d.display().to_string())
                 .collect::<Vec<_>>()
                 .join(", "),
-            source: std::io::Error::new(
-                std::io::ErrorKind::NotFound,
-                format!("no {PLACEMENT_CSV}, {LOSS_CSV} or {TIMING_CSV} in any of them"),
-            ),
         });
     }
     crate::report::ensure_dir(out)?;

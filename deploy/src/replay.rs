@@ -18,6 +18,11 @@ use zenoh::key_expr::KeyExpr;
 use crate::record::{RecordError, JSON_PREFIX};
 use crate::spy::{restamp, stream_of};
 
+/// The slowest `--speed`: a recording of a year replays in a thousand.
+const MIN_SPEED: f64 = 0.001;
+/// The fastest `--speed`.
+const MAX_SPEED: f64 = 1e6;
+
 /// Options of `bgbg replay`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReplayArgs {
@@ -153,8 +158,11 @@ async fn wait_for_subscriber<'a>(
 /// # Errors
 /// Bad options, an unreadable or non-MCAP file, or a bus failure.
 pub async fn replay(args: &ReplayArgs) -> Result<()> {
-    if !(args.speed.is_finite() && args.speed > 0.0) {
-        bail!("--speed must be a positive number, not {}", args.speed);
+    if !(args.speed.is_finite() && (MIN_SPEED..=MAX_SPEED).contains(&args.speed)) {
+        bail!(
+            "--speed must be between {MIN_SPEED} and {MAX_SPEED}, not {}",
+            args.speed
+        );
     }
     let keys_filter = args
         .keys
@@ -225,7 +233,14 @@ pub async fn replay(args: &ReplayArgs) -> Result<()> {
     'rounds: loop {
         let start = tokio::time::Instant::now();
         for m in &messages {
-            let due = start + m.at.div_f64(args.speed);
+            // A file's times are its own: one that spans centuries must not
+            // overflow the clock.
+            let Some(due) = start.checked_add(m.at.div_f64(args.speed)) else {
+                bail!(
+                    "{}: its messages span more time than can be waited for",
+                    args.file.display()
+                );
+            };
             tokio::select! {
                 () = tokio::time::sleep_until(due) => {}
                 _ = tokio::signal::ctrl_c() => break 'rounds,

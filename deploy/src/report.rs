@@ -17,6 +17,12 @@ const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 /// Why a report could not be written.
 #[derive(Debug, thiserror::Error)]
 pub enum ReportError {
+    /// `bgbg report` found none of the run files in any directory it was given.
+    #[error("no placement.csv, loss.csv or timing.csv in any of {dirs}")]
+    NoRunFiles {
+        /// The directories, comma-separated.
+        dirs: String,
+    },
     /// File system.
     #[error("cannot write {path}: {source}")]
     Io {

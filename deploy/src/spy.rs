@@ -64,33 +64,36 @@ fn render<M: Message + Serialize + std::fmt::Debug>(bytes: &[u8]) -> String {
 pub type Decoded = Result<(&'static str, serde_json::Value), (&'static str, String)>;
 
 fn to_json<M: Message + Serialize>(bytes: &[u8]) -> Decoded {
-    let m = decode::<M>(bytes).map_err(|e| (M::NAME, e.to_string()))?;
-    let mut v = serde_json::to_value(&m).map_err(|e| (M::NAME, e.to_string()))?;
     if M::KIND == Frame::KIND {
-        summarise_pixels(&mut v);
+        return frame_json(bytes);
     }
-    Ok((M::NAME, v))
+    let m = decode::<M>(bytes).map_err(|e| (M::NAME, e.to_string()))?;
+    serde_json::to_value(&m)
+        .map(|v| (M::NAME, v))
+        .map_err(|e| (M::NAME, e.to_string()))
 }
 
-/// A frame's pixels as their count and mean grey level instead of a
+/// A frame with its pixels as their count and mean grey level instead of a
 /// million numbers (a 1280×720 frame would be 3 MB of JSON on every line of
 /// `bgbg spy --json` and in every `json/` twin of a recording); the pixels
 /// themselves stay in the payload, and in a recording's `x-bgbg` channel.
-fn summarise_pixels(v: &mut serde_json::Value) {
-    let Some(obj) = v.as_object_mut() else {
-        return;
-    };
-    let Some(serde_json::Value::Array(px)) = obj.get("pixels") else {
-        return;
-    };
-    let n = px.len();
-    let sum: u64 = px.iter().filter_map(serde_json::Value::as_u64).sum();
+fn frame_json(bytes: &[u8]) -> Decoded {
+    let f = decode::<Frame>(bytes).map_err(|e| (Frame::NAME, e.to_string()))?;
+    let n = f.pixels.len();
+    let sum: u64 = f.pixels.iter().map(|&p| u64::from(p)).sum();
     #[allow(clippy::cast_precision_loss)]
     let mean = if n == 0 { 0.0 } else { sum as f64 / n as f64 };
-    obj.insert(
-        "pixels".to_owned(),
-        serde_json::json!({ "bytes": n, "mean": mean }),
-    );
+    Ok((
+        Frame::NAME,
+        serde_json::json!({
+            "seq": f.seq,
+            "stamp_us": f.stamp_us,
+            "width": f.width,
+            "height": f.height,
+            "pan_tilt": f.pan_tilt,
+            "pixels": { "bytes": n, "mean": mean },
+        }),
+    ))
 }
 
 /// Decode a bgbg payload of any known kind to JSON (`None`: not one).

@@ -90,8 +90,7 @@ pub async fn run(args: &CameraArgs) -> Result<()> {
         .publisher::<Frame>(keys.camera_image(&args.camera))
         .await?;
     node.set_field("images", serde_json::json!(files.len()));
-    let period = Duration::from_secs_f64(1.0 / (args.fps * args.bus.speed));
-    let mut every = tokio::time::interval(period);
+    let mut every = tokio::time::interval(args.bus.period(args.fps));
     every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
     tokio::pin!(gone);
