@@ -352,3 +352,28 @@ fn report_turns_run_directories_into_table_one_and_figures() {
         text(&o.stderr)
     );
 }
+
+/// `bgbg replay` refuses bad input before it joins the bus: a speed out of
+/// range, a bad key expression, a missing file, a file that is no MCAP.
+#[test]
+fn replay_rejects_bad_speeds_keys_and_files_with_a_reason() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let not_mcap = dir.path().join("x.mcap");
+    std::fs::write(&not_mcap, b"not an mcap file").expect("write");
+    let not_mcap = not_mcap.to_str().expect("utf-8");
+    for (args, why) in [
+        (vec!["replay", not_mcap, "--speed", "1e-300"], "--speed"),
+        (vec!["replay", not_mcap, "--speed", "NaN"], "--speed"),
+        (vec!["replay", not_mcap, "--keys", "a//b"], "--keys"),
+        (vec!["replay", "/nonexistent.mcap"], "reading"),
+        (vec!["replay", not_mcap], "no MCAP file"),
+    ] {
+        let o = bgbg(&args);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(
+            text(&o.stderr).contains(why),
+            "{args:?}: {}",
+            text(&o.stderr)
+        );
+    }
+}
