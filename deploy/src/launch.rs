@@ -235,6 +235,8 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
                 scenario_path.clone(),
                 "--seed".into(),
                 seed.clone(),
+                "--speed".into(),
+                args.speed.to_string(),
             ],
         });
     }

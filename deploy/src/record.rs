@@ -389,6 +389,10 @@ pub struct RecordArgs {
     /// The seed the cell runs, named in the file's metadata.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// The cell's `--speed`, named in the file's metadata (`bgbg view` turns
+    /// stamps into simulated time with it).
+    #[arg(long)]
+    pub speed: Option<f64>,
 }
 
 fn now_ns() -> u64 {
@@ -418,6 +422,9 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
     }
     if let Some(seed) = args.seed {
         metadata.insert("seed".to_owned(), seed.to_string());
+    }
+    if let Some(speed) = args.speed {
+        metadata.insert("speed".to_owned(), speed.to_string());
     }
     let file =
         File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
