@@ -48,12 +48,29 @@ pub enum Command {
     Inspect(InspectArgs),
     /// Publish a recording's messages again at their recorded pace (`docs/recording.md`).
     Replay(crate::replay::ReplayArgs),
+    /// Show a cell, live or from a recording, in Rerun's 3D viewer, or save it as an `.rrd` file
+    /// (`docs/view.md`; needs `cargo build -p deploy --features view`).
+    #[cfg(feature = "view")]
+    View(crate::view::ViewArgs),
+    /// Show a cell in Rerun: this `bgbg` was built without the `view` feature.
+    #[cfg(not(feature = "view"))]
+    View(ViewUnavailable),
     /// The paper's evaluation from run directories: Table I, the error violins, the loss
     /// staircase and the planning-time boxes (`docs/report.md`).
     Report(ReportArgs),
     /// Goal sets: record the current component poses as goals.
     #[command(subcommand)]
     Goals(GoalsCommand),
+}
+
+/// `bgbg view` in a `bgbg` built without the `view` feature: any arguments,
+/// and an error that says how to build it.
+#[cfg(not(feature = "view"))]
+#[derive(Debug, Clone, Args)]
+pub struct ViewUnavailable {
+    /// `bgbg view`'s options (`docs/view.md`).
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    pub args: Vec<String>,
 }
 
 /// Options of `bgbg report`.
@@ -269,6 +286,17 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
             rt.block_on(crate::replay::replay(&args))?;
             Ok(ExitCode::SUCCESS)
         }
+        #[cfg(feature = "view")]
+        Command::View(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::view::view(&args))?;
+            Ok(ExitCode::SUCCESS)
+        }
+        #[cfg(not(feature = "view"))]
+        Command::View(_) => anyhow::bail!(
+            "this bgbg was built without the viewer: build it with \
+             `cargo build -p deploy --features view --locked` (Rust 1.95; docs/view.md)"
+        ),
     }
 }
 

@@ -24,6 +24,8 @@ pub mod record;
 pub mod replay;
 pub mod report;
 pub mod spy;
+#[cfg(feature = "view")]
+pub mod view;
 
 pub use episode::{
     run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD,

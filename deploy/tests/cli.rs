@@ -377,3 +377,35 @@ fn replay_rejects_bad_speeds_keys_and_files_with_a_reason() {
         );
     }
 }
+
+/// A `bgbg` built without the `view` feature takes `bgbg view`'s arguments
+/// and says how to build the viewer instead of a parse error.
+#[cfg(not(feature = "view"))]
+#[test]
+fn view_without_the_feature_says_how_to_build_it() {
+    let out = bgbg(&["view", "--from", "x.mcap", "--save", "x.rrd"]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("built without the viewer") && err.contains("--features view"),
+        "{err}"
+    );
+}
+
+/// With the feature, a missing recording is an error naming the file, and
+/// writes no `.rrd`.
+#[cfg(feature = "view")]
+#[test]
+fn view_of_a_missing_recording_is_an_error_naming_it() {
+    let dir = tempfile::tempdir().expect("dir");
+    let rrd = dir.path().join("x.rrd");
+    let rrd_arg = rrd.display().to_string();
+    let out = bgbg(&["view", "--from", "no-such.mcap", "--save", &rrd_arg]);
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("no-such.mcap"),
+        "{}",
+        text(&out.stderr)
+    );
+    assert!(!rrd.exists());
+}
