@@ -35,6 +35,10 @@ pub const JSON_PREFIX: &str = "json/";
 /// Status field of a recorder that is subscribed: the key expression it
 /// records.
 pub const RECORDING_FIELD: &str = "recording";
+/// Key, in the [`METADATA_NAME`] metadata record, of the scenario file's text
+/// (`scenario` is its path as the recorder was given it).
+pub const SCENARIO_TEXT: &str = "scenario_toml";
+
 /// Name of the metadata record that says what was recorded.
 pub const METADATA_NAME: &str = "bgbg";
 
@@ -419,6 +423,17 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
     ]);
     if let Some(s) = &args.scenario {
         metadata.insert("scenario".to_owned(), s.display().to_string());
+        // The file's text too, so that the recording is whole wherever it is
+        // read (`bgbg view` draws the table and parts from it).
+        match std::fs::read_to_string(s) {
+            Ok(text) => {
+                metadata.insert(SCENARIO_TEXT.to_owned(), text);
+            }
+            Err(e) => tracing::warn!(
+                "the scenario {} cannot be read ({e}): the recording names it without its text",
+                s.display()
+            ),
+        }
     }
     if let Some(seed) = args.seed {
         metadata.insert("seed".to_owned(), seed.to_string());

@@ -8,7 +8,7 @@
 //! file.
 
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use bus::codec::peek_kind;
@@ -31,6 +31,7 @@ use re_sdk_types::components::{Color, FillMode};
 use re_sdk_types::datatypes::Quaternion;
 use world_state::Scenario;
 
+use crate::record::SCENARIO_TEXT;
 use crate::spy::{deadline_in, until};
 
 /// The Rerun SDK this program logs with; a viewer of the same version reads
@@ -62,7 +63,7 @@ pub struct ViewArgs {
     #[arg(long)]
     pub from: Option<PathBuf>,
     /// The cell's scenario file, for the table, the components' sizes and the
-    /// arms' workspace sets (default: the one a recording names in its
+    /// arms' workspace sets (default: the one a recording carries in its
     /// metadata; live: `scenarios/square.toml`).
     #[arg(long)]
     pub scenario: Option<PathBuf>,
@@ -626,16 +627,21 @@ pub async fn view(args: &ViewArgs) -> Result<()> {
         }
         None => None,
     };
-    let scenario_path = match (&args.scenario, &recording) {
-        (Some(s), _) => s.clone(),
-        (None, Some((_, metadata))) => match metadata.get("scenario") {
-            Some(s) => PathBuf::from(s),
-            None => bail!("the recording names no scenario: give --scenario"),
-        },
-        (None, None) => PathBuf::from("scenarios/square.toml"),
+    let scenario = match (&args.scenario, &recording, &args.from) {
+        (Some(path), _, _) => load_scenario(path)?,
+        (None, Some((_, metadata)), Some(from)) => {
+            if let Some(text) = metadata.get(SCENARIO_TEXT) {
+                Scenario::parse(text, &format!("the scenario in {}", from.display()))?
+            } else if let Some(path) = metadata.get("scenario") {
+                load_scenario(Path::new(path)).context(
+                    "the recording names this scenario without its text: give --scenario",
+                )?
+            } else {
+                bail!("the recording names no scenario: give --scenario")
+            }
+        }
+        _ => load_scenario(Path::new("scenarios/square.toml"))?,
     };
-    let scenario = Scenario::load(&scenario_path)
-        .with_context(|| format!("loading the scenario {}", scenario_path.display()))?;
     let speed = args
         .speed
         .or_else(|| recording.as_ref().and_then(|(_, m)| recorded_speed(m)))
@@ -651,8 +657,8 @@ pub async fn view(args: &ViewArgs) -> Result<()> {
         None => live(args, &mut log).await?,
     }
     log.stream()
-        .flush_blocking()
-        .map_err(|e| anyhow::anyhow!("flushing to Rerun: {e}"))?;
+        .flush_with_timeout(FLUSH_TIMEOUT)
+        .map_err(|e| anyhow::anyhow!("sending the last messages to Rerun: {e}"))?;
     let counts = log.counts().clone();
     // Dropping the stream closes its sink: the file is whole from here on.
     drop(log);
@@ -708,6 +714,42 @@ fn layout(scenario: &Scenario) -> Blueprint {
     .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
 }
 
+/// How long the view waits for its last messages to reach the viewer.
+const FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// A viewer listens at `url` (`rerun+http://HOST:PORT/proxy`): else a clear
+/// error now, rather than an SDK that retries while the view's messages are
+/// dropped.
+fn viewer_listens(url: &str) -> Result<()> {
+    use std::net::ToSocketAddrs as _;
+    let authority = url
+        .split_once("://")
+        .map_or(url, |(_, rest)| rest)
+        .split('/')
+        .next()
+        .unwrap_or_default();
+    let addrs: Vec<_> = authority
+        .to_socket_addrs()
+        .with_context(|| format!("{url} names no host and port"))?
+        .collect();
+    let timeout = std::time::Duration::from_secs(2);
+    if addrs
+        .iter()
+        .any(|a| std::net::TcpStream::connect_timeout(a, timeout).is_ok())
+    {
+        Ok(())
+    } else {
+        bail!(
+            "no Rerun viewer listens at {url}: start one (`rerun`, of rerun-sdk=={RERUN_VERSION}) \
+             or write a file with --save"
+        )
+    }
+}
+
+fn load_scenario(path: &Path) -> Result<Scenario> {
+    Scenario::load(path).with_context(|| format!("loading the scenario {}", path.display()))
+}
+
 fn open_stream(args: &ViewArgs, scenario: &Scenario) -> Result<RecordingStream> {
     let builder = RecordingStreamBuilder::new("bgbg")
         .recording_name(format!("bgbg {}", scenario.name))
@@ -718,6 +760,7 @@ fn open_stream(args: &ViewArgs, scenario: &Scenario) -> Result<RecordingStream> 
             .with_context(|| format!("creating {}", path.display()))?,
         (None, url) => {
             let url = url.clone().unwrap_or_else(|| DEFAULT_VIEWER.to_owned());
+            viewer_listens(&url)?;
             builder
                 .connect_grpc_opts(url.clone())
                 .with_context(|| format!("connecting to a Rerun viewer at {url}"))?

@@ -409,3 +409,19 @@ fn view_of_a_missing_recording_is_an_error_naming_it() {
     );
     assert!(!rrd.exists());
 }
+
+/// With the feature, `--connect` to where no viewer listens is an error
+/// that says so, at once.
+#[cfg(feature = "view")]
+#[test]
+fn view_with_no_viewer_at_the_address_says_so() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port");
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let out = bgbg(&["view", "--connect", &url, "--duration", "1"]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(err.contains("no Rerun viewer listens at"), "{err}");
+}

@@ -192,10 +192,11 @@ fn a_cell_viewed_live_and_from_its_recording_has_every_entity_and_a_row_per_mess
     has_the_cell(&live_summary, "live");
 
     // The recording, viewed: one row of the loss per recorded Progress and
-    // one of each arm's energy per recorded sub-goal.
+    // one of each arm's energy per recorded sub-goal. From another directory:
+    // the recording carries its scenario's text.
     let from = dir.path().join("from.rrd");
     let out = Command::new(bgbg())
-        .current_dir(repo())
+        .current_dir(dir.path())
         .args(["view", "--from"])
         .arg(&mcap)
         .arg("--save")
@@ -246,7 +247,72 @@ fn a_cell_viewed_live_and_from_its_recording_has_every_entity_and_a_row_per_mess
         "live {live_loss} against recorded {progress}"
     );
 
+    streamed_to_rerun(&mcap, &summary, dir.path());
     screenshot(&from, dir.path());
+}
+
+fn rerun_program() -> Option<PathBuf> {
+    std::env::var_os("BGBG_RERUN")
+        .map(PathBuf::from)
+        .or_else(|| {
+            let venv = repo().join("target/ci-venv/bin/rerun");
+            venv.exists().then_some(venv)
+        })
+}
+
+/// `--connect`: the view streamed over gRPC to Rerun's own server (`rerun
+/// --save`, which writes what it receives) holds the same rows as the file
+/// `--save` wrote. Skipped, saying why, without Rerun.
+fn streamed_to_rerun(mcap: &Path, saved: &RrdSummary, dir: &Path) {
+    let Some(rerun) = rerun_program() else {
+        println!(
+            "SKIPPED --connect to Rerun's server: no `rerun` program (bash .ci/run installs \
+             rerun-sdk==0.36.3 into target/ci-venv; or set BGBG_RERUN)"
+        );
+        return;
+    };
+    let port = free_port();
+    let got = dir.join("got.rrd");
+    let mut server = Command::new(&rerun)
+        .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
+        .arg(&got)
+        .env("RERUN_ANALYTICS", "0")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("rerun starts");
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            Instant::now() < deadline,
+            "rerun's server did not listen on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = Command::new(bgbg())
+        .current_dir(repo())
+        .args(["view", "--from"])
+        .arg(mcap)
+        .args(["--connect", &format!("rerun+http://127.0.0.1:{port}/proxy")])
+        .output()
+        .expect("bgbg view --connect");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let _ = Command::new("kill")
+        .arg("-INT")
+        .arg(server.id().to_string())
+        .status();
+    let server_out = wait(&mut server, "rerun --save", Duration::from_secs(30));
+    let streamed = rrd_summary(&got)
+        .unwrap_or_else(|e| panic!("{e:#}: {}", String::from_utf8_lossy(&server_out.stderr)));
+    assert_eq!(
+        &streamed.entities, &saved.entities,
+        "streamed against saved"
+    );
 }
 
 /// Rerun's viewer (the Python package's `rerun` program, of the SDK's
