@@ -68,7 +68,7 @@ pub struct ViewArgs {
     #[arg(long)]
     pub scenario: Option<PathBuf>,
     /// The cell's `--speed`, which turns stamps into simulated time (default:
-    /// the recording's metadata, else 1).
+    /// the recording's metadata; live, the world-state's status; else 1).
     #[arg(long)]
     pub speed: Option<f64>,
     /// Also log the cameras' frames (large: a 1280×720 frame is 0.9 MB).
@@ -642,20 +642,21 @@ pub async fn view(args: &ViewArgs) -> Result<()> {
         }
         _ => load_scenario(Path::new("scenarios/square.toml"))?,
     };
-    let speed = args
-        .speed
-        .or_else(|| recording.as_ref().and_then(|(_, m)| recorded_speed(m)))
-        .unwrap_or(1.0);
     let rec = open_stream(args, &scenario)?;
-    let mut log = CellLog::new(rec, &scenario, speed, args.images)?;
-    match &recording {
-        Some((bytes, _)) => {
+    let log = match &recording {
+        Some((bytes, metadata)) => {
+            let speed = args
+                .speed
+                .or_else(|| recorded_speed(metadata))
+                .unwrap_or(1.0);
+            let mut log = CellLog::new(rec, &scenario, speed, args.images)?;
             for m in crate::replay::plan(bytes, &[])? {
                 log.log_payload(&m.key, &m.payload)?;
             }
+            log
         }
-        None => live(args, &mut log).await?,
-    }
+        None => live(args, &scenario, rec).await?,
+    };
     log.stream()
         .flush_with_timeout(FLUSH_TIMEOUT)
         .map_err(|e| anyhow::anyhow!("sending the last messages to Rerun: {e}"))?;
@@ -768,19 +769,58 @@ fn open_stream(args: &ViewArgs, scenario: &Scenario) -> Result<RecordingStream> 
     })
 }
 
-async fn live(args: &ViewArgs, log: &mut CellLog) -> Result<()> {
+/// The speed the cell's world-state runs at (its status field `speed`),
+/// asked for at most `timeout`.
+async fn cell_speed(node: &Node, keys: &Keys, timeout: std::time::Duration) -> Option<f64> {
+    let statuses = crate::spy::statuses(node.session(), keys, timeout)
+        .await
+        .ok()?;
+    statuses.iter().find_map(|(_, text)| {
+        let v: serde_json::Value = serde_json::from_str(text).ok()?;
+        if v.get("role")?.as_str()? != Role::WorldState.as_str() {
+            return None;
+        }
+        v.get("speed")?.as_f64()
+    })
+}
+
+async fn live(args: &ViewArgs, scenario: &Scenario, rec: RecordingStream) -> Result<CellLog> {
     let keys = Keys::new(&args.prefix)?;
     let config = BusConfig::tool(&args.hub);
     let name = format!("view-{}", std::process::id());
     let node = Node::open(&config, keys.clone(), Role::Tool, &name)
         .await
         .context("joining the bus")?;
+    // The cell's speed from its world-state, which may still be starting:
+    // asked for up to 10 s before the view subscribes.
+    let speed = match args.speed {
+        Some(s) => s,
+        None => {
+            let deadline = tokio::time::Instant::now() + std::time::Duration::from_secs(10);
+            loop {
+                if let Some(s) =
+                    cell_speed(&node, &keys, std::time::Duration::from_millis(300)).await
+                {
+                    break s;
+                }
+                if tokio::time::Instant::now() > deadline {
+                    tracing::warn!(
+                        "no world-state answered with its speed in 10 s: sim_time at speed 1 \
+                         (give --speed)"
+                    );
+                    break 1.0;
+                }
+                tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+            }
+        }
+    };
     let key = keys.all();
     let sub = node
         .session()
         .declare_subscriber(&key)
         .await
         .map_err(|e| anyhow::anyhow!("subscribe {key}: {e}"))?;
+    let mut log = CellLog::new(rec, scenario, speed, args.images)?;
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("SIGTERM handler")?;
     let deadline = deadline_in(args.duration);
@@ -797,7 +837,7 @@ async fn live(args: &ViewArgs, log: &mut CellLog) -> Result<()> {
             }
         }
     }
-    Ok(())
+    Ok(log)
 }
 
 /// Rows of one entity in an `.rrd` file.
@@ -817,6 +857,9 @@ pub struct RrdSummary {
     pub entities: std::collections::BTreeMap<String, EntityRows>,
     /// Names of the timelines.
     pub timelines: std::collections::BTreeSet<String>,
+    /// Earliest and latest time of each timeline, in its unit (ns for
+    /// [`SIM_TIME`] and [`STAMP`]).
+    pub spans: std::collections::BTreeMap<String, (i64, i64)>,
 }
 
 impl RrdSummary {
@@ -871,8 +914,13 @@ impl RrdSummary {
             } else {
                 rows.temporal_rows += chunk.num_rows();
             }
-            self.timelines
-                .extend(chunk.timelines().keys().map(ToString::to_string));
+            for (name, column) in chunk.timelines() {
+                let range = column.time_range();
+                let (lo, hi) = (range.min().as_i64(), range.max().as_i64());
+                self.timelines.insert(name.to_string());
+                let span = self.spans.entry(name.to_string()).or_insert((lo, hi));
+                *span = (span.0.min(lo), span.1.max(hi));
+            }
         }
         Ok(())
     }

@@ -154,7 +154,7 @@ fn a_cell_viewed_live_and_from_its_recording_has_every_entity_and_a_row_per_mess
     let mut viewer = loop {
         let mut v = Command::new(bgbg())
             .current_dir(repo())
-            .args(["view", "--hub", &hub, "--prefix", &prefix, "--speed", "10"])
+            .args(["view", "--hub", &hub, "--prefix", &prefix])
             .args(["--duration", "150", "--save"])
             .arg(&live)
             .stdin(Stdio::null())
@@ -245,6 +245,27 @@ fn a_cell_viewed_live_and_from_its_recording_has_every_entity_and_a_row_per_mess
     assert!(
         live_loss * 10 >= progress * 8 && live_loss * 10 <= progress * 12,
         "live {live_loss} against recorded {progress}"
+    );
+
+    // Both read the cell's speed (the live view from world-state's status,
+    // the other from the recording's metadata): simulated time spans of the
+    // same length, 10 × the wall-clock one.
+    let length = |s: &RrdSummary, t: &str| {
+        let (lo, hi) = s.spans[t];
+        (hi - lo) as f64 * 1e-9
+    };
+    let (live_sim, sim, wall) = (
+        length(&live_summary, SIM_TIME),
+        length(&summary, SIM_TIME),
+        length(&summary, STAMP),
+    );
+    assert!(
+        (sim / wall - 10.0).abs() < 0.01,
+        "{sim} s simulated in {wall} s"
+    );
+    assert!(
+        (live_sim / sim - 1.0).abs() < 0.2,
+        "live {live_sim} s of simulated time, recorded {sim} s"
     );
 
     streamed_to_rerun(&mcap, &summary, dir.path());

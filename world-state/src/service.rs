@@ -371,6 +371,8 @@ pub async fn run(args: Args) -> Result<()> {
     let node = Node::open(&args.bus.member(), keys.clone(), Role::WorldState, "main")
         .await
         .context("joining the bus")?;
+    // The cell's speed, for tools that turn stamps into simulated time (`bgbg view`).
+    node.set_field("speed", serde_json::json!(args.bus.speed));
     let poses_sub = node
         .session()
         .declare_subscriber(keys.tags_components())
