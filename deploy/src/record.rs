@@ -18,7 +18,7 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
 use bus::codec::{peek_kind, FORMAT_VERSION};
-use bus::{BusConfig, Keys, Node, Role};
+use bus::Keys;
 use bus::{ComponentPoses, Message};
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions};
@@ -444,11 +444,7 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
     let file =
         File::create(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut recording = Recording::create(BufWriter::new(file), metadata)?;
-    let config = BusConfig::tool(&args.hub);
-    let name = format!("record-{}", std::process::id());
-    let node = Node::open(&config, keys.clone(), Role::Tool, &name)
-        .await
-        .context("joining the bus")?;
+    let node = crate::spy::join_as_tool(&keys, &args.hub, "record").await?;
     let sub = node
         .session()
         .declare_subscriber(&key)

@@ -157,17 +157,25 @@ pub(crate) async fn until(deadline: Option<tokio::time::Instant>) {
     }
 }
 
+/// Join the cell at `hub` as a tool peer named `<what>-<pid>` (its status
+/// is `<prefix>/status/tool/<what>-<pid>`).
+///
+/// # Errors
+/// No hub there within the tool's timeout, or a bad endpoint.
+pub(crate) async fn join_as_tool(keys: &Keys, hub: &str, what: &str) -> Result<Node> {
+    let name = format!("{what}-{}", std::process::id());
+    Node::open(&BusConfig::tool(hub), keys.clone(), Role::Tool, &name)
+        .await
+        .context("joining the bus")
+}
+
 /// Run the spy.
 ///
 /// # Errors
 /// Bad prefix or a bus failure.
 pub async fn spy(args: &SpyArgs) -> Result<()> {
     let keys = Keys::new(&args.prefix)?;
-    let config = BusConfig::tool(&args.hub);
-    let name = format!("spy-{}", std::process::id());
-    let node = Node::open(&config, keys.clone(), Role::Tool, &name)
-        .await
-        .context("joining the bus")?;
+    let node = join_as_tool(&keys, &args.hub, "spy").await?;
     let key = args.keyexpr.clone().unwrap_or_else(|| keys.all());
     let sub = node
         .session()

@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use bus::codec::peek_kind;
 use bus::{
-    decode, BusConfig, Frame, HandStateMsg, HandTarget, Keys, Message, Node, Phase, Progress, Role,
+    decode, Frame, HandStateMsg, HandTarget, Keys, Message, Node, Phase, Progress, Role,
     SubGoalMsg, WirePose, WorldSnapshot,
 };
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -32,7 +32,7 @@ use re_sdk_types::datatypes::Quaternion;
 use world_state::Scenario;
 
 use crate::record::SCENARIO_TEXT;
-use crate::spy::{deadline_in, until};
+use crate::spy::{deadline_in, join_as_tool, until};
 
 /// The Rerun SDK this program logs with; a viewer of the same version reads
 /// what it writes (`pip install rerun-sdk==0.36.3` ships one).
@@ -150,6 +150,10 @@ const AXIS_LENGTH: f32 = 0.06;
 /// not logged again, m or rad.
 const POSE_EPSILON: f64 = 1e-5;
 
+fn arm_colour(arm: u16) -> [u8; 4] {
+    ARM_COLOURS[usize::from(arm) % ARM_COLOURS.len()]
+}
+
 fn colour(c: [u8; 4]) -> Color {
     Color::from_unmultiplied_rgba(c[0], c[1], c[2], c[3])
 }
@@ -195,8 +199,10 @@ fn moved(a: &Isometry3<f64>, b: &Isometry3<f64>) -> bool {
 /// [`SIM_TIME`] and [`STAMP`] timelines, at the sender's stamp.
 pub struct CellLog {
     rec: RecordingStream,
-    components: Vec<(String, Vector3<f64>)>,
-    arms: Vec<String>,
+    /// Per component id: name, its entity-path segment, half extents.
+    components: Vec<(String, String, Vector3<f64>)>,
+    /// Per arm id: name and its entity-path segment.
+    arms: Vec<(String, String)>,
     speed: f64,
     first_stamp_us: Option<u64>,
     shown: HashMap<u16, Shown>,
@@ -229,9 +235,13 @@ impl CellLog {
             components: scenario
                 .components
                 .iter()
-                .map(|c| (c.name.clone(), c.half_extents()))
+                .map(|c| (c.name.clone(), segment(&c.name), c.half_extents()))
                 .collect(),
-            arms: scenario.arms.iter().map(|a| a.name.clone()).collect(),
+            arms: scenario
+                .arms
+                .iter()
+                .map(|a| (a.name.clone(), segment(&a.name)))
+                .collect(),
             speed,
             first_stamp_us: None,
             shown: HashMap::new(),
@@ -348,8 +358,9 @@ impl CellLog {
         );
     }
 
+    /// The arm's entity-path segment; an unknown id is counted.
     fn arm_name(&mut self, id: u16) -> Option<String> {
-        let name = self.arms.get(usize::from(id)).map(|n| segment(n));
+        let name = self.arms.get(usize::from(id)).map(|(_, seg)| seg.clone());
         if name.is_none() {
             self.counts.unknown_ids += 1;
         }
@@ -425,14 +436,13 @@ impl CellLog {
         self.set_time(m.stamp_us);
         let pose = |p: &WirePose| p.to_isometry("pose").ok();
         for c in &m.components {
-            let Some((name, half)) = self.components.get(usize::from(c.id)).cloned() else {
+            let Some((name, path, half)) = self.components.get(usize::from(c.id)).cloned() else {
                 self.counts.unknown_ids += 1;
                 continue;
             };
             let (Some(now), Some(goal)) = (pose(&c.pose), pose(&c.goal)) else {
                 continue;
             };
-            let path = segment(&name);
             if self.goals.get(&c.id).is_none_or(|g| moved(g, &goal)) {
                 self.rec.log(
                     format!("world/goals/{path}"),
@@ -490,7 +500,7 @@ impl CellLog {
         };
         self.set_time(m.stamp_us);
         self.hands.insert(m.arm, pose);
-        let colour_of_arm = ARM_COLOURS[usize::from(m.arm) % ARM_COLOURS.len()];
+        let colour_of_arm = arm_colour(m.arm);
         self.rec.log(
             format!("world/arms/{arm}/hand"),
             &Transform3D::from_translation_rotation(
@@ -541,7 +551,7 @@ impl CellLog {
             format!("world/arms/{arm}/target"),
             &Points3D::new([vec3(&pose.translation.vector)])
                 .with_radii([0.006])
-                .with_colors([colour(ARM_COLOURS[usize::from(m.arm) % ARM_COLOURS.len()])]),
+                .with_colors([colour(arm_colour(m.arm))]),
         )?;
         self.count(HandTarget::NAME);
         Ok(())
@@ -551,12 +561,16 @@ impl CellLog {
         let Some(arm) = self.arm_name(m.arm) else {
             return Ok(());
         };
-        if let Some(c) = m.component {
-            if usize::from(c) >= self.components.len() {
-                self.counts.unknown_ids += 1;
-                return Ok(());
-            }
-        }
+        let component = match m.component {
+            None => "none".to_owned(),
+            Some(c) => match self.components.get(usize::from(c)) {
+                Some((name, _, _)) => format!("{name} (id {c})"),
+                None => {
+                    self.counts.unknown_ids += 1;
+                    return Ok(());
+                }
+            },
+        };
         self.set_time(m.stamp_us);
         if m.energy.is_finite() {
             self.rec
@@ -564,13 +578,9 @@ impl CellLog {
         }
         let now = (m.phase, m.component, m.holding);
         if self.subgoal.get(&m.arm) != Some(&now) {
-            let component = m.component.map_or_else(
-                || "none".to_owned(),
-                |c| format!("{} (id {c})", self.components[usize::from(c)].0),
-            );
+            let arm_name = self.arms.get(usize::from(m.arm)).map_or("", |(n, _)| n);
             let text = format!(
-                "**{}** — phase **{}**\n\nsub-goal: {component}{}\n\nenergy: {:.4}\n\nsnapshot: {}",
-                self.arms[usize::from(m.arm)],
+                "**{arm_name}** — phase **{}**\n\nsub-goal: {component}{}\n\nenergy: {:.4}\n\nsnapshot: {}",
                 m.phase.as_str(),
                 if m.holding { ", held" } else { "" },
                 m.energy,
@@ -594,7 +604,7 @@ impl CellLog {
                 self.rec.log(
                     line,
                     &LineStrips3D::new([[from, to]])
-                        .with_colors([colour(ARM_COLOURS[usize::from(m.arm) % ARM_COLOURS.len()])])
+                        .with_colors([colour(arm_colour(m.arm))])
                         .with_labels([m.phase.as_str()]),
                 )?;
             }
@@ -786,11 +796,7 @@ async fn cell_speed(node: &Node, keys: &Keys, timeout: std::time::Duration) -> O
 
 async fn live(args: &ViewArgs, scenario: &Scenario, rec: RecordingStream) -> Result<CellLog> {
     let keys = Keys::new(&args.prefix)?;
-    let config = BusConfig::tool(&args.hub);
-    let name = format!("view-{}", std::process::id());
-    let node = Node::open(&config, keys.clone(), Role::Tool, &name)
-        .await
-        .context("joining the bus")?;
+    let node = join_as_tool(&keys, &args.hub, "view").await?;
     // The cell's speed from its world-state, which may still be starting:
     // asked for up to 10 s before the view subscribes.
     let speed = match args.speed {
