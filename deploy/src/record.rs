@@ -439,6 +439,9 @@ pub async fn record(args: &RecordArgs) -> Result<()> {
         metadata.insert("seed".to_owned(), seed.to_string());
     }
     if let Some(speed) = args.speed {
+        if !(speed.is_finite() && speed > 0.0) {
+            anyhow::bail!("--speed must be a positive number, not {speed}");
+        }
         metadata.insert("speed".to_owned(), speed.to_string());
     }
     let file =
