@@ -464,9 +464,16 @@ impl Planner {
             // placed to the release threshold, so a part hovering at `ε_g`
             // (a neighbour's nudge, perception noise) cannot make me flip
             // between it and another part every tick.
+            // The hysteresis ends with my release: a part I just let go of
+            // is placed, or not, at `ε_g` like any other. Its estimate
+            // moves when the hand lets go of it (in a cell perceived by a
+            // camera, from the hand's pose to the camera's view of it, a few
+            // millimetres off), and a part held to the release threshold
+            // was taken again at once and put down again, without end.
             let committed = input
                 .published
-                .is_some_and(|mine| mine.component == Some(c.id));
+                .is_some_and(|mine| mine.component == Some(c.id))
+                && !input.memory.just_released(c.id);
             let threshold = if committed {
                 p.release_threshold
             } else if busy {
@@ -617,7 +624,8 @@ impl Planner {
     }
 
     /// The part of my published sub-goal while it still needs my work:
-    /// held by nobody else, above the release threshold, and improvable by
+    /// held by nobody else, above the release threshold (above `ε_g` on
+    /// the tick after I let go of it), and improvable by
     /// this hand (a part left at the boundary of its set for the other arm,
     /// a handover, is not).
     fn working_on<'a>(&self, input: &TickInput<'a>) -> Option<&'a ComponentView> {
@@ -631,9 +639,15 @@ impl Planner {
         let goal = self
             .grasp_feature(c)
             .map_or(c.goal_feature, |grasp| self.grasped_goal(c, &grasp));
+        // Just let go of: no longer mine below `ε_g` (see `best`).
+        let threshold = if input.memory.just_released(c.id) {
+            p.goal_threshold
+        } else {
+            p.release_threshold
+        };
         (c.held_by.is_none_or(|arm| arm == self.arm)
-            && needs_work(g, p.release_threshold)
-            && self.improvable(g, &goal, p.release_threshold))
+            && needs_work(g, threshold)
+            && self.improvable(g, &goal, threshold))
         .then_some(c)
     }
 
@@ -1618,6 +1632,67 @@ mod tests {
             memory: &WorkMemory::default(),
         });
         assert_eq!(done.sub_goal.component, Some(ComponentId(1)));
+    }
+
+    #[test]
+    fn a_part_just_let_go_of_is_placed_at_eps_g_not_taken_again_for_the_release_threshold() {
+        // The hand released part 0 at its goal (the release threshold, from
+        // its own pose); with the gripper open the part's estimate is the
+        // camera's, 8 mm off: placed by ε_g, above the release threshold.
+        // The hand must not close on it again (the camera cell re-placed one
+        // part this way a hundred times), in contact or not.
+        let p = planner();
+        let goal = table_pose(0.0, 0.0, 0.021, 0.0);
+        let seen = view(0, table_pose(0.008, 0.0, 0.021, 0.0), goal, None);
+        let far = view(
+            1,
+            table_pose(0.3, 0.1, 0.021, 0.0),
+            table_pose(-0.5, 0.5, 0.021, 0.0),
+            None,
+        );
+        let mine = PeerSubGoal {
+            arm: ArmId(0),
+            component: Some(ComponentId(0)),
+            energy: 2e-5,
+            holding: true,
+        };
+        let mut memory = WorkMemory::default();
+        let touching = hand(0.008, 0.0, 0.021);
+        memory.record(
+            &HandView {
+                gripper_closed: true,
+                ..touching
+            },
+            &SubGoal {
+                component: Some(ComponentId(0)),
+                energy: 2e-5,
+                holding: true,
+                phase: Phase::Release,
+            },
+            PlannerParams::default().stall_ticks,
+        );
+        for h in [touching, hand(0.1, 0.0, 0.2)] {
+            let out = p.tick(&TickInput {
+                hand: &h,
+                components: &[seen, far],
+                peers: &[],
+                published: Some(&mine),
+                memory: &memory,
+            });
+            assert_eq!(out.sub_goal.component, Some(ComponentId(1)), "{h:?}");
+            assert_eq!(out.command.gripper, Gripper::Open);
+        }
+        // Seen off its goal by more than ε_g after the release, it is
+        // taken again, as any part is.
+        let off = view(0, table_pose(0.02, 0.0, 0.021, 0.0), goal, None);
+        let out = p.tick(&TickInput {
+            hand: &touching,
+            components: &[off, far],
+            peers: &[],
+            published: Some(&mine),
+            memory: &memory,
+        });
+        assert_eq!(out.sub_goal.component, Some(ComponentId(0)));
     }
 
     #[test]
