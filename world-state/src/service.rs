@@ -65,6 +65,10 @@ pub struct WorldModel {
     grasp_offset: Vec<Option<Isometry3<f64>>>,
     /// Stamp of the hand state that inferred each grasp, µs.
     grasped_at_us: Vec<u64>,
+    /// Where a part was let go of (its hand's pose times the grasp offset)
+    /// and the stamp of the hand state that opened, µs: its estimate until
+    /// the camera has seen it since (see [`WorldModel::estimate`]).
+    released: Vec<Option<(Isometry3<f64>, u64)>>,
     /// Per arm: its gripper is closed and may hold a part this model has
     /// not matched yet (see [`WorldModel::on_hand`]).
     grasp_unresolved: Vec<bool>,
@@ -90,6 +94,7 @@ impl WorldModel {
             held_by: vec![None; n],
             grasp_offset: vec![None; n],
             grasped_at_us: vec![0; n],
+            released: vec![None; n],
             grasp_unresolved: vec![false; arms],
             placed_by: vec![0; arms],
             max_total: 0.0,
@@ -114,6 +119,10 @@ impl WorldModel {
                     stale: c.stale,
                     seen_us: c.last_seen_us,
                 });
+                let i = usize::from(c.id);
+                if self.released[i].is_some_and(|(_, at)| c.last_seen_us >= at) {
+                    self.released[i] = None;
+                }
             }
         }
         for i in 0..self.held_by.len() {
@@ -170,18 +179,27 @@ impl WorldModel {
     /// Planning a carry on a lagging pose is a delayed feedback loop that
     /// went unstable on a loaded machine (parts spun and were flung off the
     /// table); the hand-derived pose removes the delay from the loop.
-    /// Free parts: the filtered perceived pose.
+    /// Free parts: the filtered perceived pose; for a part just let go of,
+    /// the pose it had in the hand until the camera has seen it since the
+    /// release. What the camera saw before then is where the carry was a
+    /// perception delay ago (half a second in a cell perceiving from
+    /// rendered frames): switching to it at once moved a part placed to the
+    /// release threshold centimetres off its goal, and its arm took it and
+    /// placed it again, over and over.
     fn estimate(&self, i: usize) -> Option<(Isometry3<f64>, bool)> {
         let Perceived {
             pose: perceived,
             stale,
-            ..
+            seen_us,
         } = self.poses[i]?;
         let held = self.held_by[i]
             .and_then(|arm| self.hands.get(usize::from(arm.0)).copied().flatten())
             .zip(self.grasp_offset[i])
             .map(|((hand, _), offset)| hand * offset);
-        Some((held.unwrap_or(perceived), stale))
+        let let_go = self.released[i]
+            .filter(|(_, at)| seen_us < *at)
+            .map(|(pose, _)| pose);
+        Some((held.or(let_go).unwrap_or(perceived), stale))
     }
 
     fn goal_loss_of(&self, i: usize) -> Option<f64> {
@@ -224,6 +242,7 @@ impl WorldModel {
         };
         self.held_by[i] = Some(arm);
         self.grasp_offset[i] = Some(offset);
+        self.released[i] = None;
         self.grasped_at_us[i] = if deferred { seen_us } else { stamp_us };
         true
     }
@@ -275,6 +294,7 @@ impl WorldModel {
                     {
                         self.placed_by[a] += 1;
                     }
+                    self.released[i] = self.grasp_offset[i].map(|offset| (pose * offset, stamp_us));
                     self.held_by[i] = None;
                     self.grasp_offset[i] = None;
                 }
@@ -564,13 +584,33 @@ mod tests {
         let got = c.pose.to_isometry("pose").expect("finite");
         assert!((got.translation.vector - expected.translation.vector).norm() < 1e-9);
         assert!(got.rotation.angle_to(&expected.rotation) < 1e-9);
-        // Released: perception rules again.
+        // Let go of: where the hand had it, while the camera still shows
+        // the carry from before the release (the last detection is from
+        // stamp 10, the gripper opened at 40) ...
         m.on_hand(ArmId(0), moved, false, 40);
-        let got = m.snapshot(2, 2).components[0]
-            .pose
-            .to_isometry("pose")
-            .expect("finite");
-        assert!((got.translation.vector - beam.translation.vector).norm() < 1e-9);
+        let pose_of = |m: &mut WorldModel| {
+            m.snapshot(2, 2).components[0]
+                .pose
+                .to_isometry("pose")
+                .expect("finite")
+        };
+        let got = pose_of(&mut m);
+        assert!((got.translation.vector - expected.translation.vector).norm() < 1e-9);
+        poses(&mut m, &[(0, beam)], 39);
+        let got = pose_of(&mut m);
+        assert!((got.translation.vector - expected.translation.vector).norm() < 1e-9);
+        // ... then perception rules again, from its first detection at or
+        // after the release.
+        let settled = table_pose(-0.781, 0.2, 0.021, 0.6);
+        poses(&mut m, &[(0, settled)], 40);
+        let got = pose_of(&mut m);
+        assert!((got.translation.vector - settled.translation.vector).norm() < 1e-9);
+        poses(&mut m, &[(0, beam)], 30);
+        let got = pose_of(&mut m);
+        assert!(
+            (got.translation.vector - beam.translation.vector).norm() < 1e-9,
+            "once perception has seen it, it is perception's"
+        );
     }
 
     #[test]
