@@ -10,6 +10,8 @@
 //! - [`bundle`]: a component's pose from all its visible tags;
 //! - [`bench`]: accuracy and cost on rendered scenes (`tag-filter bench`);
 //! - [`render`]: a synthetic camera rendering tags, parts and hands;
+//! - [`rest`]: which parts rest (by world-state's snapshots) and the
+//!   heights they can rest at, for the support prior;
 //! - [`fusion`], [`filter`]: consistency, averaging and the α-β filter;
 //! - [`detect`]: `tag-filter detect IMAGE...`;
 //! - [`service`]: the `tag-filter` process on the bus.
@@ -24,5 +26,6 @@ pub mod fusion;
 pub mod images;
 pub mod pose;
 pub mod render;
+pub mod rest;
 pub mod service;
 pub mod source;

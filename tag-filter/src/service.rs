@@ -6,7 +6,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{ComponentPose, ComponentPoses, Detections, Frame, Keys, Node, Role, WirePose};
+use bus::{
+    ComponentPose, ComponentPoses, Detections, Frame, Keys, Node, Role, WirePose, WorldSnapshot,
+};
 use clap::Parser;
 use nalgebra::Isometry3;
 use world_state::{ComponentId, Scenario};
@@ -19,6 +21,7 @@ use crate::detect::reject_duplicates;
 use crate::filter::{AlphaBeta, Gains};
 use crate::fusion::{component_from_tag, fuse, Consistency};
 use crate::pose::Choice;
+use crate::rest::{support_prior, Holds};
 
 /// tag-filter: AprilTag detections to filtered component poses.
 #[derive(Debug, Parser)]
@@ -77,6 +80,15 @@ pub async fn run(args: Args) -> Result<()> {
         ))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    // What world-state holds: parts no hand holds are solved at rest on a
+    // support (crate::rest); the newest few snapshots are enough.
+    let snapshots = node
+        .session()
+        .declare_subscriber(keys.world_snapshot())
+        .with(RingChannel::new(4))
+        .await
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let mut holds = Holds::default();
     let mut detector = Detector::new(
         &[Family::Tag36h11],
         DetectorConfig {
@@ -195,6 +207,11 @@ pub async fn run(args: Args) -> Result<()> {
             }
             frames.push((frame.stamp_us, per_component));
         }
+        for sample in std::iter::from_fn(|| snapshots.try_recv().ok().flatten()) {
+            if let Some(snapshot) = node.decode_sample::<WorldSnapshot>(&sample) {
+                holds.on_snapshot(&snapshot, scenario.components.len());
+            }
+        }
         // Frames: the latest per camera; older ones are dropped (counted).
         let mut latest: HashMap<String, Frame> = HashMap::new();
         let pending = std::iter::from_fn(|| images.try_recv().ok().flatten());
@@ -253,21 +270,39 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("tags_detected");
             }
             let mut per_component = Estimates::new();
+            let now_poses: Vec<Option<Isometry3<f64>>> = filters
+                .iter()
+                .map(|f| f.as_ref().map(|(f, _)| f.pose()))
+                .collect();
             for (c, model) in models.iter().enumerate() {
                 if model.is_empty() {
                     continue;
                 }
-                let previous = filters[c].as_ref().map(|(f, _)| f.pose());
+                let previous = now_poses[c];
+                // At rest (no hand held it around the frame, by
+                // world-state): on a support, where its height is known;
+                // else flat with z free (a carried part is anywhere; the
+                // support prior snapped carried parts passing a support's
+                // height onto it).
+                let prior = if holds.rested(c, frame.stamp_us) {
+                    node.count("resting_estimates");
+                    support_prior(
+                        c,
+                        &scenario.components,
+                        &now_poses,
+                        scenario.sim.table_height,
+                        scenario.sim.gravity,
+                    )
+                } else {
+                    TablePrior::Flat
+                };
                 match estimate(
                     model,
                     &found,
                     intrinsics,
                     camera_in_table,
                     previous.as_ref(),
-                    // Flat, z free: the support prior would snap a carried
-                    // part passing a support's height onto it (tag-filter
-                    // does not know what is held; docs/perception.md).
-                    TablePrior::Flat,
+                    prior,
                     &choice,
                 ) {
                     Ok(e) => {

@@ -442,9 +442,9 @@ fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() 
         .expect("estimate");
         let dp = (e.pose.translation.vector - c.goal.translation.vector).norm();
         let dr = e.pose.rotation.angle_to(&c.goal.rotation).to_degrees();
-        // Within 3 mm: a 20-pixel tag's depth is good to about 2.5 mm, and
-        // the pins' goals sit 2 mm into the beams they stand on (seen resting
-        // on a beam top, a pin is put 2 mm above its goal). Yaw within 0.2°.
+        // Within 3 mm (a 20-pixel tag's depth is good to about 2.5 mm, and
+        // the prior takes the support height nearest the flat solution; the
+        // pins' goals rest on the beams' tops). Yaw within 0.2°.
         assert!(
             dp < 0.003 && dr < 0.2,
             "{}: {dp} m, {dr}° ({:?})",
