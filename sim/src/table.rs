@@ -354,7 +354,7 @@ impl Table {
                 .filter_map(|i| {
                     // Anywhere along the part's grasp axis (`world_state::grasp`).
                     let axis = GraspAxis::of(&self.shapes[i].half_extents);
-                    let d2 = axis.distance_sq(&self.poses[i], &hand.pose);
+                    let d2 = grasp_distance_sq(&axis, &self.poses[i], &hand.pose, &self.params);
                     (d2 < self.params.grasp_threshold).then_some((i, d2))
                 })
                 .min_by(|a, b| a.1.total_cmp(&b.1));
@@ -824,6 +824,28 @@ impl Table {
     }
 }
 
+/// What a closing gripper at `hand` compares with `sim.grasp_threshold` for
+/// a part at `part`: the squared feature distance to its nearest grasp pose
+/// (the paper's contact test), or with `sim.grasp_yaw_tolerance_deg` the
+/// squared distance of the positions alone, infinite when the yaws differ
+/// by more than the tolerance.
+fn grasp_distance_sq(
+    axis: &GraspAxis,
+    part: &Isometry3<f64>,
+    hand: &Isometry3<f64>,
+    params: &SimParams,
+) -> f64 {
+    if params.grasp_yaw_tolerance_deg <= 0.0 {
+        return axis.distance_sq(part, hand);
+    }
+    let grasp = axis.nearest(part, &hand.translation.vector);
+    let turn = world_state::wrap_angle(world_state::yaw_of(&grasp) - world_state::yaw_of(hand));
+    if turn.abs().to_degrees() > params.grasp_yaw_tolerance_deg {
+        return f64::INFINITY;
+    }
+    (grasp.translation.vector - hand.translation.vector).norm_squared()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1035,6 +1057,37 @@ max = [1.0, 1.0, 0.6]
         // 14.5 cm along: past the grasp axis by 2.5 cm, beyond the gripper's
         // reach (grasp threshold 1 cm).
         assert_eq!(close_at(0.145).1.grasped, None);
+    }
+
+    #[test]
+    fn a_gripper_a_few_degrees_out_of_line_grasps_only_with_a_yaw_tolerance() {
+        let beam = table_pose(0.0, 0.0, 0.021, 0.0);
+        let grasped = |tolerance_deg: f64, hand_yaw_deg: f64| {
+            let mut s = scenario();
+            s.sim.grasp_yaw_tolerance_deg = tolerance_deg;
+            let mut t = Table::new(&s, &[beam, table_pose(0.0, 0.6, 0.021, 0.0)]).expect("table");
+            let hand = table_pose(0.003, 0.002, 0.021, hand_yaw_deg.to_radians());
+            t.place_hand(ArmId(0), &hand).expect("hand");
+            t.command(ArmId(0), &hand, true).expect("close").grasped
+        };
+        // The paper's contact test: 1.3° of yaw (a lone small tag's error)
+        // is over ε = 1e-4 on its own.
+        assert_eq!(grasped(0.0, 0.3), Some(ComponentId(0)));
+        assert_eq!(grasped(0.0, 1.3), None);
+        // A gripper that turns a part into line with its fingers.
+        assert_eq!(grasped(5.0, 1.3), Some(ComponentId(0)));
+        assert_eq!(grasped(5.0, -4.5), Some(ComponentId(0)));
+        assert_eq!(grasped(5.0, 6.0), None);
+        // The position test stays: 1.2 cm beside the beam's axis.
+        let mut s = scenario();
+        s.sim.grasp_yaw_tolerance_deg = 5.0;
+        let mut t = Table::new(&s, &[beam, table_pose(0.0, 0.6, 0.021, 0.0)]).expect("table");
+        let beside = table_pose(0.0, 0.012, 0.021, 0.0);
+        t.place_hand(ArmId(0), &beside).expect("hand");
+        assert_eq!(
+            t.command(ArmId(0), &beside, true).expect("close").grasped,
+            None
+        );
     }
 
     #[test]

@@ -170,6 +170,14 @@ pub struct SimParams {
     /// A closing gripper grasps the nearest free component whose squared
     /// feature distance to the hand is below this.
     pub grasp_threshold: f64,
+    /// With a positive value, a closing gripper grasps a part whose grasp
+    /// position lies within `√grasp_threshold` of the hand and whose yaw is
+    /// within this many degrees of the hand's: a parallel gripper squeezing
+    /// a beam turns it into line with its fingers. 0 (the default, the
+    /// paper's contact test): position and yaw together in the feature
+    /// distance, where `grasp_threshold` = 1e-4 allows 0.57° of yaw — less
+    /// than a 20-pixel AprilTag's yaw error (`docs/perception.md`).
+    pub grasp_yaw_tolerance_deg: f64,
     /// A carried part that is held back this far from where the arm moved
     /// the hand (blocked against something that cannot be pushed) slips out
     /// of the gripper, m.
@@ -201,6 +209,7 @@ impl Default for SimParams {
             contact_slop: 0.003,
             substep_length: 0.01,
             grasp_threshold: 1e-4,
+            grasp_yaw_tolerance_deg: 0.0,
             slip_distance: 0.05,
             gravity: false,
             hand_collider: false,
@@ -654,6 +663,13 @@ impl Checker<'_> {
         self.non_negative("sim.contact_slop", s.contact_slop)?;
         self.positive("sim.substep_length", s.substep_length)?;
         self.positive("sim.grasp_threshold", s.grasp_threshold)?;
+        self.non_negative("sim.grasp_yaw_tolerance_deg", s.grasp_yaw_tolerance_deg)?;
+        if s.grasp_yaw_tolerance_deg > 45.0 {
+            return Err(self.fail(
+                "sim.grasp_yaw_tolerance_deg",
+                "must not exceed 45 (a gripper does not turn a part further into line)",
+            ));
+        }
         self.positive("sim.slip_distance", s.slip_distance)?;
         if !s.hand_size.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err(self.fail("sim.hand_size", "must be three positive numbers"));
@@ -1277,6 +1293,17 @@ max = [1.0, 1.0, 0.6]
             field_of(&format!("{MINIMAL}\n[sim]\nhand_size = [0.1, 0.0, 0.1]\n")),
             "sim.hand_size"
         );
+        for bad in ["-1.0", "46.0", "nan"] {
+            assert_eq!(
+                field_of(&format!(
+                    "{MINIMAL}\n[sim]\ngrasp_yaw_tolerance_deg = {bad}\n"
+                )),
+                "sim.grasp_yaw_tolerance_deg",
+                "{bad}"
+            );
+        }
+        let tolerant = format!("{MINIMAL}\n[sim]\ngrasp_yaw_tolerance_deg = 5.0\n");
+        assert!(Scenario::parse(&tolerant, "<test>").is_ok());
     }
 
     #[test]
