@@ -1111,35 +1111,53 @@ fn replays_to_spy(file: &Path, keys: &Keys) {
 }
 
 /// Perception from pixels: sim-world renders its camera's frames, tag-filter
-/// detects the tags in them and solves each part's pose, and the arms work
-/// on what it publishes. (The whole square from pixels is not yet reliable:
-/// docs/perception.md.)
+/// detects the tags in them and solves each part's pose, and the arms
+/// assemble the square on what it publishes (docs/perception.md).
 #[test]
-fn with_a_synthetic_camera_the_parts_are_perceived_from_rendered_frames_and_arms_place_them() {
+fn with_a_synthetic_camera_the_square_is_assembled_from_rendered_frames() {
     let _serial = one_cell_at_a_time();
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/square-in-view.toml");
-    let cell = Cell::launch(&scenario, 1, 90, 2.0, &["--camera", "synthetic"]);
+    let cell = Cell::launch(&scenario, 1, 120, 2.0, &["--camera", "synthetic"]);
     let keys = Keys::new(&cell.prefix).expect("keys");
     let rt = runtime();
-    rt.block_on(async {
+    let frames = rt.block_on(async {
         let session = client(&cell.hub).await;
         let filter_key = keys.status(bus::Role::TagFilter, "main");
-        let perceived = wait_for("all 8 parts perceived from frames", Duration::from_secs(40), async || {
-            let s = status(&session, &filter_key).await?;
-            (s["perceived_components"] == 8 && s["stale_components"] == 0)
-                .then_some(s)
-        })
+        let perceived = wait_for(
+            "all 8 parts perceived from frames",
+            Duration::from_secs(40),
+            async || {
+                let s = status(&session, &filter_key).await?;
+                (s["perceived_components"] == 8 && s["stale_components"] == 0).then_some(s)
+            },
+        )
         .await;
         let tags = perceived["counters"]["tags_detected"].as_u64().unwrap_or(0);
-        let frames = perceived["counters"]["frames_detected"].as_u64().unwrap_or(0);
+        let frames = perceived["counters"]["frames_detected"]
+            .as_u64()
+            .unwrap_or(0);
         assert!(frames > 0 && tags >= 8 * frames, "{perceived}");
-        // Progress on what the camera saw: one more part placed than when
-        // perception first covered them all.
-        let before = placed(&session, &keys).await;
-        wait_for("a part placed", Duration::from_secs(60), async || {
-            (placed(&session, &keys).await > before).then_some(())
-        })
+        // Parts at rest are solved on their supports (world-state says
+        // which are held).
+        let resting = wait_for(
+            "estimates of parts at rest",
+            Duration::from_secs(20),
+            async || {
+                let s = status(&session, &filter_key).await?;
+                s["counters"]["resting_estimates"]
+                    .as_u64()
+                    .filter(|n| *n > 0)
+            },
+        )
         .await;
-        eprintln!("synthetic camera: {frames} frames, {tags} tags detected, {before} placed at first full view");
+        eprintln!(
+            "synthetic camera: {frames} frames, {tags} tags detected, {resting} resting estimates"
+        );
+        frames
     });
+    let (ok, result, _dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(result["assembled"], true, "{result}");
+    assert_eq!(result["placed"], 8, "{result}");
+    assert!(frames > 0);
 }
