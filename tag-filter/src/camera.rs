@@ -223,6 +223,32 @@ impl Intrinsics {
         })
     }
 
+    /// The intrinsics of a scenario's camera: its calibration file
+    /// (`intrinsics`, [`Self::load`]) if it names one, else the ideal
+    /// pinhole of its size and field of view. One definition for tag-filter
+    /// solving the frames and the synthetic camera rendering them.
+    ///
+    /// # Errors
+    /// The file's errors, and a file whose image size is not the camera's
+    /// `width` × `height` (the frames tag-filter accepts).
+    pub fn of_camera(camera: &world_state::CameraSpec) -> Result<Self, CameraError> {
+        let Some(path) = &camera.intrinsics else {
+            return Ok(Self::ideal(camera.width, camera.height, camera.hfov_deg));
+        };
+        let intrinsics = Self::load(path)?;
+        if (intrinsics.width, intrinsics.height) != (camera.width, camera.height) {
+            return Err(CameraError::Format {
+                path: path.display().to_string(),
+                reason: format!(
+                    "calibrated for {}×{} images, but camera `{}` is {}×{} in the scenario \
+                     (set its width and height)",
+                    intrinsics.width, intrinsics.height, camera.name, camera.width, camera.height
+                ),
+            });
+        }
+        Ok(intrinsics)
+    }
+
     /// Parse a calibration file's text (see [`Self::load`]).
     ///
     /// # Errors
@@ -378,6 +404,41 @@ impl Extrinsics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_scenario_camera_takes_its_calibration_file_or_the_ideal_pinhole() {
+        let dir = tempfile::tempdir().expect("dir");
+        let file = dir.path().join("top.yaml");
+        std::fs::write(&file, ROS).expect("write");
+        let mut camera = world_state::CameraSpec {
+            name: "top".into(),
+            pose: Isometry3::identity(),
+            width: 640,
+            height: 480,
+            hfov_deg: 70.0,
+            intrinsics: None,
+        };
+        assert_eq!(
+            Intrinsics::of_camera(&camera).expect("ideal"),
+            Intrinsics::ideal(640, 480, 70.0)
+        );
+        camera.intrinsics = Some(file.clone());
+        let calibrated = Intrinsics::of_camera(&camera).expect("calibrated");
+        assert_eq!(calibrated, Intrinsics::load(&file).expect("load"));
+        assert!((calibrated.fx - 615.1).abs() < 1e-12);
+        // A calibration of another image size is refused, naming both.
+        camera.width = 1280;
+        camera.height = 720;
+        let e = Intrinsics::of_camera(&camera)
+            .expect_err("size")
+            .to_string();
+        assert!(e.contains("640×480") && e.contains("1280×720"), "{e}");
+        camera.intrinsics = Some(dir.path().join("missing.yaml"));
+        assert!(matches!(
+            Intrinsics::of_camera(&camera),
+            Err(CameraError::Io { .. })
+        ));
+    }
 
     const ROS: &str = "image_width: 640
 image_height: 480

@@ -101,12 +101,11 @@ pub async fn run(args: Args) -> Result<()> {
         .cameras
         .iter()
         .map(|c| {
-            (
-                c.name.as_str(),
-                Intrinsics::ideal(c.width, c.height, c.hfov_deg),
-            )
+            Intrinsics::of_camera(c)
+                .map(|i| (c.name.as_str(), i))
+                .with_context(|| format!("camera {}", c.name))
         })
-        .collect();
+        .collect::<Result<_>>()?;
     // Each component's tags, as the bundle solver wants them.
     let mut models: Vec<Vec<TagModel>> = vec![Vec::new(); scenario.components.len()];
     for t in &scenario.perception.tags {

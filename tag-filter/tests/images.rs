@@ -360,23 +360,29 @@ fn perspective_scenes_at_known_poses_bundle_and_table_prior_make_yaw_trustworthy
     }
 }
 
-#[test]
-fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() {
+/// The assembled square of `tests/data/square-in-view.toml` rendered by
+/// its camera through `render_with`, every part solved with `solve_with`
+/// and the support prior: per part, name, position error (m), rotation
+/// error (°) and why the solution was chosen.
+fn assembled_square_errors(
+    render_with: Option<&str>,
+    solve_with: Option<&str>,
+) -> Vec<(String, f64, f64, String)> {
     use tag_filter::bundle::{estimate, TablePrior, TagModel};
     use tag_filter::pose::Choice;
     use tag_filter::render::TableScene;
-    let path: PathBuf = [
-        env!("CARGO_MANIFEST_DIR"),
-        "..",
-        "tests",
-        "data",
-        "square-in-view.toml",
-    ]
-    .iter()
-    .collect();
-    let scenario = world_state::Scenario::load(&path).expect("scenario");
+    let data: PathBuf = [env!("CARGO_MANIFEST_DIR"), "..", "tests", "data"]
+        .iter()
+        .collect();
+    let scenario =
+        world_state::Scenario::load(&data.join("square-in-view.toml")).expect("scenario");
     let cam_spec = &scenario.perception.cameras[0];
-    let cam = Intrinsics::ideal(cam_spec.width, cam_spec.height, cam_spec.hfov_deg);
+    let camera = |file: Option<&str>| {
+        let mut spec = cam_spec.clone();
+        spec.intrinsics = file.map(|f| data.join(f));
+        Intrinsics::of_camera(&spec).expect("intrinsics")
+    };
+    let (render_cam, solve_cam) = (camera(render_with), camera(solve_with));
     let goals: Vec<Isometry3<f64>> = scenario.components.iter().map(|c| c.goal).collect();
     let scene = TableScene {
         parts: scenario
@@ -395,8 +401,8 @@ fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() 
             .collect(),
         hands: Vec::new(),
     };
-    let image =
-        Renderer::new(&cam, 2).render(&scene.quads(&cam_spec.pose), &RenderOptions::default());
+    let image = Renderer::new(&render_cam, 2)
+        .render(&scene.quads(&cam_spec.pose), &RenderOptions::default());
     let mut detector = full_resolution_detector();
     let found = detector.detect(image.view()).expect("detect");
     assert_eq!(
@@ -404,52 +410,78 @@ fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() 
         scenario.perception.tags.len(),
         "every tag seen"
     );
-    for c in &scenario.components {
-        let model: Vec<TagModel> = scenario
-            .perception
-            .tags
-            .iter()
-            .filter(|t| t.component == c.id)
-            .map(|t| TagModel {
-                id: t.id,
-                size: t.size,
-                offset: t.offset,
-            })
-            .collect();
-        // The supports: the table, and the top of every other part.
-        let half = c.size.z / 2.0;
-        let mut heights = vec![half];
-        heights.extend(
-            scenario
-                .components
+    scenario
+        .components
+        .iter()
+        .map(|c| {
+            let model: Vec<TagModel> = scenario
+                .perception
+                .tags
                 .iter()
-                .filter(|o| o.id != c.id)
-                .map(|o| o.goal.translation.vector.z + o.size.z / 2.0 + half),
-        );
-        let prior = TablePrior::Supported {
-            heights,
-            within: 0.015,
-        };
-        let e = estimate(
-            &model,
-            &found,
-            &cam,
-            &cam_spec.pose,
-            None,
-            prior,
-            &Choice::default(),
-        )
-        .expect("estimate");
-        let dp = (e.pose.translation.vector - c.goal.translation.vector).norm();
-        let dr = e.pose.rotation.angle_to(&c.goal.rotation).to_degrees();
+                .filter(|t| t.component == c.id)
+                .map(|t| TagModel {
+                    id: t.id,
+                    size: t.size,
+                    offset: t.offset,
+                })
+                .collect();
+            // The supports: the table, and the top of every other part.
+            let half = c.size.z / 2.0;
+            let mut heights = vec![half];
+            heights.extend(
+                scenario
+                    .components
+                    .iter()
+                    .filter(|o| o.id != c.id)
+                    .map(|o| o.goal.translation.vector.z + o.size.z / 2.0 + half),
+            );
+            let prior = TablePrior::Supported {
+                heights,
+                within: 0.015,
+            };
+            let e = estimate(
+                &model,
+                &found,
+                &solve_cam,
+                &cam_spec.pose,
+                None,
+                prior,
+                &Choice::default(),
+            )
+            .expect("estimate");
+            let dp = (e.pose.translation.vector - c.goal.translation.vector).norm();
+            let dr = e.pose.rotation.angle_to(&c.goal.rotation).to_degrees();
+            (c.name.clone(), dp, dr, format!("{:?}", e.chosen))
+        })
+        .collect()
+}
+
+#[test]
+fn the_assembled_square_seen_by_the_cells_camera_gives_every_part_at_its_goal() {
+    for (name, dp, dr, chosen) in assembled_square_errors(None, None) {
         // Within 3 mm (a 20-pixel tag's depth is good to about 2.5 mm, and
         // the prior takes the support height nearest the flat solution; the
         // pins' goals rest on the beams' tops). Yaw within 0.2°.
-        assert!(
-            dp < 0.003 && dr < 0.2,
-            "{}: {dp} m, {dr}° ({:?})",
-            c.name,
-            e.chosen
-        );
+        assert!(dp < 0.003 && dr < 0.2, "{name}: {dp} m, {dr}° ({chosen})");
     }
+}
+
+#[test]
+fn through_a_distorting_lens_the_calibration_file_is_what_puts_the_parts_at_their_goals() {
+    // Rendered through tests/data/top-camera-info.yaml (barrel distortion,
+    // off-centre principal point) and solved with the same file: as good as
+    // the ideal camera.
+    let calibrated =
+        assembled_square_errors(Some("top-camera-info.yaml"), Some("top-camera-info.yaml"));
+    for (name, dp, dr, chosen) in &calibrated {
+        eprintln!("calibrated {name}: {:.2} mm, {dr:.3}° ({chosen})", dp * 1e3);
+        // Yaw within 0.5°: a pin's one tag in the image's corner, where
+        // the lens squeezes it most, turns the furthest.
+        assert!(*dp < 0.003 && *dr < 0.5, "{name}: {dp} m, {dr}° ({chosen})");
+    }
+    // Solved with the ideal pinhole instead: parts off by centimetres.
+    let ideal = assembled_square_errors(Some("top-camera-info.yaml"), None);
+    let worst = ideal.iter().map(|e| e.1).fold(0.0, f64::max);
+    eprintln!("uncalibrated: worst {:.1} mm", worst * 1e3);
+    assert!(worst > 0.01, "uncalibrated worst error {worst} m");
 }

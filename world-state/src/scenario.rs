@@ -288,6 +288,11 @@ pub struct CameraSpec {
     pub height: u32,
     /// Horizontal field of view of the ideal pinhole model, degrees.
     pub hfov_deg: f64,
+    /// A calibration file (ROS `camera_info` or OpenCV YAML) replacing the
+    /// ideal pinhole: focal lengths, principal point and lens distortion,
+    /// for tag-filter and for the synthetic camera alike. A relative path
+    /// is relative to the scenario file's directory ([`Scenario::load`]).
+    pub intrinsics: Option<PathBuf>,
 }
 
 /// Default camera image size and field of view: 1280×720 (a mono8 frame of
@@ -441,6 +446,7 @@ struct RawCamera {
     width: Option<u32>,
     height: Option<u32>,
     hfov_deg: Option<f64>,
+    intrinsics: Option<PathBuf>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -836,11 +842,18 @@ impl Checker<'_> {
             if !(hfov_deg.is_finite() && hfov_deg > 1.0 && hfov_deg < 170.0) {
                 return Err(self.fail(format!("{field}.hfov_deg"), "must be in (1, 170)"));
             }
+            if c.intrinsics
+                .as_ref()
+                .is_some_and(|p| p.as_os_str().is_empty())
+            {
+                return Err(self.fail(format!("{field}.intrinsics"), "must name a file"));
+            }
             cameras.push(CameraSpec {
                 name: c.name.clone(),
                 width,
                 height,
                 hfov_deg,
+                intrinsics: c.intrinsics.clone(),
                 pose: Isometry3::from_parts(
                     nalgebra::Translation3::new(x, y, z),
                     nalgebra::UnitQuaternion::from_euler_angles(
@@ -858,6 +871,7 @@ impl Checker<'_> {
                 width: DEFAULT_CAMERA.0,
                 height: DEFAULT_CAMERA.1,
                 hfov_deg: DEFAULT_CAMERA.2,
+                intrinsics: None,
                 pose: Isometry3::from_parts(
                     nalgebra::Translation3::new(0.0, 0.0, 1.5),
                     nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
@@ -946,7 +960,17 @@ impl Scenario {
             path: path.to_owned(),
             source,
         })?;
-        Self::parse(&text, &path.display().to_string())
+        let mut scenario = Self::parse(&text, &path.display().to_string())?;
+        // Calibration files named relative to the scenario file.
+        let dir = path.parent().unwrap_or_else(|| Path::new(""));
+        for camera in &mut scenario.perception.cameras {
+            if let Some(file) = camera.intrinsics.as_mut() {
+                if file.is_relative() {
+                    *file = dir.join(&*file);
+                }
+            }
+        }
+        Ok(scenario)
     }
 
     /// Parse and validate scenario text; `origin` names it in errors.
@@ -1225,6 +1249,44 @@ max = [1.0, 1.0, 0.6]
         };
         let bytes = bus::encode(&frame).expect("fits the bound");
         assert_eq!(bus::decode::<bus::Frame>(&bytes).expect("decodes"), frame);
+    }
+
+    #[test]
+    fn a_cameras_calibration_file_is_found_next_to_the_scenario() {
+        let camera = |file: &str| {
+            format!("{MINIMAL}\n[[perception.camera]]\nname = \"c\"\npose = [0, 0, 1.5, 180, 0, 0]\nintrinsics = \"{file}\"\n")
+        };
+        let dir = std::env::temp_dir().join(format!("bgbg-calib-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("cell.toml");
+        std::fs::write(&path, camera("calib/top.yaml")).expect("write");
+        let s = Scenario::load(&path).expect("loads");
+        assert_eq!(
+            s.perception.cameras[0].intrinsics.as_deref(),
+            Some(dir.join("calib/top.yaml").as_path())
+        );
+        std::fs::write(&path, camera("/etc/top.yaml")).expect("write");
+        let s = Scenario::load(&path).expect("loads");
+        assert_eq!(
+            s.perception.cameras[0].intrinsics.as_deref(),
+            Some(Path::new("/etc/top.yaml"))
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+        // From text alone a relative name is kept as written.
+        let s = Scenario::parse(&camera("top.yaml"), "<test>").expect("parses");
+        assert_eq!(
+            s.perception.cameras[0].intrinsics.as_deref(),
+            Some(Path::new("top.yaml"))
+        );
+        assert_eq!(field_of(&camera("")), "perception.camera[0].intrinsics");
+        assert_eq!(
+            Scenario::parse(MINIMAL, "<test>")
+                .expect("parses")
+                .perception
+                .cameras[0]
+                .intrinsics,
+            None
+        );
     }
 
     #[test]
