@@ -101,7 +101,7 @@ pub async fn run(args: Args) -> Result<()> {
                 });
             }
             CameraMode::Synthetic => {
-                let intrinsics = tag_filter::camera::Intrinsics::of_camera(&spec)
+                let intrinsics = tag_filter::camera::Intrinsics::of_camera(spec)
                     .with_context(|| format!("camera {}", spec.name))?;
                 let publisher = node
                     .publisher::<Frame>(keys.camera_image(&spec.name))
