@@ -266,7 +266,7 @@ pub async fn run(args: Args) -> Result<()> {
                     stamp_us,
                     width: cam.spec.width,
                     height: cam.spec.height,
-                    pan_tilt: None,
+                    pan_tilt: cam.spec.head.map(|h| [h.pan, h.tilt]),
                     pixels: image.pixels,
                 };
                 if let Err(e) = cam.publisher.put(&frame).await {

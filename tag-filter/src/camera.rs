@@ -13,7 +13,7 @@
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector2, Vector3};
+use nalgebra::{Isometry3, Point3, Vector2};
 
 /// Errors reading or checking a camera model.
 #[derive(Debug, thiserror::Error)]
@@ -392,18 +392,82 @@ impl Extrinsics {
             Extrinsics::PanTilt {
                 base,
                 camera_in_tilt,
-            } => {
-                let pan = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), pan);
-                let tilt = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt);
-                base * Isometry3::from_parts(Translation3::identity(), pan * tilt) * camera_in_tilt
+            } => world_state::PanTiltHead {
+                base: *base,
+                camera_in_tilt: *camera_in_tilt,
+                pan,
+                tilt,
             }
+            .camera_in_table(pan, tilt),
         }
+    }
+}
+
+/// Where a scenario camera looked when it took a frame: a fixed camera's
+/// pose, or for a camera on a head the head at the frame's own angles
+/// (`pan_tilt`, rad, as `bgbg.Frame` carries them).
+///
+/// # Errors
+/// A camera on a head whose frame has no angles: its pose is unknown, and
+/// solving with the configured angles would put every part wrong by
+/// wherever the head had turned.
+pub fn frame_camera_pose(
+    camera: &world_state::CameraSpec,
+    pan_tilt: Option<[f64; 2]>,
+) -> Result<Isometry3<f64>, CameraError> {
+    match (&camera.head, pan_tilt) {
+        (None, _) => Ok(camera.pose),
+        (Some(head), Some([pan, tilt])) => Ok(head.camera_in_table(pan, tilt)),
+        (Some(_), None) => Err(CameraError::Invalid(format!(
+            "camera {} is on a pan/tilt head, but its frame has no head angles",
+            camera.name
+        ))),
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
+
+    #[test]
+    fn a_frame_from_a_head_is_posed_by_its_own_angles_a_fixed_camera_ignores_them() {
+        let head = world_state::PanTiltHead {
+            base: Isometry3::translation(0.0, 0.2, 1.4),
+            camera_in_tilt: Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, 0.05),
+                UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+            ),
+            pan: 0.3,
+            tilt: -0.1,
+        };
+        let mut camera = world_state::CameraSpec {
+            name: "top".into(),
+            pose: head.camera_in_table(head.pan, head.tilt),
+            width: 640,
+            height: 480,
+            hfov_deg: 70.0,
+            intrinsics: None,
+            head: None,
+        };
+        assert_eq!(
+            frame_camera_pose(&camera, Some([1.0, 0.5])).expect("fixed"),
+            camera.pose
+        );
+        camera.head = Some(head);
+        assert_eq!(
+            frame_camera_pose(&camera, Some([0.5, 0.2])).expect("head"),
+            head.camera_in_table(0.5, 0.2)
+        );
+        assert_ne!(
+            frame_camera_pose(&camera, Some([0.5, 0.2])).expect("head"),
+            camera.pose
+        );
+        let e = frame_camera_pose(&camera, None)
+            .expect_err("no angles")
+            .to_string();
+        assert!(e.contains("head angles"), "{e}");
+    }
 
     #[test]
     fn a_scenario_camera_takes_its_calibration_file_or_the_ideal_pinhole() {
@@ -417,6 +481,7 @@ mod tests {
             height: 480,
             hfov_deg: 70.0,
             intrinsics: None,
+            head: None,
         };
         assert_eq!(
             Intrinsics::of_camera(&camera).expect("ideal"),

@@ -16,7 +16,7 @@ use zenoh::handlers::{FifoChannel, RingChannel};
 
 use crate::apriltag::{Detector, DetectorConfig, Family, GreyView};
 use crate::bundle::{estimate, TablePrior, TagModel};
-use crate::camera::Intrinsics;
+use crate::camera::{frame_camera_pose, Intrinsics};
 use crate::detect::reject_duplicates;
 use crate::filter::{AlphaBeta, Gains};
 use crate::fusion::{component_from_tag, fuse, Consistency};
@@ -124,6 +124,12 @@ pub async fn run(args: Args) -> Result<()> {
         .tags
         .iter()
         .map(|t| (t.id, (t.component, t.offset)))
+        .collect();
+    let specs: HashMap<&str, &world_state::CameraSpec> = scenario
+        .perception
+        .cameras
+        .iter()
+        .map(|c| (c.name.as_str(), c))
         .collect();
     let cameras: HashMap<&str, Isometry3<f64>> = scenario
         .perception
@@ -236,11 +242,20 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("dropped_frames");
             }
             *last = (*last).max(frame.seq);
-            let (Some(camera_in_table), Some(intrinsics)) =
-                (cameras.get(name.as_str()), intrinsics.get(name.as_str()))
+            let (Some(spec), Some(intrinsics)) =
+                (specs.get(name.as_str()), intrinsics.get(name.as_str()))
             else {
                 node.count("unknown_camera");
                 continue;
+            };
+            // Where it looked: a head's camera from the frame's own angles.
+            let camera_in_table = match frame_camera_pose(spec, frame.pan_tilt) {
+                Ok(pose) => pose,
+                Err(e) => {
+                    node.count("no_head_angles");
+                    node.set_error(e.to_string());
+                    continue;
+                }
             };
             if (frame.width, frame.height) != (intrinsics.width, intrinsics.height) {
                 node.set_error(format!(
@@ -299,7 +314,7 @@ pub async fn run(args: Args) -> Result<()> {
                     model,
                     &found,
                     intrinsics,
-                    camera_in_table,
+                    &camera_in_table,
                     previous.as_ref(),
                     prior,
                     &choice,

@@ -293,6 +293,39 @@ pub struct CameraSpec {
     /// for tag-filter and for the synthetic camera alike. A relative path
     /// is relative to the scenario file's directory ([`Scenario::load`]).
     pub intrinsics: Option<PathBuf>,
+    /// The pan/tilt head the camera sits on, if any: then `pose` is the
+    /// camera at the head's configured angles, and each frame's own angles
+    /// (`bgbg.Frame` `pan_tilt`) say where it looked.
+    pub head: Option<PanTiltHead>,
+}
+
+/// A pan/tilt head (the paper's RealSense sits on one): the chain
+/// `table → base → pan about the base's z → tilt about the panned y →
+/// camera`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PanTiltHead {
+    /// The head's base in the table frame.
+    pub base: Isometry3<f64>,
+    /// The camera's optical frame in the tilt link's frame.
+    pub camera_in_tilt: Isometry3<f64>,
+    /// The angles a simulated head holds (and a camera without angles in
+    /// its frames is taken at), rad.
+    pub pan: f64,
+    /// See `pan`.
+    pub tilt: f64,
+}
+
+impl PanTiltHead {
+    /// The camera's optical frame in the table frame at head angles
+    /// `(pan, tilt)`, rad: `base · Rz(pan) · Ry(tilt) · camera_in_tilt`.
+    #[must_use]
+    pub fn camera_in_table(&self, pan: f64, tilt: f64) -> Isometry3<f64> {
+        let pan = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), pan);
+        let tilt = nalgebra::UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt);
+        self.base
+            * Isometry3::from_parts(nalgebra::Translation3::identity(), pan * tilt)
+            * self.camera_in_tilt
+    }
 }
 
 /// Default camera image size and field of view: 1280×720 (a mono8 frame of
@@ -441,12 +474,26 @@ struct RawPerception {
 #[serde(deny_unknown_fields)]
 struct RawCamera {
     name: String,
-    /// `[x, y, z, roll_deg, pitch_deg, yaw_deg]`.
-    pose: [f64; 6],
+    /// `[x, y, z, roll_deg, pitch_deg, yaw_deg]`; absent with a head.
+    pose: Option<[f64; 6]>,
+    head: Option<RawHead>,
     width: Option<u32>,
     height: Option<u32>,
     hfov_deg: Option<f64>,
     intrinsics: Option<PathBuf>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawHead {
+    /// `[x, y, z, roll_deg, pitch_deg, yaw_deg]` of the base in the table.
+    base: [f64; 6],
+    /// The same, of the camera's optical frame in the tilt link.
+    camera_in_tilt: [f64; 6],
+    #[serde(default)]
+    pan_deg: f64,
+    #[serde(default)]
+    tilt_deg: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -820,8 +867,49 @@ impl Checker<'_> {
                     "must be non-empty ASCII letters, digits, '-' or '_'",
                 ));
             }
-            self.finite(&format!("{field}.pose"), &c.pose)?;
-            let [x, y, z, roll, pitch, yaw] = c.pose;
+            let six_dof = |[x, y, z, roll, pitch, yaw]: [f64; 6]| {
+                Isometry3::from_parts(
+                    nalgebra::Translation3::new(x, y, z),
+                    nalgebra::UnitQuaternion::from_euler_angles(
+                        roll.to_radians(),
+                        pitch.to_radians(),
+                        yaw.to_radians(),
+                    ),
+                )
+            };
+            let (pose, head) = match (&c.pose, &c.head) {
+                (Some(pose), None) => {
+                    self.finite(&format!("{field}.pose"), pose)?;
+                    (six_dof(*pose), None)
+                }
+                (None, Some(h)) => {
+                    self.finite(&format!("{field}.head.base"), &h.base)?;
+                    self.finite(&format!("{field}.head.camera_in_tilt"), &h.camera_in_tilt)?;
+                    self.finite(&format!("{field}.head"), &[h.pan_deg, h.tilt_deg])?;
+                    if h.pan_deg.abs() > 360.0 || h.tilt_deg.abs() > 180.0 {
+                        return Err(self.fail(
+                            format!("{field}.head"),
+                            "pan_deg must be within ±360 and tilt_deg within ±180",
+                        ));
+                    }
+                    let head = PanTiltHead {
+                        base: six_dof(h.base),
+                        camera_in_tilt: six_dof(h.camera_in_tilt),
+                        pan: h.pan_deg.to_radians(),
+                        tilt: h.tilt_deg.to_radians(),
+                    };
+                    (head.camera_in_table(head.pan, head.tilt), Some(head))
+                }
+                (Some(_), Some(_)) => {
+                    return Err(self.fail(
+                        format!("{field}.pose"),
+                        "a camera on a head has no fixed pose: give `pose` or `[head]`, not both",
+                    ));
+                }
+                (None, None) => {
+                    return Err(self.fail(format!("{field}.pose"), "missing (or give a `[head]`)"));
+                }
+            };
             let (width, height) = (
                 c.width.unwrap_or(DEFAULT_CAMERA.0),
                 c.height.unwrap_or(DEFAULT_CAMERA.1),
@@ -854,14 +942,8 @@ impl Checker<'_> {
                 height,
                 hfov_deg,
                 intrinsics: c.intrinsics.clone(),
-                pose: Isometry3::from_parts(
-                    nalgebra::Translation3::new(x, y, z),
-                    nalgebra::UnitQuaternion::from_euler_angles(
-                        roll.to_radians(),
-                        pitch.to_radians(),
-                        yaw.to_radians(),
-                    ),
-                ),
+                head,
+                pose,
             });
         }
         if cameras.is_empty() {
@@ -872,6 +954,7 @@ impl Checker<'_> {
                 height: DEFAULT_CAMERA.1,
                 hfov_deg: DEFAULT_CAMERA.2,
                 intrinsics: None,
+                head: None,
                 pose: Isometry3::from_parts(
                     nalgebra::Translation3::new(0.0, 0.0, 1.5),
                     nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
@@ -1249,6 +1332,46 @@ max = [1.0, 1.0, 0.6]
         };
         let bytes = bus::encode(&frame).expect("fits the bound");
         assert_eq!(bus::decode::<bus::Frame>(&bytes).expect("decodes"), frame);
+    }
+
+    #[test]
+    fn a_camera_on_a_pan_tilt_head_is_posed_by_the_head_at_its_angles() {
+        let head = "[perception.camera.head]\nbase = [0.1, 0.2, 1.4, 0, 0, 90]\ncamera_in_tilt = [0.0, 0.0, 0.05, 180, 0, 0]\npan_deg = 20\ntilt_deg = -10\n";
+        let with = |pose: &str, head: &str| {
+            format!("{MINIMAL}\n[[perception.camera]]\nname = \"c\"\n{pose}{head}")
+        };
+        let s = Scenario::parse(&with("", head), "<test>").expect("parses");
+        let c = &s.perception.cameras[0];
+        let h = c.head.expect("head");
+        assert!((h.pan - 20f64.to_radians()).abs() < 1e-12);
+        assert!((h.tilt + 10f64.to_radians()).abs() < 1e-12);
+        assert_eq!(c.pose, h.camera_in_table(h.pan, h.tilt));
+        // At zero angles the camera is the base times its mount.
+        let zero = h.camera_in_table(0.0, 0.0);
+        assert!(
+            ((h.base * h.camera_in_tilt).translation.vector - zero.translation.vector).norm()
+                < 1e-12
+        );
+        // Panning turns the camera's offset about the base's z axis.
+        let quarter = h.camera_in_table(std::f64::consts::FRAC_PI_2, 0.0);
+        assert!((quarter.translation.vector - h.base.translation.vector).norm() < 0.05 + 1e-9);
+        let pose = "pose = [0, 0, 1.5, 180, 0, 0]\n";
+        assert_eq!(field_of(&with(pose, head)), "perception.camera[0].pose");
+        assert_eq!(field_of(&with("", "")), "perception.camera[0].pose");
+        assert_eq!(
+            field_of(&with("", &head.replace("tilt_deg = -10", "tilt_deg = 190"))),
+            "perception.camera[0].head"
+        );
+        assert_eq!(
+            field_of(&with("", &head.replace("pan_deg = 20", "pan_deg = nan"))),
+            "perception.camera[0].head"
+        );
+        assert!(Scenario::parse(&with(pose, ""), "<test>")
+            .expect("fixed")
+            .perception
+            .cameras[0]
+            .head
+            .is_none());
     }
 
     #[test]
