@@ -430,6 +430,19 @@ mod tests {
     use super::*;
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
+    /// A scenario camera `top`, 640×480, 70°, fixed at `pose`, ideal.
+    fn fixed_camera(pose: Isometry3<f64>) -> world_state::CameraSpec {
+        world_state::CameraSpec {
+            name: "top".into(),
+            pose,
+            width: 640,
+            height: 480,
+            hfov_deg: 70.0,
+            intrinsics: None,
+            head: None,
+        }
+    }
+
     #[test]
     fn a_frame_from_a_head_is_posed_by_its_own_angles_a_fixed_camera_ignores_them() {
         let head = world_state::PanTiltHead {
@@ -441,15 +454,7 @@ mod tests {
             pan: 0.3,
             tilt: -0.1,
         };
-        let mut camera = world_state::CameraSpec {
-            name: "top".into(),
-            pose: head.camera_in_table(head.pan, head.tilt),
-            width: 640,
-            height: 480,
-            hfov_deg: 70.0,
-            intrinsics: None,
-            head: None,
-        };
+        let mut camera = fixed_camera(head.camera_in_table(head.pan, head.tilt));
         assert_eq!(
             frame_camera_pose(&camera, Some([1.0, 0.5])).expect("fixed"),
             camera.pose
@@ -474,15 +479,7 @@ mod tests {
         let dir = tempfile::tempdir().expect("dir");
         let file = dir.path().join("top.yaml");
         std::fs::write(&file, ROS).expect("write");
-        let mut camera = world_state::CameraSpec {
-            name: "top".into(),
-            pose: Isometry3::identity(),
-            width: 640,
-            height: 480,
-            hfov_deg: 70.0,
-            intrinsics: None,
-            head: None,
-        };
+        let mut camera = fixed_camera(Isometry3::identity());
         assert_eq!(
             Intrinsics::of_camera(&camera).expect("ideal"),
             Intrinsics::ideal(640, 480, 70.0)

@@ -103,24 +103,19 @@ pub fn support_prior(
     };
     let half = me.size.z / 2.0;
     let mut heights = vec![me.goal.translation.vector.z];
-    if !gravity {
-        heights.retain(|h| h.is_finite());
-        return TablePrior::Supported {
-            heights,
-            within: SUPPORT_WITHIN,
-        };
+    if gravity {
+        heights.push(table_height + half);
+        heights.extend(
+            components
+                .iter()
+                .enumerate()
+                .filter(|(other, _)| *other != id)
+                .filter_map(|(other, spec)| {
+                    let pose = poses.get(other).copied().flatten()?;
+                    Some(pose.translation.vector.z + spec.size.z / 2.0 + half)
+                }),
+        );
     }
-    heights.push(table_height + half);
-    heights.extend(
-        components
-            .iter()
-            .enumerate()
-            .filter(|(other, _)| *other != id)
-            .filter_map(|(other, spec)| {
-                let pose = poses.get(other).copied().flatten()?;
-                Some(pose.translation.vector.z + spec.size.z / 2.0 + half)
-            }),
-    );
     heights.retain(|h| h.is_finite());
     TablePrior::Supported {
         heights,

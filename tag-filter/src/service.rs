@@ -125,17 +125,11 @@ pub async fn run(args: Args) -> Result<()> {
         .iter()
         .map(|t| (t.id, (t.component, t.offset)))
         .collect();
-    let specs: HashMap<&str, &world_state::CameraSpec> = scenario
+    let cameras: HashMap<&str, &world_state::CameraSpec> = scenario
         .perception
         .cameras
         .iter()
         .map(|c| (c.name.as_str(), c))
-        .collect();
-    let cameras: HashMap<&str, Isometry3<f64>> = scenario
-        .perception
-        .cameras
-        .iter()
-        .map(|c| (c.name.as_str(), c.pose))
         .collect();
     let limits = Consistency {
         max_position_error: args.max_position_error,
@@ -192,7 +186,7 @@ pub async fn run(args: Args) -> Result<()> {
                 continue;
             };
             let camera_name = Keys::segment_from_end(sample.key_expr().as_str(), 1).unwrap_or("");
-            let Some(camera) = cameras.get(camera_name) else {
+            let Some(camera) = cameras.get(camera_name).map(|c| &c.pose) else {
                 node.count("unknown_camera");
                 continue;
             };
@@ -243,7 +237,7 @@ pub async fn run(args: Args) -> Result<()> {
             }
             *last = (*last).max(frame.seq);
             let (Some(spec), Some(intrinsics)) =
-                (specs.get(name.as_str()), intrinsics.get(name.as_str()))
+                (cameras.get(name.as_str()), intrinsics.get(name.as_str()))
             else {
                 node.count("unknown_camera");
                 continue;

@@ -867,24 +867,12 @@ impl Checker<'_> {
                     "must be non-empty ASCII letters, digits, '-' or '_'",
                 ));
             }
-            let six_dof = |[x, y, z, roll, pitch, yaw]: [f64; 6]| {
-                Isometry3::from_parts(
-                    nalgebra::Translation3::new(x, y, z),
-                    nalgebra::UnitQuaternion::from_euler_angles(
-                        roll.to_radians(),
-                        pitch.to_radians(),
-                        yaw.to_radians(),
-                    ),
-                )
-            };
             let (pose, head) = match (&c.pose, &c.head) {
-                (Some(pose), None) => {
-                    self.finite(&format!("{field}.pose"), pose)?;
-                    (six_dof(*pose), None)
-                }
+                (Some(pose), None) => (self.mount_base(&format!("{field}.pose"), pose)?, None),
                 (None, Some(h)) => {
-                    self.finite(&format!("{field}.head.base"), &h.base)?;
-                    self.finite(&format!("{field}.head.camera_in_tilt"), &h.camera_in_tilt)?;
+                    let base = self.mount_base(&format!("{field}.head.base"), &h.base)?;
+                    let camera_in_tilt = self
+                        .mount_base(&format!("{field}.head.camera_in_tilt"), &h.camera_in_tilt)?;
                     self.finite(&format!("{field}.head"), &[h.pan_deg, h.tilt_deg])?;
                     if h.pan_deg.abs() > 360.0 || h.tilt_deg.abs() > 180.0 {
                         return Err(self.fail(
@@ -893,8 +881,8 @@ impl Checker<'_> {
                         ));
                     }
                     let head = PanTiltHead {
-                        base: six_dof(h.base),
-                        camera_in_tilt: six_dof(h.camera_in_tilt),
+                        base,
+                        camera_in_tilt,
                         pan: h.pan_deg.to_radians(),
                         tilt: h.tilt_deg.to_radians(),
                     };
