@@ -3,6 +3,9 @@
 //!
 //! - [`apriltag`]: the AprilTag C library, wrapped safely;
 //! - [`images`]: PNG, JPEG and PGM files to grey images;
+//! - [`buffer`]: a camera driver's frame buffers (V4L2 pixel formats) to
+//!   grey images;
+//! - `v4l2` (feature `v4l2`): a live V4L2 (UVC) camera;
 //! - [`camera`]: intrinsics, distortion, calibration files, pan/tilt
 //!   extrinsics;
 //! - [`pose`]: pose of one tag or a bundle of a component's tags (IPPE and
@@ -18,6 +21,7 @@
 
 pub mod apriltag;
 pub mod bench;
+pub mod buffer;
 pub mod bundle;
 pub mod camera;
 pub mod detect;
@@ -29,3 +33,5 @@ pub mod render;
 pub mod rest;
 pub mod service;
 pub mod source;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;

@@ -1,14 +1,16 @@
 //! `tag-filter camera`: a camera process. It publishes grey frames
 //! (`bgbg.Frame`, mono8) on `<prefix>/camera/<camera>/image`, which the
-//! tag-filter service detects tags in (`docs/perception.md`). Its source
-//! today is a sequence of image files, as a lab records them (PNG, JPEG,
-//! PGM; files or directories in name order), replayed at a frame rate;
-//! a live camera (V4L2) is not built yet.
+//! tag-filter service detects tags in (`docs/perception.md`). Its source is
+//! a sequence of image files, as a lab records them (PNG, JPEG, PGM; files
+//! or directories in name order), replayed at a frame rate, or (feature
+//! `v4l2`) a live V4L2 camera, `--device /dev/videoN`.
 //!
-//! Each frame is stamped when it is published and numbered per camera. An
-//! image that cannot be read, or is larger than a frame may be, is skipped
-//! with the reason in the status (`last_error`, counter `bad_image`); the
-//! process never stops for one.
+//! Each frame is stamped when it is published (a live frame: when it is
+//! dequeued from the driver) and numbered per camera. An image that cannot
+//! be read, a live frame that is corrupt, or one larger than a frame may
+//! be, is skipped with the reason in the status (`last_error`, counter
+//! `bad_image`); the process never stops for one. A camera that goes away
+//! ends the process with an error.
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -29,9 +31,22 @@ pub struct CameraArgs {
     pub camera: String,
     /// Image files or directories (their images in name order) to publish
     /// as the camera's frames.
-    #[arg(long = "images", required = true, num_args = 1..)]
+    #[arg(long = "images", num_args = 1.., required_unless_present = "device", conflicts_with = "device")]
     pub images: Vec<PathBuf>,
-    /// Frames per second (of the cell's clock: `--speed` scales it).
+    /// A live V4L2 camera instead of files, e.g. `/dev/video0` (needs the
+    /// `v4l2` cargo feature).
+    #[arg(long)]
+    pub device: Option<PathBuf>,
+    /// The live camera's frame size, `WIDTHxHEIGHT`: the scenario camera's
+    /// `width` and `height`.
+    #[arg(long, default_value = "1280x720", value_parser = parse_size, requires = "device")]
+    pub size: (u32, u32),
+    /// The live camera's pixel format as a V4L2 code (`GREY`, `YUYV`,
+    /// `MJPG`, ...); default: the best the device offers for detection.
+    #[arg(long = "pixel-format", requires = "device")]
+    pub pixel_format: Option<crate::buffer::PixelFormat>,
+    /// Frames per second (files: of the cell's clock, `--speed` scales it;
+    /// a live camera: asked of the driver, and at most this many published).
     #[arg(long, default_value_t = 5.0)]
     pub fps: f64,
     /// Start over after the last image, until stopped.
@@ -42,14 +57,34 @@ pub struct CameraArgs {
     pub bus: BusArgs,
 }
 
+/// `WIDTHxHEIGHT` (or `×`) as two sides of 1 to 16384 pixels.
+fn parse_size(s: &str) -> Result<(u32, u32), String> {
+    let (w, h) = s
+        .split_once(['x', 'X', '×'])
+        .ok_or_else(|| format!("{s:?}: give WIDTHxHEIGHT, e.g. 1280x720"))?;
+    let side = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .ok()
+            .filter(|v| (1..=16_384).contains(v))
+            .ok_or_else(|| format!("{s:?}: sides are whole numbers of 1 to 16384 pixels"))
+    };
+    Ok((side(w)?, side(h)?))
+}
+
 /// One image read into a frame's pixels, or why it was not.
 fn frame_of(path: &Path, seq: u64) -> Result<Frame, String> {
     let grey = load(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    frame_of_grey(grey, seq).map_err(|why| format!("{}: {why}", path.display()))
+}
+
+/// A grey image as the camera's frame `seq`, stamped now, or why it cannot
+/// be one.
+fn frame_of_grey(grey: crate::images::Grey, seq: u64) -> Result<Frame, String> {
     let (w, h) = (grey.width as u64, grey.height as u64);
     if w * h > MAX_FRAME_PIXELS {
         return Err(format!(
-            "{}: {w}×{h} is more than a frame may carry ({MAX_FRAME_PIXELS} pixels); scale it down",
-            path.display()
+            "{w}×{h} is more than a frame may carry ({MAX_FRAME_PIXELS} pixels); scale it down"
         ));
     }
     Ok(Frame {
@@ -63,15 +98,19 @@ fn frame_of(path: &Path, seq: u64) -> Result<Frame, String> {
 }
 
 /// Run the camera process until its images are done (or, with `--loop`,
-/// until stopped or the launcher goes).
+/// until stopped or the launcher goes); a live camera until stopped.
 ///
 /// # Errors
-/// Bad options, no image files, or a bus failure.
+/// Bad options, no image files, a live camera that cannot be opened or
+/// goes away, or a bus failure.
 pub async fn run(args: &CameraArgs) -> Result<()> {
     if !(args.fps.is_finite() && args.fps > 0.0 && args.fps <= 1000.0) {
         bail!("--fps {}: must be in (0, 1000]", args.fps);
     }
     Keys::check_name(&args.camera).context("--camera")?;
+    if let Some(device) = &args.device {
+        return live(args, device).await;
+    }
     let mut files = Vec::new();
     for path in &args.images {
         if !path.exists() {
@@ -82,20 +121,13 @@ pub async fn run(args: &CameraArgs) -> Result<()> {
     if files.is_empty() {
         bail!("no image files (PNG, JPEG, PGM) in {:?}", args.images);
     }
-    let keys = args.bus.keys()?;
-    let node = Node::open(&args.bus.member(), keys.clone(), Role::Camera, &args.camera)
-        .await
-        .context("joining the bus")?;
-    let publisher = node
-        .publisher::<Frame>(keys.camera_image(&args.camera))
-        .await?;
-    node.set_field("images", serde_json::json!(files.len()));
+    let out = Out::join(args).await?;
+    out.node.set_field("images", serde_json::json!(files.len()));
     let mut every = tokio::time::interval(args.bus.period(args.fps));
     every.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let gone = launcher_gone(&node, args.bus.exit_with_launcher);
+    let gone = launcher_gone(&out.node, args.bus.exit_with_launcher);
     tokio::pin!(gone);
-    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-        .context("SIGTERM handler")?;
+    let mut term = sigterm()?;
     let mut seq = 0u64;
     tracing::info!(camera = %args.camera, images = files.len(), "camera running");
     loop {
@@ -107,25 +139,184 @@ pub async fn run(args: &CameraArgs) -> Result<()> {
                 _ = every.tick() => {}
             }
             seq += 1;
-            match frame_of(path, seq) {
-                Ok(frame) => {
-                    if let Err(e) = publisher.put(&frame).await {
-                        node.set_error(format!("publish: {e}"));
-                    } else {
-                        node.count("frames");
-                    }
-                }
-                Err(why) => {
-                    node.count("bad_image");
-                    node.set_error(why);
-                }
-            }
+            let frame = frame_of(path, seq);
+            out.send(frame).await;
         }
         if !args.repeat {
             // Let the last frame leave before the session closes.
             tokio::time::sleep(Duration::from_millis(200)).await;
             return Ok(());
         }
+    }
+}
+
+/// The SIGTERM stream a launcher stops the process with.
+fn sigterm() -> Result<tokio::signal::unix::Signal> {
+    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("SIGTERM handler")
+}
+
+/// The process on the bus: its node and the frame publisher.
+struct Out {
+    node: Node,
+    publisher: bus::TypedPublisher<Frame>,
+}
+
+impl Out {
+    /// Join the bus as the camera.
+    async fn join(args: &CameraArgs) -> Result<Self> {
+        let keys = args.bus.keys()?;
+        let node = Node::open(&args.bus.member(), keys.clone(), Role::Camera, &args.camera)
+            .await
+            .context("joining the bus")?;
+        let publisher = node
+            .publisher::<Frame>(keys.camera_image(&args.camera))
+            .await?;
+        Ok(Self { node, publisher })
+    }
+
+    /// Publish a frame, or count and report why there is none.
+    async fn send(&self, frame: Result<Frame, String>) {
+        match frame {
+            Ok(frame) => {
+                if let Err(e) = self.publisher.put(&frame).await {
+                    self.node.set_error(format!("publish: {e}"));
+                } else {
+                    self.node.count("frames");
+                }
+            }
+            Err(why) => {
+                self.node.count("bad_image");
+                self.node.set_error(why);
+            }
+        }
+    }
+}
+
+/// `--device` in a build without the `v4l2` feature.
+#[cfg(not(feature = "v4l2"))]
+async fn live(_args: &CameraArgs, device: &Path) -> Result<()> {
+    bail!(
+        "--device {}: this tag-filter is built without live cameras; \
+         build it with `cargo build --workspace --features tag-filter/v4l2` (docs/perception.md)",
+        device.display()
+    )
+}
+
+/// Publish a live V4L2 camera's frames until stopped. The device is opened
+/// before joining the bus, so a wrong one is an error at once; frames are
+/// read on a thread of their own and handed over through a queue of two
+/// (a slow bus drops frames at the camera, not stale ones later).
+#[cfg(feature = "v4l2")]
+async fn live(args: &CameraArgs, device: &Path) -> Result<()> {
+    use crate::v4l2::{open, Request};
+    let (width, height) = args.size;
+    if u64::from(width) * u64::from(height) > MAX_FRAME_PIXELS {
+        bail!("--size {width}x{height}: more than a frame may carry ({MAX_FRAME_PIXELS} pixels)");
+    }
+    let request = Request {
+        width,
+        height,
+        format: args.pixel_format,
+        fps: args.fps,
+    };
+    let mut capture = open(device, &request)?;
+    let out = Out::join(args).await?;
+    let layout = *capture.layout();
+    out.node
+        .set_field("device", serde_json::json!(device.display().to_string()));
+    out.node
+        .set_field("card", serde_json::json!(capture.card()));
+    out.node
+        .set_field("pixel_format", serde_json::json!(layout.format.to_string()));
+    out.node
+        .set_field("size", serde_json::json!([layout.width, layout.height]));
+    out.node
+        .set_field("driver_fps", serde_json::json!(capture.fps()));
+    tracing::info!(camera = %args.camera, device = %device.display(), card = capture.card(),
+        format = %layout.format, width, height, fps = ?capture.fps(), "live camera running");
+    let (tx, mut rx) = tokio::sync::mpsc::channel(2);
+    let gate = LiveGate::new(args.fps);
+    std::thread::Builder::new()
+        .name("v4l2-capture".into())
+        .spawn(move || {
+            let mut gate = gate;
+            loop {
+                let got = capture.next_grey();
+                let stamp_us = bus::now_us();
+                let fatal = got.as_ref().is_err_and(crate::v4l2::CaptureError::is_fatal);
+                if got.is_ok() && !gate.pass(stamp_us) {
+                    continue;
+                }
+                // A full queue drops this frame; the bad news of a gone
+                // device waits for room.
+                let item = (got, stamp_us);
+                let sent = if fatal {
+                    tx.blocking_send(item).is_ok()
+                } else {
+                    !matches!(
+                        tx.try_send(item),
+                        Err(tokio::sync::mpsc::error::TrySendError::Closed(_))
+                    )
+                };
+                if fatal || !sent {
+                    return;
+                }
+            }
+        })
+        .context("starting the capture thread")?;
+    let gone = launcher_gone(&out.node, args.bus.exit_with_launcher);
+    tokio::pin!(gone);
+    let mut term = sigterm()?;
+    let mut seq = 0u64;
+    loop {
+        let (got, stamp_us) = tokio::select! {
+            () = &mut gone => return Ok(()),
+            _ = tokio::signal::ctrl_c() => return Ok(()),
+            _ = term.recv() => return Ok(()),
+            got = rx.recv() => got.context("the capture thread ended")?,
+        };
+        match got {
+            Ok(grey) => {
+                seq += 1;
+                let frame = frame_of_grey(grey, seq).map(|f| Frame { stamp_us, ..f });
+                out.send(frame).await;
+            }
+            Err(e) if e.is_fatal() => return Err(e).context("the live camera"),
+            Err(e) => out.send(Err(e.to_string())).await,
+        }
+    }
+}
+
+/// At most `fps` frames a second through, whatever the driver delivers.
+#[cfg(any(feature = "v4l2", test))]
+#[derive(Debug, Clone, Copy)]
+struct LiveGate {
+    period_us: u64,
+    last_us: Option<u64>,
+}
+
+#[cfg(any(feature = "v4l2", test))]
+impl LiveGate {
+    fn new(fps: f64) -> Self {
+        // The driver's own rate jitters: let a frame through at 90 % of the
+        // period, or 30 fps asked of a 30 fps camera would pass only 15.
+        Self {
+            period_us: (0.9e6 / fps) as u64,
+            last_us: None,
+        }
+    }
+
+    /// Whether a frame at `now_us` goes out.
+    fn pass(&mut self, now_us: u64) -> bool {
+        if self
+            .last_us
+            .is_some_and(|t| now_us.saturating_sub(t) < self.period_us)
+        {
+            return false;
+        }
+        self.last_us = Some(now_us);
+        true
     }
 }
 
@@ -158,6 +349,33 @@ mod tests {
         pgm.extend(std::iter::repeat_n(128u8, w * h));
         std::fs::write(&wide, pgm).expect("write");
         let why = frame_of(&wide, 9).expect_err("too large");
-        assert!(why.contains("scale it down"), "{why}");
+        assert!(
+            why.contains("scale it down") && why.contains("wide.pgm"),
+            "{why}"
+        );
+    }
+
+    #[test]
+    fn sizes_parse_and_bad_ones_say_how() {
+        assert_eq!(parse_size("1280x720"), Ok((1280, 720)));
+        assert_eq!(parse_size("640×480"), Ok((640, 480)));
+        assert_eq!(parse_size("640X480"), Ok((640, 480)));
+        for bad in ["1280", "0x720", "x", "1280x-1", "99999x2", "axb"] {
+            assert!(parse_size(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn the_live_gate_passes_at_most_the_rate_asked_for() {
+        let mut gate = LiveGate::new(5.0);
+        // A 30 fps camera for two seconds: ~10 frames of 60 go out.
+        let passed = (0..60u64)
+            .filter(|i| gate.pass(1_000_000 + i * 33_333))
+            .count();
+        assert!((9..=11).contains(&passed), "{passed}");
+        // Asked for the driver's own rate: every frame, despite jitter.
+        let mut gate = LiveGate::new(30.0);
+        let jitter = [0u64, 34_000, 65_500, 100_100, 133_000, 166_900];
+        assert!(jitter.iter().all(|t| gate.pass(*t)));
     }
 }

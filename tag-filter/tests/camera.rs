@@ -107,6 +107,11 @@ fn bad_options_are_errors_before_joining_the_bus() {
         vec!["camera", "--images", "/nonexistent/dir"],
         vec!["camera", "--images", ".", "--fps", "0"],
         vec!["camera", "--images", ".", "--camera", "no/slash"],
+        vec!["camera", "--images", ".", "--device", "/dev/null"],
+        vec!["camera", "--images", ".", "--size", "640x480"],
+        vec!["camera", "--device", "/dev/null", "--size", "0x480"],
+        vec!["camera", "--device", "/dev/null", "--pixel-format", "H264"],
+        vec!["camera"],
     ] {
         let out = Command::new(env!("CARGO_BIN_EXE_tag-filter"))
             .args(&args)
@@ -116,5 +121,96 @@ fn bad_options_are_errors_before_joining_the_bus() {
         assert!(!out.status.success(), "{args:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains("error"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn a_live_device_that_is_not_a_camera_is_named_in_the_error() {
+    let out = Command::new(env!("CARGO_BIN_EXE_tag-filter"))
+        .args([
+            "camera",
+            "--device",
+            "/dev/null",
+            "--hub",
+            "tcp/127.0.0.1:1",
+        ])
+        .output()
+        .expect("runs");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("/dev/null"), "{err}");
+    if cfg!(feature = "v4l2") {
+        // The device is opened (and refused) before the bus is joined.
+        assert!(err.contains("V4L2 device"), "{err}");
+    } else {
+        assert!(err.contains("--features tag-filter/v4l2"), "{err}");
+    }
+}
+
+/// The live source's own checks (feature `v4l2`; `.ci/run` runs them with
+/// `cargo test --workspace --features tag-filter/v4l2 --test camera`). No
+/// video device exists here: what is tested is every way of not being one.
+#[cfg(feature = "v4l2")]
+mod v4l2 {
+    use std::path::Path;
+    use tag_filter::v4l2::{frame_interval, open, CaptureError, Request};
+
+    fn request() -> Request {
+        Request {
+            width: 640,
+            height: 480,
+            format: None,
+            fps: 5.0,
+        }
+    }
+
+    #[test]
+    fn a_missing_node_and_a_node_that_is_not_v4l2_are_clear_errors() {
+        let why = open(Path::new("/dev/video-not-here"), &request()).expect_err("missing");
+        assert!(matches!(why, CaptureError::Open { .. }), "{why}");
+        assert!(why.to_string().contains("/dev/video-not-here"), "{why}");
+        assert!(why.is_fatal());
+        // A character device that answers no V4L2 ioctl.
+        let why = open(Path::new("/dev/null"), &request()).expect_err("not v4l2");
+        assert!(matches!(why, CaptureError::Open { .. }), "{why}");
+        assert!(why.to_string().contains("V4L2 device"), "{why}");
+        // A plain file.
+        let file = tempfile::NamedTempFile::new().expect("file");
+        assert!(matches!(
+            open(file.path(), &request()),
+            Err(CaptureError::Open { .. })
+        ));
+    }
+
+    #[test]
+    fn frame_rates_become_intervals() {
+        assert_eq!(frame_interval(5.0), Some((1000, 5000)));
+        assert_eq!(frame_interval(29.97), Some((1000, 29970)));
+        assert_eq!(frame_interval(0.0), None);
+        assert_eq!(frame_interval(-5.0), None);
+        assert_eq!(frame_interval(f64::NAN), None);
+        assert_eq!(frame_interval(f64::INFINITY), None);
+    }
+
+    #[test]
+    fn a_bad_frame_is_not_fatal_a_gone_device_is() {
+        let bad = CaptureError::Frame {
+            device: "/dev/video0".into(),
+            reason: "x".into(),
+        };
+        assert!(!bad.is_fatal());
+        let gone = CaptureError::Io {
+            device: "/dev/video0".into(),
+            what: "dequeuing a frame",
+            error: std::io::Error::from_raw_os_error(19), // ENODEV
+        };
+        assert!(gone.is_fatal());
+        assert!(gone.to_string().contains("dequeuing a frame"), "{gone}");
+        let interrupted = CaptureError::Io {
+            device: "/dev/video0".into(),
+            what: "dequeuing a frame",
+            error: std::io::Error::from(std::io::ErrorKind::Interrupted),
+        };
+        assert!(!interrupted.is_fatal());
     }
 }
