@@ -220,7 +220,7 @@ pub fn open(device: &Path, request: &Request) -> Result<Capture, CaptureError> {
 pub fn frame_interval(fps: f64) -> Option<(u32, u32)> {
     let per_ms = (fps * 1000.0).round();
     (fps.is_finite() && per_ms >= 1.0 && per_ms <= f64::from(u32::MAX))
-        .then(|| (1000, per_ms as u32))
+        .then_some((1000, per_ms as u32))
 }
 
 impl Capture {
