@@ -45,6 +45,12 @@ pub struct CameraArgs {
     /// `MJPG`, ...); default: the best the device offers for detection.
     #[arg(long = "pixel-format", requires = "device")]
     pub pixel_format: Option<crate::buffer::PixelFormat>,
+    /// The pan/tilt head's angles the camera is held at, `PAN,TILT` in
+    /// degrees, sent with every frame: a camera on a head
+    /// (`[perception.camera.head]`) needs them, or tag-filter skips its
+    /// frames (`no_head_angles`).
+    #[arg(long = "pan-tilt", value_parser = parse_pan_tilt, allow_hyphen_values = true)]
+    pub pan_tilt: Option<[f64; 2]>,
     /// Frames per second (files: of the cell's clock, `--speed` scales it;
     /// a live camera: asked of the driver, and at most this many published).
     #[arg(long, default_value_t = 5.0)]
@@ -70,6 +76,23 @@ fn parse_size(s: &str) -> Result<(u32, u32), String> {
             .ok_or_else(|| format!("{s:?}: sides are whole numbers of 1 to 16384 pixels"))
     };
     Ok((side(w)?, side(h)?))
+}
+
+/// `PAN,TILT` in degrees as the frame's angles in radians; pan within
+/// ±360°, tilt within ±180° (what a frame may carry).
+fn parse_pan_tilt(s: &str) -> Result<[f64; 2], String> {
+    let (pan, tilt) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s:?}: give PAN,TILT in degrees, e.g. -90,35"))?;
+    let angle = |t: &str, limit: f64, what: &str| {
+        t.trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && v.abs() <= limit)
+            .map(f64::to_radians)
+            .ok_or_else(|| format!("{s:?}: {what} must be a number of degrees within ±{limit}"))
+    };
+    Ok([angle(pan, 360.0, "pan")?, angle(tilt, 180.0, "tilt")?])
 }
 
 /// One image read into a frame's pixels, or why it was not.
@@ -156,10 +179,12 @@ fn sigterm() -> Result<tokio::signal::unix::Signal> {
         .context("SIGTERM handler")
 }
 
-/// The process on the bus: its node and the frame publisher.
+/// The process on the bus: its node, the frame publisher, the head's
+/// angles every frame carries.
 struct Out {
     node: Node,
     publisher: bus::TypedPublisher<Frame>,
+    pan_tilt: Option<[f64; 2]>,
 }
 
 impl Out {
@@ -172,13 +197,24 @@ impl Out {
         let publisher = node
             .publisher::<Frame>(keys.camera_image(&args.camera))
             .await?;
-        Ok(Self { node, publisher })
+        if let Some([pan, tilt]) = args.pan_tilt {
+            node.set_field(
+                "pan_tilt_deg",
+                serde_json::json!([pan.to_degrees(), tilt.to_degrees()]),
+            );
+        }
+        Ok(Self {
+            node,
+            publisher,
+            pan_tilt: args.pan_tilt,
+        })
     }
 
     /// Publish a frame, or count and report why there is none.
     async fn send(&self, frame: Result<Frame, String>) {
         match frame {
-            Ok(frame) => {
+            Ok(mut frame) => {
+                frame.pan_tilt = self.pan_tilt;
                 if let Err(e) = self.publisher.put(&frame).await {
                     self.node.set_error(format!("publish: {e}"));
                 } else {
@@ -353,6 +389,17 @@ mod tests {
             why.contains("scale it down") && why.contains("wide.pgm"),
             "{why}"
         );
+    }
+
+    #[test]
+    fn head_angles_parse_in_degrees_and_bad_ones_say_how() {
+        let [pan, tilt] = parse_pan_tilt("-90,35.5").expect("angles");
+        assert!((pan + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!((tilt - 35.5f64.to_radians()).abs() < 1e-12);
+        assert!(parse_pan_tilt(" 360 , -180 ").is_ok());
+        for bad in ["90", "361,0", "0,181", "nan,0", "0,inf", "a,b", ","] {
+            assert!(parse_pan_tilt(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -43,6 +43,8 @@ fn a_directory_of_photographs_becomes_numbered_frames_in_name_order_that_detect_
                 "--fps",
                 "20",
                 "--loop",
+                "--pan-tilt",
+                "-90,35",
                 "--hub",
                 &hub,
                 "--prefix",
@@ -89,7 +91,9 @@ fn a_directory_of_photographs_becomes_numbered_frames_in_name_order_that_detect_
             f.seq,
             file.display()
         );
-        assert!(f.pan_tilt.is_none());
+        // The head's angles it is held at, in radians, on every frame.
+        let [pan, tilt] = f.pan_tilt.expect("head angles");
+        assert!((pan.to_degrees() + 90.0).abs() < 1e-9 && (tilt.to_degrees() - 35.0).abs() < 1e-9);
         let from_frame = detector
             .detect(tag_filter::apriltag::GreyView {
                 width: f.width as usize,
@@ -109,6 +113,7 @@ fn bad_options_are_errors_before_joining_the_bus() {
         vec!["camera", "--images", ".", "--camera", "no/slash"],
         vec!["camera", "--images", ".", "--device", "/dev/null"],
         vec!["camera", "--images", ".", "--size", "640x480"],
+        vec!["camera", "--images", ".", "--pan-tilt", "400,0"],
         vec!["camera", "--device", "/dev/null", "--size", "0x480"],
         vec!["camera", "--device", "/dev/null", "--pixel-format", "H264"],
         vec!["camera"],
