@@ -20,12 +20,12 @@ use crate::scenario::Scenario;
 #[derive(Debug, thiserror::Error)]
 pub enum GoalsError {
     /// File system.
-    #[error("goal set {path}: {source}")]
+    #[error("goal set {path}: {error}")]
     Io {
         /// The file.
         path: String,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error (in the message, not a source: printed once).
+        error: std::io::Error,
     },
     /// Not a goal set.
     #[error("goal set {path} is not valid: {message}")]
@@ -76,9 +76,9 @@ pub fn save(
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
-    std::fs::write(path, format!("# bgbg goal set\n{text}")).map_err(|source| GoalsError::Io {
+    std::fs::write(path, format!("# bgbg goal set\n{text}")).map_err(|error| GoalsError::Io {
         path: path.display().to_string(),
-        source,
+        error,
     })
 }
 
@@ -88,9 +88,9 @@ pub fn save(
 /// [`GoalsError`] for unreadable files, unknown components or bad numbers.
 pub fn apply(path: &Path, scenario: &mut Scenario) -> Result<usize, GoalsError> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| GoalsError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| GoalsError::Io {
         path: name.clone(),
-        source,
+        error,
     })?;
     let file: GoalFile = toml::from_str(&text).map_err(|e| GoalsError::Parse {
         path: name.clone(),
