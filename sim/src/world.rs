@@ -259,14 +259,17 @@ pub async fn run(args: Args) -> Result<()> {
                     seed: args.seed ^ NOISE_SALT ^ cam.seq,
                     ..tag_filter::render::RenderOptions::default()
                 };
-                let image = cam.renderer.render(&scene.quads(&cam.spec.pose), &options);
+                // A head that sweeps is where it is at this frame's
+                // simulated time, and the frame says so.
+                let (pose, angles) = cam.spec.at(sim_s);
+                let image = cam.renderer.render(&scene.quads(&pose), &options);
                 cam.seq += 1;
                 let frame = Frame {
                     seq: cam.seq,
                     stamp_us,
                     width: cam.spec.width,
                     height: cam.spec.height,
-                    pan_tilt: cam.spec.head.map(|h| [h.pan, h.tilt]),
+                    pan_tilt: angles,
                     pixels: image.pixels,
                 };
                 if let Err(e) = cam.publisher.put(&frame).await {

@@ -397,6 +397,7 @@ impl Extrinsics {
                 camera_in_tilt: *camera_in_tilt,
                 pan,
                 tilt,
+                sweep: None,
             }
             .camera_in_table(pan, tilt),
         }
@@ -453,6 +454,7 @@ mod tests {
             ),
             pan: 0.3,
             tilt: -0.1,
+            sweep: None,
         };
         let mut camera = fixed_camera(head.camera_in_table(head.pan, head.tilt));
         assert_eq!(

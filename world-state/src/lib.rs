@@ -22,8 +22,8 @@ pub use model::{
     ComponentState,
 };
 pub use scenario::{
-    CameraSpec, DetectionNoise, Disturbance, PanTiltHead, Perception, PlannerParams, Randomise,
-    RuntimeParams, Scenario, ScenarioError, SimParams, TagSpec,
+    CameraSpec, DetectionNoise, Disturbance, HeadSweep, PanTiltHead, Perception, PlannerParams,
+    Randomise, RuntimeParams, Scenario, ScenarioError, SimParams, TagSpec,
 };
 pub use support::{footprints_overlap, goal_supports, rests_on, uprights_overlap};
 pub use workspace::{Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};

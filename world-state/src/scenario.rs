@@ -20,12 +20,12 @@ use crate::workspace::{Reach, Workspace};
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     /// The file could not be read.
-    #[error("cannot read scenario {path}: {source}")]
+    #[error("cannot read scenario {path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
-        /// The OS error.
-        source: std::io::Error,
+        /// The OS error (in the message, not a source: printed once).
+        error: std::io::Error,
     },
     /// The file is not valid TOML or does not match the format.
     #[error("scenario {origin} is not a valid scenario file: {message}")]
@@ -299,6 +299,22 @@ pub struct CameraSpec {
     pub head: Option<PanTiltHead>,
 }
 
+impl CameraSpec {
+    /// Where a simulated camera looks from at `t_s` seconds of simulated
+    /// time, and its head's angles then (rad; `None` for a fixed camera):
+    /// what a synthetic frame taken then is rendered from and carries.
+    #[must_use]
+    pub fn at(&self, t_s: f64) -> (Isometry3<f64>, Option<[f64; 2]>) {
+        match self.head {
+            None => (self.pose, None),
+            Some(head) => {
+                let (pan, tilt) = head.angles_at(t_s);
+                (head.camera_in_table(pan, tilt), Some([pan, tilt]))
+            }
+        }
+    }
+}
+
 /// A pan/tilt head (the paper's RealSense sits on one): the chain
 /// `table → base → pan about the base's z → tilt about the panned y →
 /// camera`.
@@ -313,9 +329,40 @@ pub struct PanTiltHead {
     pub pan: f64,
     /// See `pan`.
     pub tilt: f64,
+    /// A simulated head that moves: it sweeps about `pan`, `tilt`
+    /// ([`Self::angles_at`]); `None`: it holds them.
+    pub sweep: Option<HeadSweep>,
+}
+
+/// A simulated head's sweep: `pan + pan_amplitude · sin(2π t / period_s)`
+/// and the same for tilt, in phase (a head scanning to and fro).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadSweep {
+    /// Pan amplitude, rad.
+    pub pan_amplitude: f64,
+    /// Tilt amplitude, rad.
+    pub tilt_amplitude: f64,
+    /// Period, s of simulated time.
+    pub period_s: f64,
 }
 
 impl PanTiltHead {
+    /// The head's angles `(pan, tilt)`, rad, at `t_s` seconds of simulated
+    /// time: its configured angles, or along its sweep.
+    #[must_use]
+    pub fn angles_at(&self, t_s: f64) -> (f64, f64) {
+        match self.sweep {
+            None => (self.pan, self.tilt),
+            Some(sw) => {
+                let s = (std::f64::consts::TAU * t_s / sw.period_s).sin();
+                (
+                    self.pan + sw.pan_amplitude * s,
+                    self.tilt + sw.tilt_amplitude * s,
+                )
+            }
+        }
+    }
+
     /// The camera's optical frame in the table frame at head angles
     /// `(pan, tilt)`, rad: `base · Rz(pan) · Ry(tilt) · camera_in_tilt`.
     #[must_use]
@@ -494,6 +541,17 @@ struct RawHead {
     pan_deg: f64,
     #[serde(default)]
     tilt_deg: f64,
+    sweep: Option<RawSweep>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSweep {
+    #[serde(default)]
+    pan_deg: f64,
+    #[serde(default)]
+    tilt_deg: f64,
+    period_s: f64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -880,11 +938,37 @@ impl Checker<'_> {
                             "pan_deg must be within ±360 and tilt_deg within ±180",
                         ));
                     }
+                    let sweep = match &h.sweep {
+                        None => None,
+                        Some(sw) => {
+                            let at = format!("{field}.head.sweep");
+                            self.finite(&at, &[sw.pan_deg, sw.tilt_deg, sw.period_s])?;
+                            let ok = (0.0..=180.0).contains(&sw.pan_deg)
+                                && (0.0..=90.0).contains(&sw.tilt_deg)
+                                && h.pan_deg.abs() + sw.pan_deg <= 360.0
+                                && h.tilt_deg.abs() + sw.tilt_deg <= 180.0
+                                && sw.period_s >= 0.1;
+                            if !ok {
+                                return Err(self.fail(
+                                    at,
+                                    "pan_deg within 0..=180 and tilt_deg within 0..=90 (the \
+                                     swept angles staying within ±360 and ±180), period_s at \
+                                     least 0.1",
+                                ));
+                            }
+                            Some(HeadSweep {
+                                pan_amplitude: sw.pan_deg.to_radians(),
+                                tilt_amplitude: sw.tilt_deg.to_radians(),
+                                period_s: sw.period_s,
+                            })
+                        }
+                    };
                     let head = PanTiltHead {
                         base,
                         camera_in_tilt,
                         pan: h.pan_deg.to_radians(),
                         tilt: h.tilt_deg.to_radians(),
+                        sweep,
                     };
                     (head.camera_in_table(head.pan, head.tilt), Some(head))
                 }
@@ -1027,9 +1111,9 @@ impl Scenario {
     /// # Errors
     /// [`ScenarioError`] when the file cannot be read, parsed or validated.
     pub fn load(path: &Path) -> Result<Self, ScenarioError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| ScenarioError::Io {
             path: path.to_owned(),
-            source,
+            error,
         })?;
         let mut scenario = Self::parse(&text, &path.display().to_string())?;
         // Calibration files named relative to the scenario file.
@@ -1354,6 +1438,50 @@ max = [1.0, 1.0, 0.6]
             field_of(&with("", &head.replace("pan_deg = 20", "pan_deg = nan"))),
             "perception.camera[0].head"
         );
+        assert!(h.sweep.is_none());
+        assert_eq!(h.angles_at(12.3), (h.pan, h.tilt));
+        // A sweeping head: ±6° of pan and ±2° of tilt about its angles, in 8 s.
+        let sweeping = format!(
+            "{head}[perception.camera.head.sweep]\npan_deg = 6\ntilt_deg = 2\nperiod_s = 8\n"
+        );
+        let swept = Scenario::parse(&with("", &sweeping), "<test>").expect("parses");
+        let h = swept.perception.cameras[0].head.expect("head");
+        let at = |t: f64| {
+            let (p, t) = h.angles_at(t);
+            (p.to_degrees(), t.to_degrees())
+        };
+        let close =
+            |(a, b): (f64, f64), (c, d): (f64, f64)| (a - c).abs() < 1e-9 && (b - d).abs() < 1e-9;
+        assert!(close(at(0.0), (20.0, -10.0)));
+        assert!(close(at(2.0), (26.0, -8.0)));
+        assert!(close(at(6.0), (14.0, -12.0)));
+        assert!(close(at(8.0), (20.0, -10.0)));
+        // The camera is where its head points then, and says so.
+        let camera = &swept.perception.cameras[0];
+        let (looking_from, angles) = camera.at(2.0);
+        let [pan, tilt] = angles.expect("a head's angles");
+        assert!(close((pan.to_degrees(), tilt.to_degrees()), (26.0, -8.0)));
+        assert_eq!(looking_from, h.camera_in_table(pan, tilt));
+        assert_ne!(looking_from, camera.pose);
+        assert_eq!(camera.at(0.0).0, camera.pose);
+        for bad in [
+            "pan_deg = -1",
+            "period_s = 0",
+            "tilt_deg = 91",
+            "pan_deg = nan",
+        ] {
+            let key = bad.split(' ').next().unwrap_or_default();
+            let line = sweeping
+                .lines()
+                .filter(|l| !l.starts_with(key))
+                .collect::<Vec<_>>()
+                .join("\n");
+            assert_eq!(
+                field_of(&with("", &format!("{line}\n{bad}\n"))),
+                "perception.camera[0].head.sweep",
+                "{bad}"
+            );
+        }
         assert!(Scenario::parse(&with(pose, ""), "<test>")
             .expect("fixed")
             .perception
