@@ -77,6 +77,68 @@ pub fn views_from_snapshot(
         .collect()
 }
 
+/// Why an arm holds instead of planning (its status field `hold_reason`),
+/// from the same inputs [`views_from_snapshot`] and the freshness checks
+/// read: the hand state, the world snapshot, the components in it.
+/// `names` are the scenario's component names by id.
+#[must_use]
+pub fn hold_reason(
+    hand_fresh: bool,
+    snapshot: Option<&WorldSnapshot>,
+    snapshot_fresh: bool,
+    names: &[String],
+) -> String {
+    if !hand_fresh {
+        return "no fresh hand state from the bridge".into();
+    }
+    let Some(snapshot) = snapshot else {
+        return "no world snapshot yet".into();
+    };
+    if !snapshot_fresh {
+        return "the world snapshot is stale".into();
+    }
+    if snapshot.components.len() != names.len() {
+        return format!(
+            "the world snapshot has {} components, the scenario {}",
+            snapshot.components.len(),
+            names.len()
+        );
+    }
+    let name = |id: u16| {
+        names
+            .get(usize::from(id))
+            .map_or_else(|| format!("#{id}"), Clone::clone)
+    };
+    let unseen: Vec<String> = snapshot
+        .components
+        .iter()
+        .filter(|c| c.stale)
+        .map(|c| name(c.id))
+        .collect();
+    if !unseen.is_empty() {
+        return format!(
+            "perception has not seen {} lately (stale): {}",
+            if unseen.len() == 1 {
+                "a component"
+            } else {
+                "components"
+            },
+            unseen.join(", ")
+        );
+    }
+    let bad: Vec<String> = snapshot
+        .components
+        .iter()
+        .filter(|c| c.pose.to_isometry("").is_err() || c.goal.to_isometry("").is_err())
+        .map(|c| name(c.id))
+        .collect();
+    if bad.is_empty() {
+        "inputs unusable".into()
+    } else {
+        format!("non-finite pose or goal: {}", bad.join(", "))
+    }
+}
+
 /// Which workspace set the planner works in this tick.
 #[derive(Debug, Clone, Copy)]
 enum WorkspaceInUse {
@@ -117,6 +179,8 @@ struct Agent {
     /// A snapshot arrived within a tick period of the last plan; the timer
     /// plans on it at the next tick.
     pending: bool,
+    /// The `hold_reason` last put in the status (`None`: planning).
+    hold_reason: Option<String>,
     own_state: Subscriber<RingChannelHandler<Sample>>,
     subgoals: Subscriber<FifoChannelHandler<Sample>>,
     alive: Subscriber<FifoChannelHandler<Sample>>,
@@ -233,11 +297,29 @@ impl Agent {
             .as_ref()
             .filter(|h| fresh(h.stamp_us, self.runtime.input_stale_ms));
         let hand_pose = hand.and_then(|h| h.pose.to_isometry("hand").ok());
+        let snapshot_fresh = self
+            .snapshot
+            .as_ref()
+            .is_some_and(|s| fresh(s.stamp_us, self.runtime.input_stale_ms));
         let views = self
             .snapshot
             .as_ref()
-            .filter(|s| fresh(s.stamp_us, self.runtime.input_stale_ms))
+            .filter(|_| snapshot_fresh)
             .and_then(|s| views_from_snapshot(s, self.component_names.len()));
+        let reason = match (hand_pose, &views) {
+            (Some(_), Some(_)) => None,
+            _ => Some(hold_reason(
+                hand_pose.is_some(),
+                self.snapshot.as_ref(),
+                snapshot_fresh,
+                &self.component_names,
+            )),
+        };
+        if reason != self.hold_reason {
+            self.node
+                .set_field("hold_reason", serde_json::json!(reason));
+            self.hold_reason = reason;
+        }
         self.seq += 1;
         let snapshot_seq = self.snapshot.as_ref().map_or(0, |s| s.seq);
         let (sub, target) = match (hand_pose, hand, views) {
@@ -384,6 +466,9 @@ pub async fn run(args: Args) -> Result<()> {
         seq: 0,
         last_plan: None,
         pending: false,
+        // Differs from every reason and from planning: the first tick
+        // puts the field in the status.
+        hold_reason: Some(String::new()),
         own_state: session
             .declare_subscriber(keys.arm_state(&arm.name))
             .with(RingChannel::new(1))
@@ -437,5 +522,56 @@ pub async fn run(args: Args) -> Result<()> {
                     .on_timer();
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use bus::{SnapshotComponent, WirePose};
+
+    fn snapshot(stale: &[bool]) -> WorldSnapshot {
+        let pose = WirePose::from_isometry(&nalgebra::Isometry3::identity());
+        WorldSnapshot {
+            seq: 1,
+            stamp_us: 1,
+            components: stale
+                .iter()
+                .enumerate()
+                .map(|(i, s)| SnapshotComponent {
+                    id: u16::try_from(i).unwrap_or(u16::MAX),
+                    pose,
+                    goal: pose,
+                    goal_loss: 0.5,
+                    placed: false,
+                    held_by: None,
+                    stale: *s,
+                })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_hold_names_what_is_missing_first_the_hand_then_the_snapshot_then_the_parts() {
+        let names: Vec<String> = ["beam1", "pinA", "beam2"].map(String::from).to_vec();
+        let s = snapshot(&[false, true, true]);
+        assert!(hold_reason(false, Some(&s), true, &names).contains("hand state"));
+        assert!(hold_reason(true, None, false, &names).contains("no world snapshot"));
+        assert!(hold_reason(true, Some(&s), false, &names).contains("stale"));
+        let why = hold_reason(true, Some(&s), true, &names);
+        assert!(why.ends_with("pinA, beam2"), "{why}");
+        assert!(!why.contains("beam1"), "{why}");
+        let why = hold_reason(true, Some(&snapshot(&[false, false])), true, &names);
+        assert!(why.contains("2 components, the scenario 3"), "{why}");
+        let mut nan = snapshot(&[false, false, false]);
+        nan.components[2].pose.x = f64::NAN;
+        let why = hold_reason(true, Some(&nan), true, &names);
+        assert!(why.ends_with("beam2"), "{why}");
+        // What the planner would plan on: no reason is made up for it.
+        assert!(views_from_snapshot(&snapshot(&[false, false, false]), 3).is_some());
+        assert_eq!(
+            hold_reason(true, Some(&snapshot(&[false, false, false])), true, &names),
+            "inputs unusable"
+        );
     }
 }

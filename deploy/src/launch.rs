@@ -593,6 +593,18 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     for d in &result.died {
         out!("died: {} ({}) at {:.1} s", d.name, d.status, d.at_s);
     }
+    if !result.assembled {
+        // An arm that ended holding says why (its status `hold_reason`).
+        for arm in &scenario.arms {
+            let status = statuses.get(&keys.status(Role::Arm, &arm.name));
+            if let Some(why) = status
+                .and_then(|s| s.get("hold_reason"))
+                .and_then(serde_json::Value::as_str)
+            {
+                out!("arm {} holding: {why}", arm.name);
+            }
+        }
+    }
     Ok(if result.assembled {
         std::process::ExitCode::SUCCESS
     } else {

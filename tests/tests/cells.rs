@@ -861,15 +861,18 @@ fn world_state_and_tag_filter_restarted_mid_run_the_cell_recovers() {
         // A hung world-state: snapshots stop, the arms hold while their
         // inputs are stale, and resume when it comes back.
         cell.signal("world-state", "STOP");
+        // Their status says why (`hold_reason`), and clears it on resuming.
         wait_for("the arms to hold", Duration::from_secs(5), async || {
             let st = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
-            (st["sub_goal"]["phase"] == "hold").then_some(())
+            (st["sub_goal"]["phase"] == "hold"
+                && st["hold_reason"] == "the world snapshot is stale")
+                .then_some(())
         })
         .await;
         cell.signal("world-state", "CONT");
         wait_for("the arms to resume", Duration::from_secs(5), async || {
             let st = status(&s, &keys.status(bus::Role::Arm, "right")).await?;
-            (st["sub_goal"]["phase"] != "hold").then_some(())
+            (st["sub_goal"]["phase"] != "hold" && st["hold_reason"].is_null()).then_some(())
         })
         .await;
         // A dead world-state, restarted by the launcher (--restart), killed
