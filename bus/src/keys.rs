@@ -180,6 +180,12 @@ impl Keys {
         format!("{}/camera/{camera}/image", self.prefix)
     }
 
+    /// `<prefix>/camera/<camera>/head`: the camera's pan/tilt head angles.
+    #[must_use]
+    pub fn camera_head(&self, camera: &str) -> String {
+        format!("{}/camera/{camera}/head", self.prefix)
+    }
+
     /// `<prefix>/camera/*/image`.
     #[must_use]
     pub fn all_images(&self) -> String {

@@ -376,6 +376,43 @@ impl Message for JointStateMsg {
     }
 }
 
+/// `<prefix>/camera/<camera>/head`: the measured angles of the pan/tilt
+/// head a camera sits on, from the head's driver; `tag-filter camera
+/// --head-from-bus` stamps each frame with them (`docs/perception.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct HeadAngles {
+    /// Per-process sequence number.
+    pub seq: u64,
+    /// When the head was at these angles, µs since the Unix epoch.
+    pub stamp_us: u64,
+    /// Pan, rad (within ±2π).
+    pub pan: f64,
+    /// Tilt, rad (within ±π).
+    pub tilt: f64,
+}
+
+impl Message for HeadAngles {
+    const KIND: u16 = 10;
+    const NAME: &'static str = "bgbg.HeadAngles";
+    const STREAM: Stream = Stream::HandState;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
+    fn validate(&self) -> Result<(), Invalid> {
+        pan_tilt_in_range(self.pan, self.tilt)
+    }
+}
+
+/// The angles a head may report: finite, pan within ±2π, tilt within ±π.
+fn pan_tilt_in_range(pan: f64, tilt: f64) -> Result<(), Invalid> {
+    finite("pan", pan)?;
+    finite("tilt", tilt)?;
+    if pan.abs() > 2.0 * std::f64::consts::PI || tilt.abs() > std::f64::consts::PI {
+        return Err(Invalid::OutOfRange("pan/tilt"));
+    }
+    Ok(())
+}
+
 /// `<prefix>/camera/<camera>/image`: one grey camera frame, 8 bits per
 /// pixel (mono8), rows top to bottom, no padding. A frame must fit the
 /// codec's bound ([`crate::MAX_PAYLOAD`], 1 MiB): mono8 up to 1280×800.
@@ -425,11 +462,7 @@ impl Message for Frame {
             return Err(Invalid::OutOfRange("frame pixel count"));
         }
         if let Some([pan, tilt]) = self.pan_tilt {
-            finite("pan", pan)?;
-            finite("tilt", tilt)?;
-            if pan.abs() > 2.0 * std::f64::consts::PI || tilt.abs() > std::f64::consts::PI {
-                return Err(Invalid::OutOfRange("pan/tilt"));
-            }
+            pan_tilt_in_range(pan, tilt)?;
         }
         Ok(())
     }
@@ -543,5 +576,63 @@ mod tests {
             WirePose { qw: 3.0, ..w }.to_isometry("p"),
             Err(Invalid::NotARotation("p"))
         );
+    }
+
+    #[test]
+    fn head_angles_round_trip_and_bad_angles_are_refused() {
+        let a = HeadAngles {
+            seq: 3,
+            stamp_us: 1_700_000_000_000_000,
+            pan: -1.2,
+            tilt: 0.4,
+        };
+        let bytes = crate::encode(&a).expect("encode");
+        assert_eq!(crate::codec::peek_kind(&bytes), Some(HeadAngles::KIND));
+        assert_eq!(crate::decode::<HeadAngles>(&bytes).expect("decode"), a);
+        // The layout docs/bus.md gives a head driver written without this
+        // crate: header, varint seq (< 251: one byte), varint stamp (≥ 2³²:
+        // 0xFD and 8 bytes), then pan and tilt as little-endian f64.
+        let mut by_hand = b"BG\x01".to_vec();
+        by_hand.extend_from_slice(&10u16.to_le_bytes());
+        by_hand.push(3);
+        by_hand.push(0xFD);
+        by_hand.extend_from_slice(&a.stamp_us.to_le_bytes());
+        by_hand.extend_from_slice(&a.pan.to_le_bytes());
+        by_hand.extend_from_slice(&a.tilt.to_le_bytes());
+        assert_eq!(bytes, by_hand);
+        for (pan, tilt) in [
+            (f64::NAN, 0.0),
+            (0.0, f64::INFINITY),
+            (7.0, 0.0),
+            (0.0, -3.2),
+        ] {
+            let bad = HeadAngles {
+                pan,
+                tilt,
+                ..a.clone()
+            };
+            assert!(bad.validate().is_err(), "{pan} {tilt}");
+            // Encoding does not judge; the receiving end refuses it.
+            let bytes = crate::encode(&bad).expect("encode");
+            assert!(crate::decode::<HeadAngles>(&bytes).is_err());
+        }
+    }
+
+    #[test]
+    fn every_message_kind_is_its_own() {
+        let kinds = [
+            WorldSnapshot::KIND,
+            Progress::KIND,
+            SubGoalMsg::KIND,
+            HandTarget::KIND,
+            HandStateMsg::KIND,
+            Detections::KIND,
+            ComponentPoses::KIND,
+            JointStateMsg::KIND,
+            Frame::KIND,
+            HeadAngles::KIND,
+        ];
+        let unique: std::collections::BTreeSet<u16> = kinds.iter().copied().collect();
+        assert_eq!(unique.len(), kinds.len());
     }
 }

@@ -5,8 +5,8 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use bus::codec::peek_kind;
 use bus::{
-    decode, BusConfig, ComponentPoses, Detections, Frame, HandStateMsg, HandTarget, JointStateMsg,
-    Keys, Message, Node, Progress, Role, Stream, SubGoalMsg, WorldSnapshot,
+    decode, BusConfig, ComponentPoses, Detections, Frame, HandStateMsg, HandTarget, HeadAngles,
+    JointStateMsg, Keys, Message, Node, Progress, Role, Stream, SubGoalMsg, WorldSnapshot,
 };
 use serde::Serialize;
 
@@ -46,6 +46,7 @@ macro_rules! by_kind {
             Some(JointStateMsg::KIND) => Some($f::<JointStateMsg>($bytes $(, $arg)*)),
             Some(Detections::KIND) => Some($f::<Detections>($bytes $(, $arg)*)),
             Some(Frame::KIND) => Some($f::<Frame>($bytes $(, $arg)*)),
+            Some(HeadAngles::KIND) => Some($f::<HeadAngles>($bytes $(, $arg)*)),
             Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes $(, $arg)*)),
             _ => None,
         }

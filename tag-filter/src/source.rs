@@ -51,6 +51,20 @@ pub struct CameraArgs {
     /// frames (`no_head_angles`).
     #[arg(long = "pan-tilt", value_parser = parse_pan_tilt, allow_hyphen_values = true)]
     pub pan_tilt: Option<[f64; 2]>,
+    /// A head that moves: each frame takes the angles the head's driver
+    /// publishes on `<prefix>/camera/<camera>/head` (`bgbg.HeadAngles`),
+    /// interpolated at the frame's stamp.
+    #[arg(long = "head-from-bus", conflicts_with = "pan_tilt")]
+    pub head_from_bus: bool,
+    /// With `--head-from-bus`: the most a frame's stamp may be from the
+    /// head angles it takes, ms; a frame farther from any goes without
+    /// (tag-filter then skips it; counter `no_head_angles`).
+    #[arg(
+        long = "head-max-gap-ms",
+        default_value_t = 100,
+        requires = "head_from_bus"
+    )]
+    pub head_max_gap_ms: u64,
     /// Frames per second (files: of the cell's clock, `--speed` scales it;
     /// a live camera: asked of the driver, and at most this many published).
     #[arg(long, default_value_t = 5.0)]
@@ -179,12 +193,61 @@ fn sigterm() -> Result<tokio::signal::unix::Signal> {
         .context("SIGTERM handler")
 }
 
-/// The process on the bus: its node, the frame publisher, the head's
-/// angles every frame carries.
+/// The process on the bus: its node, the frame publisher, where the
+/// head's angles come from.
 struct Out {
     node: Node,
     publisher: bus::TypedPublisher<Frame>,
-    pan_tilt: Option<[f64; 2]>,
+    head: Head,
+}
+
+/// Where a frame's head angles come from.
+enum Head {
+    /// A fixed camera: none.
+    None,
+    /// A head held still (`--pan-tilt`).
+    Held([f64; 2]),
+    /// A moving head's driver on the bus (`--head-from-bus`): its recent
+    /// angles, oldest first.
+    Bus {
+        subscriber:
+            zenoh::pubsub::Subscriber<zenoh::handlers::RingChannelHandler<zenoh::sample::Sample>>,
+        recent: std::sync::Mutex<std::collections::VecDeque<bus::HeadAngles>>,
+        max_gap_us: u64,
+    },
+}
+
+/// Head angles kept for interpolation: a second of a 100 Hz driver.
+const HEAD_HISTORY: usize = 128;
+
+/// The head's angles at `stamp_us` from its recent reports (oldest first):
+/// interpolated between the reports on either side, or the nearest one,
+/// when that is within `max_gap_us`; `None` otherwise. Pan is interpolated
+/// the short way round.
+fn angles_at(recent: &[bus::HeadAngles], stamp_us: u64, max_gap_us: u64) -> Option<[f64; 2]> {
+    let after = recent.partition_point(|a| a.stamp_us <= stamp_us);
+    let before = after.checked_sub(1).and_then(|i| recent.get(i));
+    let next = recent.get(after);
+    let gap = |a: &bus::HeadAngles| a.stamp_us.abs_diff(stamp_us);
+    match (before, next) {
+        (Some(b), Some(n)) if gap(b) <= max_gap_us && gap(n) <= max_gap_us => {
+            let span = (n.stamp_us - b.stamp_us) as f64;
+            let t = if span > 0.0 {
+                (stamp_us - b.stamp_us) as f64 / span
+            } else {
+                0.0
+            };
+            let turn = (n.pan - b.pan + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            Some([b.pan + t * turn, b.tilt + t * (n.tilt - b.tilt)])
+        }
+        (b, n) => [b, n]
+            .into_iter()
+            .flatten()
+            .filter(|a| gap(a) <= max_gap_us)
+            .min_by_key(|a| gap(a))
+            .map(|a| [a.pan, a.tilt]),
+    }
 }
 
 impl Out {
@@ -197,24 +260,71 @@ impl Out {
         let publisher = node
             .publisher::<Frame>(keys.camera_image(&args.camera))
             .await?;
-        if let Some([pan, tilt]) = args.pan_tilt {
+        let head = if let Some([pan, tilt]) = args.pan_tilt {
             node.set_field(
                 "pan_tilt_deg",
                 serde_json::json!([pan.to_degrees(), tilt.to_degrees()]),
             );
-        }
+            Head::Held([pan, tilt])
+        } else if args.head_from_bus {
+            let subscriber = node
+                .session()
+                .declare_subscriber(keys.camera_head(&args.camera))
+                .with(zenoh::handlers::RingChannel::new(HEAD_HISTORY))
+                .await
+                .map_err(|e| anyhow::anyhow!("subscribing to the head's angles: {e}"))?;
+            Head::Bus {
+                subscriber,
+                recent: std::sync::Mutex::new(std::collections::VecDeque::new()),
+                max_gap_us: args.head_max_gap_ms.saturating_mul(1000),
+            }
+        } else {
+            Head::None
+        };
         Ok(Self {
             node,
             publisher,
-            pan_tilt: args.pan_tilt,
+            head,
         })
+    }
+
+    /// The head's angles for a frame stamped `stamp_us`.
+    fn head_angles(&self, stamp_us: u64) -> Option<[f64; 2]> {
+        match &self.head {
+            Head::None => None,
+            Head::Held(angles) => Some(*angles),
+            Head::Bus {
+                subscriber,
+                recent,
+                max_gap_us,
+            } => {
+                let mut recent = recent
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner);
+                while let Ok(Some(sample)) = subscriber.try_recv() {
+                    if let Some(a) = self.node.decode_sample::<bus::HeadAngles>(&sample) {
+                        // Reports out of order are put in their place.
+                        let at = recent.partition_point(|r| r.stamp_us <= a.stamp_us);
+                        recent.insert(at, a);
+                        if recent.len() > HEAD_HISTORY {
+                            recent.pop_front();
+                        }
+                    }
+                }
+                let angles = angles_at(recent.make_contiguous(), stamp_us, *max_gap_us);
+                if angles.is_none() {
+                    self.node.count("no_head_angles");
+                }
+                angles
+            }
+        }
     }
 
     /// Publish a frame, or count and report why there is none.
     async fn send(&self, frame: Result<Frame, String>) {
         match frame {
             Ok(mut frame) => {
-                frame.pan_tilt = self.pan_tilt;
+                frame.pan_tilt = self.head_angles(frame.stamp_us);
                 if let Err(e) = self.publisher.put(&frame).await {
                     self.node.set_error(format!("publish: {e}"));
                 } else {
@@ -388,6 +498,45 @@ mod tests {
         assert!(
             why.contains("scale it down") && why.contains("wide.pgm"),
             "{why}"
+        );
+    }
+
+    #[test]
+    fn a_frame_takes_the_head_angles_of_its_moment() {
+        let at = |stamp_us: u64, pan: f64, tilt: f64| bus::HeadAngles {
+            seq: 0,
+            stamp_us,
+            pan,
+            tilt,
+        };
+        let recent = [
+            at(1_000, 0.0, 0.2),
+            at(1_100, 0.1, 0.4),
+            at(1_300, 0.3, 0.4),
+        ];
+        let close = |a: Option<[f64; 2]>, b: [f64; 2]| {
+            a.is_some_and(|a| (a[0] - b[0]).abs() < 1e-12 && (a[1] - b[1]).abs() < 1e-12)
+        };
+        // Between two reports: interpolated.
+        assert!(close(angles_at(&recent, 1_050, 100), [0.05, 0.3]));
+        assert!(close(angles_at(&recent, 1_200, 100), [0.2, 0.4]));
+        // On a report, and past the last one within the gap: that report.
+        assert!(close(angles_at(&recent, 1_100, 100), [0.1, 0.4]));
+        assert!(close(angles_at(&recent, 1_350, 100), [0.3, 0.4]));
+        // Before the first within the gap: the first.
+        assert!(close(angles_at(&recent, 950, 100), [0.0, 0.2]));
+        // A hole in the reports wider than the gap: the nearer side.
+        assert!(close(angles_at(&recent, 1_150, 60), [0.1, 0.4]));
+        // Too far from every report, or none: nothing.
+        assert_eq!(angles_at(&recent, 1_500, 100), None);
+        assert_eq!(angles_at(&recent, 800, 100), None);
+        assert_eq!(angles_at(&[], 1_000, 100), None);
+        // Pan across ±π goes the short way round.
+        let wrap = [at(0, 3.1, 0.0), at(100, -3.1, 0.0)];
+        let mid = angles_at(&wrap, 50, 100).expect("angles");
+        assert!(
+            (mid[0].abs() - std::f64::consts::PI).abs() < 1e-9,
+            "{mid:?}"
         );
     }
 

@@ -13,6 +13,40 @@ fn photos() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/apriltag")
 }
 
+/// `tag-filter camera` publishing the photographs in a loop at 20 fps on
+/// the test's hub, with `extra` options.
+fn looping_camera(hub: &str, keys: &Keys, extra: &[&str]) -> std::process::Child {
+    Command::new(env!("CARGO_BIN_EXE_tag-filter"))
+        .arg("camera")
+        .arg("--images")
+        .arg(photos())
+        .args([
+            "--fps",
+            "20",
+            "--loop",
+            "--hub",
+            hub,
+            "--prefix",
+            keys.prefix(),
+        ])
+        .args(extra)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("tag-filter camera starts")
+}
+
+/// The next sample of `sub`, within 20 s.
+async fn next_sample(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> zenoh::sample::Sample {
+    tokio::time::timeout(Duration::from_secs(20), sub.recv_async())
+        .await
+        .expect("a frame within 20 s")
+        .expect("sample")
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
@@ -35,33 +69,11 @@ fn a_directory_of_photographs_becomes_numbered_frames_in_name_order_that_detect_
             .declare_subscriber(keys.camera_image("top"))
             .await
             .expect("subscriber");
-        let mut camera = Command::new(env!("CARGO_BIN_EXE_tag-filter"))
-            .arg("camera")
-            .arg("--images")
-            .arg(photos())
-            .args([
-                "--fps",
-                "20",
-                "--loop",
-                "--pan-tilt",
-                "-90,35",
-                "--hub",
-                &hub,
-                "--prefix",
-                keys.prefix(),
-            ])
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .expect("tag-filter camera starts");
+        let mut camera = looping_camera(&hub, &keys, &["--pan-tilt", "-90,35"]);
         let mut frames = Vec::new();
         // Looping: whichever frames arrive first, six cover every file twice.
         while frames.len() < 6 {
-            let sample = tokio::time::timeout(Duration::from_secs(20), sub.recv_async())
-                .await
-                .expect("a frame within 20 s")
-                .expect("sample");
+            let sample = next_sample(&sub).await;
             assert_eq!(
                 sample.encoding().to_string(),
                 "application/octet-stream;bgbg.Frame.v1"
@@ -102,6 +114,91 @@ fn a_directory_of_photographs_becomes_numbered_frames_in_name_order_that_detect_
             })
             .expect("detect");
         assert!(!from_frame.is_empty(), "tags in {}", file.display());
+    }
+}
+
+#[test]
+fn with_head_from_bus_each_frame_carries_the_angles_the_head_driver_reported_at_its_stamp() {
+    let port = free_port();
+    let hub = format!("tcp/127.0.0.1:{port}");
+    let keys = Keys::new(&format!("test-head-{port}")).expect("keys");
+    // The head's driver, as a stand-in: pan a ramp of 0.5 rad/s from 0.2
+    // rad, tilt fixed at -0.3 rad, reported at 100 Hz, stamped when read.
+    let t0 = bus::now_us();
+    let pan_at = move |stamp_us: u64| 0.2 + 0.5 * (stamp_us.saturating_sub(t0) as f64 / 1e6);
+    let rt = tokio::runtime::Runtime::new().expect("runtime");
+    let (live, stopped): (Vec<Frame>, Vec<Frame>) = rt.block_on(async {
+        let config = BusConfig::hub(&hub).to_zenoh().expect("config");
+        let session = zenoh::open(config).await.expect("hub session");
+        let sub = session
+            .declare_subscriber(keys.camera_image("top"))
+            .await
+            .expect("subscriber");
+        let head_key = keys.camera_head("top");
+        let driver_session = session.clone();
+        let driver = tokio::spawn(async move {
+            for seq in 0..600u64 {
+                let stamp_us = bus::now_us();
+                let angles = bus::HeadAngles {
+                    seq,
+                    stamp_us,
+                    pan: pan_at(stamp_us),
+                    tilt: -0.3,
+                };
+                let bytes = bus::encode(&angles).expect("encode");
+                driver_session
+                    .put(&head_key, bytes)
+                    .encoding(bus::encoding_of::<bus::HeadAngles>())
+                    .await
+                    .expect("put");
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        });
+        let mut camera = looping_camera(&hub, &keys, &["--head-from-bus"]);
+        let mut frames = Vec::new();
+        while frames.len() < 20 {
+            let sample = next_sample(&sub).await;
+            frames.push(decode::<Frame>(&sample.payload().to_bytes()).expect("a frame"));
+        }
+        // The driver stops: frames then go without angles.
+        driver.abort();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let mut after = Vec::new();
+        while after.len() < 3 {
+            let sample = next_sample(&sub).await;
+            let f = decode::<Frame>(&sample.payload().to_bytes()).expect("a frame");
+            if f.stamp_us > bus::now_us().saturating_sub(100_000) {
+                after.push(f);
+            }
+        }
+        let _ = camera.kill();
+        let _ = camera.wait();
+        (frames, after)
+    });
+    // The first frames may come before the subscriber has any report.
+    let with: Vec<&Frame> = live.iter().filter(|f| f.pan_tilt.is_some()).collect();
+    assert!(
+        with.len() >= 15,
+        "{} of {} frames had angles",
+        with.len(),
+        live.len()
+    );
+    for f in with {
+        let [pan, tilt] = f.pan_tilt.expect("angles");
+        // A frame is sent as soon as it is stamped, so it mostly takes the
+        // last report before its stamp (interpolation needs one after):
+        // within the ramp's change over a report period and its delivery,
+        // 0.5 rad/s × 40 ms, of the truth.
+        let err = (pan - pan_at(f.stamp_us)).abs();
+        assert!(err < 0.02, "pan {pan} at {}: {err} off", f.stamp_us);
+        assert!((tilt + 0.3).abs() < 1e-12);
+    }
+    for f in stopped {
+        assert!(
+            f.pan_tilt.is_none(),
+            "frame {} after the driver stopped",
+            f.seq
+        );
     }
 }
 
