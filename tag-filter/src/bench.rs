@@ -74,6 +74,9 @@ pub struct BenchResult {
     pub bundle_table: Errors,
     /// Detection time per frame, µs.
     pub detect_us: Vec<f64>,
+    /// Rendering time per frame (the synthetic camera: rays, blur, sensor
+    /// noise), µs.
+    pub render_us: Vec<f64>,
     /// Bundle estimation time per component, µs (table prior included).
     pub estimate_us: Vec<f64>,
 }
@@ -303,7 +306,9 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
                 .wrapping_add(index as u64),
             ..RenderOptions::default()
         };
+        let t0 = Instant::now();
         let image = renderer.render(&quads, &options);
+        out.render_us.push(t0.elapsed().as_secs_f64() * 1e6);
         let t0 = Instant::now();
         let found = detector.detect(image.view())?;
         out.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
@@ -417,7 +422,9 @@ pub fn print(config: &BenchConfig, r: &BenchResult) {
         );
     }
     println!(
-        "  detect per frame us median {:.0} p99 {:.0}; bundle + table per component us median {:.1} p99 {:.1}",
+        "  render per frame us median {:.0} p99 {:.0}; detect per frame us median {:.0} p99 {:.0}; bundle + table per component us median {:.1} p99 {:.1}",
+        quantile(&r.render_us, 0.5),
+        quantile(&r.render_us, 0.99),
         quantile(&r.detect_us, 0.5),
         quantile(&r.detect_us, 0.99),
         quantile(&r.estimate_us, 0.5),

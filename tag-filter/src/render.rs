@@ -315,39 +315,100 @@ impl TableScene {
     }
 }
 
-/// Separable Gaussian blur (edges clamped).
-fn blur(px: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
+/// The normalised Gaussian kernel of `sigma` pixels, radius `⌈3σ⌉`.
+fn gaussian_kernel(sigma: f64) -> (usize, Vec<f32>) {
     let r = (3.0 * sigma).ceil() as isize;
     let kernel: Vec<f32> = (-r..=r)
         .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
         .collect();
     let total: f32 = kernel.iter().sum();
-    let kernel: Vec<f32> = kernel.iter().map(|k| k / total).collect();
-    let pass = |src: &[f32], horizontal: bool| {
-        let mut out = vec![0f32; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for (k, kv) in kernel.iter().enumerate() {
-                    let o = k as isize - r;
-                    let (xx, yy) = if horizontal {
-                        ((x as isize + o).clamp(0, w as isize - 1) as usize, y)
-                    } else {
-                        (x, (y as isize + o).clamp(0, h as isize - 1) as usize)
-                    };
-                    s += kv * src[yy * w + xx];
+    (
+        r.unsigned_abs(),
+        kernel.iter().map(|k| k / total).collect(),
+    )
+}
+
+/// Separable Gaussian blur (edges clamped). Each output is the kernel's
+/// taps summed in order from the first, in `f32`; the horizontal pass runs
+/// along rows, the vertical one adds whole rows, so both stream through
+/// memory (a frame is blurred in a few milliseconds, not tens).
+fn blur(px: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
+    let (r, kernel) = gaussian_kernel(sigma);
+    let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
+    let mut across = vec![0f32; w * h];
+    for (src, out) in px.chunks_exact(w).zip(across.chunks_exact_mut(w)) {
+        for (x, o) in out.iter_mut().enumerate() {
+            let mut s = 0.0;
+            if x >= r && x + r < w {
+                for (kv, v) in kernel.iter().zip(&src[x - r..=x + r]) {
+                    s += kv * v;
                 }
-                out[y * w + x] = s;
+            } else {
+                for (k, kv) in kernel.iter().enumerate() {
+                    s += kv * src[clamp(x as isize + k as isize - r as isize, w)];
+                }
+            }
+            *o = s;
+        }
+    }
+    let mut out = vec![0f32; w * h];
+    for (y, row) in out.chunks_exact_mut(w).enumerate() {
+        for (k, kv) in kernel.iter().enumerate() {
+            let yy = clamp(y as isize + k as isize - r as isize, h);
+            for (o, v) in row.iter_mut().zip(&across[yy * w..(yy + 1) * w]) {
+                *o += kv * v;
             }
         }
-        out
-    };
-    pass(&pass(px, true), false)
+    }
+    out
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The blur as first written, pixel by pixel with clamped taps: the
+    /// streaming one must give the same bits.
+    fn blur_by_pixel(px: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
+        let (r, kernel) = gaussian_kernel(sigma);
+        let r = r as isize;
+        let pass = |src: &[f32], horizontal: bool| {
+            let mut out = vec![0f32; w * h];
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0.0;
+                    for (k, kv) in kernel.iter().enumerate() {
+                        let o = k as isize - r;
+                        let (xx, yy) = if horizontal {
+                            ((x as isize + o).clamp(0, w as isize - 1) as usize, y)
+                        } else {
+                            (x, (y as isize + o).clamp(0, h as isize - 1) as usize)
+                        };
+                        s += kv * src[yy * w + xx];
+                    }
+                    out[y * w + x] = s;
+                }
+            }
+            out
+        };
+        pass(&pass(px, true), false)
+    }
+
+    #[test]
+    fn the_streaming_blur_gives_the_same_bits_as_the_pixel_by_pixel_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for (w, h, sigma) in [(64, 48, 0.6), (5, 3, 0.6), (2, 9, 1.5), (1, 1, 0.6), (40, 30, 2.2)] {
+            let px: Vec<f32> = (0..w * h)
+                .map(|_| rand::Rng::random_range(&mut rng, 0.0..255.0))
+                .collect();
+            let fast = blur(&px, w, h, sigma);
+            let slow = blur_by_pixel(&px, w, h, sigma);
+            assert!(
+                fast.iter().zip(&slow).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{w}×{h}, σ {sigma}"
+            );
+        }
+    }
     use crate::apriltag::Family;
     use nalgebra::{Translation3, UnitQuaternion};
 
