@@ -322,10 +322,7 @@ fn gaussian_kernel(sigma: f64) -> (usize, Vec<f32>) {
         .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
         .collect();
     let total: f32 = kernel.iter().sum();
-    (
-        r.unsigned_abs(),
-        kernel.iter().map(|k| k / total).collect(),
-    )
+    (r.unsigned_abs(), kernel.iter().map(|k| k / total).collect())
 }
 
 /// Separable Gaussian blur (edges clamped). Each output is the kernel's
@@ -397,14 +394,22 @@ mod tests {
     #[test]
     fn the_streaming_blur_gives_the_same_bits_as_the_pixel_by_pixel_one() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
-        for (w, h, sigma) in [(64, 48, 0.6), (5, 3, 0.6), (2, 9, 1.5), (1, 1, 0.6), (40, 30, 2.2)] {
+        for (w, h, sigma) in [
+            (64, 48, 0.6),
+            (5, 3, 0.6),
+            (2, 9, 1.5),
+            (1, 1, 0.6),
+            (40, 30, 2.2),
+        ] {
             let px: Vec<f32> = (0..w * h)
                 .map(|_| rand::Rng::random_range(&mut rng, 0.0..255.0))
                 .collect();
             let fast = blur(&px, w, h, sigma);
             let slow = blur_by_pixel(&px, w, h, sigma);
             assert!(
-                fast.iter().zip(&slow).all(|(a, b)| a.to_bits() == b.to_bits()),
+                fast.iter()
+                    .zip(&slow)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
                 "{w}×{h}, σ {sigma}"
             );
         }
