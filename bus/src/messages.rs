@@ -430,6 +430,7 @@ pub struct Frame {
     /// `None`).
     pub pan_tilt: Option<[f64; 2]>,
     /// `width × height` grey levels.
+    #[serde(with = "serde_bytes")]
     pub pixels: Vec<u8>,
 }
 
@@ -616,6 +617,43 @@ mod tests {
             let bytes = crate::encode(&bad).expect("encode");
             assert!(crate::decode::<HeadAngles>(&bytes).is_err());
         }
+    }
+
+    #[test]
+    fn a_frames_pixels_go_on_the_wire_as_they_did_byte_by_byte() {
+        use bincode::Options;
+        // The frame as it was serialised before its pixels were one run of
+        // bytes: a sequence of u8.
+        #[derive(Serialize)]
+        struct ByteByByte {
+            seq: u64,
+            stamp_us: u64,
+            width: u32,
+            height: u32,
+            pan_tilt: Option<[f64; 2]>,
+            pixels: Vec<u8>,
+        }
+        let f = Frame {
+            seq: 9,
+            stamp_us: 1_700_000_000_000_000,
+            width: 300,
+            height: 2,
+            pan_tilt: Some([0.5, -0.25]),
+            pixels: (0..600).map(|i| (i % 251) as u8).collect(),
+        };
+        let old = bincode::DefaultOptions::new()
+            .serialize(&ByteByByte {
+                seq: f.seq,
+                stamp_us: f.stamp_us,
+                width: f.width,
+                height: f.height,
+                pan_tilt: f.pan_tilt,
+                pixels: f.pixels.clone(),
+            })
+            .expect("serialise");
+        let bytes = crate::encode(&f).expect("encode");
+        assert_eq!(&bytes[5..], &old[..]);
+        assert_eq!(crate::decode::<Frame>(&bytes).expect("decode"), f);
     }
 
     #[test]
