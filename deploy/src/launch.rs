@@ -400,7 +400,30 @@ fn terminate(children: &mut BTreeMap<String, Child>) {
 pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     let scenario = Scenario::load(&args.scenario)?;
     // Fail fast on a scenario the simulation cannot start.
-    sim::sample_initial_poses(&scenario, args.seed).context("initial poses")?;
+    let starts = sim::sample_initial_poses(&scenario, args.seed).context("initial poses")?;
+    if args.camera == sim::world::CameraMode::Synthetic {
+        // Say before the run what the arms would only say at its end.
+        let unseen = tag_filter::camera::unseen_components(&scenario, &starts)
+            .context("the scenario's cameras")?;
+        if !unseen.is_empty() {
+            let names: Vec<&str> = unseen
+                .iter()
+                .filter_map(|&i| scenario.components.get(i).map(|c| c.name.as_str()))
+                .collect();
+            out!(
+                "warning: at seed {} {} where no camera sees {}: {}; the arms hold until \
+                 perception has seen every part (docs/perception.md)",
+                args.seed,
+                if names.len() == 1 {
+                    "a part starts"
+                } else {
+                    "parts start"
+                },
+                if names.len() == 1 { "it" } else { "them" },
+                names.join(", ")
+            );
+        }
+    }
     for sub in ["logs", "pids"] {
         std::fs::create_dir_all(args.run_dir.join(sub))
             .with_context(|| format!("creating {}", args.run_dir.join(sub).display()))?;

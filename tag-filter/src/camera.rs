@@ -19,12 +19,12 @@ use nalgebra::{Isometry3, Point3, Vector2};
 #[derive(Debug, thiserror::Error)]
 pub enum CameraError {
     /// The file could not be read.
-    #[error("{path}: {source}")]
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: String,
-        /// The cause.
-        source: std::io::Error,
+        /// The cause (in the message, not a source: printed once).
+        error: std::io::Error,
     },
     /// The file is not YAML, or lacks a field.
     #[error("{path}: {reason}")]
@@ -213,9 +213,9 @@ impl Intrinsics {
     /// Unreadable file, not YAML, missing fields, bad values.
     pub fn load(path: &Path) -> Result<Self, CameraError> {
         let name = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CameraError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| CameraError::Io {
             path: name.clone(),
-            source,
+            error,
         })?;
         Self::parse(&text).map_err(|reason| match reason {
             CameraError::Format { reason, .. } => CameraError::Format { path: name, reason },
@@ -404,6 +404,63 @@ impl Extrinsics {
     }
 }
 
+/// Whether a camera with `intrinsics` at `camera_in_table` sees the table
+/// point `p`: in front of it and projecting inside its image, `margin`
+/// pixels in from the border.
+#[must_use]
+pub fn sees(
+    intrinsics: &Intrinsics,
+    camera_in_table: &Isometry3<f64>,
+    p: &Point3<f64>,
+    margin: f64,
+) -> bool {
+    intrinsics
+        .project(&(camera_in_table.inverse() * p))
+        .is_some_and(|uv| {
+            uv.x >= margin
+                && uv.y >= margin
+                && uv.x <= f64::from(intrinsics.width) - 1.0 - margin
+                && uv.y <= f64::from(intrinsics.height) - 1.0 - margin
+        })
+}
+
+/// The components none of whose tags any of the scenario's cameras sees
+/// (at the cameras' configured poses) with the components at `poses` (by
+/// id): a cell perceiving from pixels never sees them there. A component
+/// without tags is never seen.
+///
+/// # Errors
+/// A camera whose intrinsics cannot be had ([`Intrinsics::of_camera`]).
+pub fn unseen_components(
+    scenario: &world_state::Scenario,
+    poses: &[Isometry3<f64>],
+) -> Result<Vec<usize>, CameraError> {
+    let cameras = scenario
+        .perception
+        .cameras
+        .iter()
+        .map(|c| Ok((Intrinsics::of_camera(c)?, c.pose)))
+        .collect::<Result<Vec<_>, CameraError>>()?;
+    // A tag's whole print must be in the frame: its centre a few pixels in.
+    const MARGIN_PX: f64 = 10.0;
+    Ok((0..scenario.components.len())
+        .filter(|&i| {
+            let Some(pose) = poses.get(i) else {
+                return true;
+            };
+            !scenario
+                .perception
+                .tags
+                .iter()
+                .filter(|t| usize::from(t.component.0) == i)
+                .any(|t| {
+                    let at = Point3::from((pose * t.offset).translation.vector);
+                    cameras.iter().any(|(k, c)| sees(k, c, &at, MARGIN_PX))
+                })
+        })
+        .collect())
+}
+
 /// Where a scenario camera looked when it took a frame: a fixed camera's
 /// pose, or for a camera on a head the head at the frame's own angles
 /// (`pan_tilt`, rad, as `bgbg.Frame` carries them).
@@ -429,6 +486,37 @@ pub fn frame_camera_pose(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_camera_sees_what_projects_into_its_image_and_the_launcher_names_the_parts_it_does_not() {
+        let k = Intrinsics::ideal(1280, 720, 70.0);
+        let down = Isometry3::from_parts(
+            nalgebra::Translation3::new(0.0, 0.0, 1.5),
+            nalgebra::UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
+        assert!(sees(&k, &down, &Point3::new(0.0, 0.0, 0.0), 10.0));
+        // 70° across 1280 pixels at 1.5 m: ±1.05 m in x, ±0.59 m in y.
+        assert!(sees(&k, &down, &Point3::new(1.0, 0.0, 0.0), 10.0));
+        assert!(!sees(&k, &down, &Point3::new(1.1, 0.0, 0.0), 10.0));
+        assert!(!sees(&k, &down, &Point3::new(0.0, 0.62, 0.0), 10.0));
+        assert!(
+            !sees(&k, &down, &Point3::new(0.0, 0.0, 2.0), 10.0),
+            "behind it"
+        );
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/two-arrows.toml");
+        let s = world_state::Scenario::load(std::path::Path::new(path)).expect("scenario");
+        let mut poses: Vec<Isometry3<f64>> = s.components.iter().map(|c| c.goal).collect();
+        assert_eq!(
+            unseen_components(&s, &poses).expect("cameras"),
+            Vec::<usize>::new()
+        );
+        poses[2] = Isometry3::translation(3.0, 0.0, 0.021);
+        assert_eq!(unseen_components(&s, &poses).expect("cameras"), vec![2]);
+        assert_eq!(
+            unseen_components(&s, &poses[..1]).expect("cameras"),
+            vec![1, 2, 3]
+        );
+    }
     use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     /// A scenario camera `top`, 640×480, 70°, fixed at `pose`, ideal.
