@@ -354,13 +354,6 @@ impl Agent {
             (pose, h, _) => {
                 // Inputs stale: hold still where the hand is.
                 self.node.count("hold");
-                // And claim nothing: the hold published says so, and the
-                // peers may have taken over this arm's work meanwhile (a
-                // stopped process is dropped as gone). Planning again, the
-                // arm is a newcomer whose energy must beat theirs, not an
-                // incumbent with its claim from before the hold: two hands
-                // closed on one part so after a SIGSTOP/SIGCONT.
-                self.published = None;
                 let hold = pose.zip(h).map(|(p, h)| {
                     let gripper = if h.gripper_closed {
                         Gripper::Closed
