@@ -50,93 +50,124 @@ pub struct Args {
     pub bus: BusArgs,
 }
 
-/// Component views from a snapshot, or `None` when it is unusable for
-/// planning (a component stale, or ids that do not match the scenario).
-#[must_use]
+/// Why a snapshot cannot be planned on ([`views_from_snapshot`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum Unusable {
+    /// Not one entry per scenario component.
+    #[error("the world snapshot has {got} components, the scenario {want}")]
+    Count {
+        /// Entries in the snapshot.
+        got: usize,
+        /// Components in the scenario.
+        want: usize,
+    },
+    /// Components perception has not seen lately, by id.
+    #[error("components stale: {0:?}")]
+    Stale(Vec<u16>),
+    /// Components whose pose or goal is not a finite pose, by id.
+    #[error("non-finite pose or goal: {0:?}")]
+    NotFinite(Vec<u16>),
+}
+
+impl Unusable {
+    /// The reason in words, with the scenario's component `names` by id
+    /// (an arm's status `hold_reason`).
+    #[must_use]
+    pub fn describe(&self, names: &[String]) -> String {
+        let named = |ids: &[u16]| {
+            ids.iter()
+                .map(|&id| {
+                    names
+                        .get(usize::from(id))
+                        .map_or_else(|| format!("#{id}"), Clone::clone)
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        match self {
+            Self::Count { .. } => self.to_string(),
+            Self::Stale(ids) => format!(
+                "perception has not seen {} lately (stale): {}",
+                if ids.len() == 1 {
+                    "a component"
+                } else {
+                    "components"
+                },
+                named(ids)
+            ),
+            Self::NotFinite(ids) => format!("non-finite pose or goal: {}", named(ids)),
+        }
+    }
+}
+
+/// Component views from a snapshot, or why it is unusable for planning
+/// (ids that do not match the scenario, a component stale, a pose that is
+/// not one).
+///
+/// # Errors
+/// [`Unusable`], naming every component at fault.
 pub fn views_from_snapshot(
     snapshot: &WorldSnapshot,
     components: usize,
-) -> Option<Vec<ComponentView>> {
+) -> Result<Vec<ComponentView>, Unusable> {
     if snapshot.components.len() != components {
-        return None;
+        return Err(Unusable::Count {
+            got: snapshot.components.len(),
+            want: components,
+        });
     }
-    snapshot
+    let stale: Vec<u16> = snapshot
         .components
         .iter()
-        .map(|c| {
-            if c.stale {
-                return None;
-            }
-            Some(ComponentView::new(&ComponentState {
+        .filter(|c| c.stale)
+        .map(|c| c.id)
+        .collect();
+    if !stale.is_empty() {
+        return Err(Unusable::Stale(stale));
+    }
+    let mut views = Vec::with_capacity(components);
+    let mut bad = Vec::new();
+    for c in &snapshot.components {
+        match (c.pose.to_isometry("component"), c.goal.to_isometry("goal")) {
+            (Ok(pose), Ok(goal)) => views.push(ComponentView::new(&ComponentState {
                 id: ComponentId(c.id),
-                pose: c.pose.to_isometry("component").ok()?,
-                goal: c.goal.to_isometry("goal").ok()?,
+                pose,
+                goal,
                 held_by: c.held_by.map(ArmId),
-            }))
-        })
-        .collect()
+            })),
+            _ => bad.push(c.id),
+        }
+    }
+    if bad.is_empty() {
+        Ok(views)
+    } else {
+        Err(Unusable::NotFinite(bad))
+    }
 }
 
-/// Why an arm holds instead of planning (its status field `hold_reason`),
-/// from the same inputs [`views_from_snapshot`] and the freshness checks
-/// read: the hand state, the world snapshot, the components in it.
-/// `names` are the scenario's component names by id.
-#[must_use]
-pub fn hold_reason(
+/// What an arm plans on this tick, or why it holds instead (its status
+/// field `hold_reason`): the hand state first, then the world snapshot
+/// (missing, stale, or [`Unusable`]). `names` are the scenario's component
+/// names by id.
+///
+/// # Errors
+/// The reason, in words.
+pub fn planning_inputs(
     hand_fresh: bool,
     snapshot: Option<&WorldSnapshot>,
     snapshot_fresh: bool,
     names: &[String],
-) -> String {
+) -> Result<Vec<ComponentView>, String> {
     if !hand_fresh {
-        return "no fresh hand state from the bridge".into();
+        return Err("no fresh hand state from the bridge".into());
     }
     let Some(snapshot) = snapshot else {
-        return "no world snapshot yet".into();
+        return Err("no world snapshot yet".into());
     };
     if !snapshot_fresh {
-        return "the world snapshot is stale".into();
+        return Err("the world snapshot is stale".into());
     }
-    if snapshot.components.len() != names.len() {
-        return format!(
-            "the world snapshot has {} components, the scenario {}",
-            snapshot.components.len(),
-            names.len()
-        );
-    }
-    let name = |id: u16| {
-        names
-            .get(usize::from(id))
-            .map_or_else(|| format!("#{id}"), Clone::clone)
-    };
-    let unseen: Vec<String> = snapshot
-        .components
-        .iter()
-        .filter(|c| c.stale)
-        .map(|c| name(c.id))
-        .collect();
-    if !unseen.is_empty() {
-        return format!(
-            "perception has not seen {} lately (stale): {}",
-            if unseen.len() == 1 {
-                "a component"
-            } else {
-                "components"
-            },
-            unseen.join(", ")
-        );
-    }
-    let bad: Vec<String> = snapshot
-        .components
-        .iter()
-        .filter(|c| c.pose.to_isometry("").is_err() || c.goal.to_isometry("").is_err())
-        .map(|c| name(c.id))
-        .collect();
-    if bad.is_empty() {
-        "inputs unusable".into()
-    } else {
-        format!("non-finite pose or goal: {}", bad.join(", "))
-    }
+    views_from_snapshot(snapshot, names.len()).map_err(|why| why.describe(names))
 }
 
 /// Which workspace set the planner works in this tick.
@@ -301,20 +332,14 @@ impl Agent {
             .snapshot
             .as_ref()
             .is_some_and(|s| fresh(s.stamp_us, self.runtime.input_stale_ms));
-        let views = self
-            .snapshot
-            .as_ref()
-            .filter(|_| snapshot_fresh)
-            .and_then(|s| views_from_snapshot(s, self.component_names.len()));
-        let reason = match (hand_pose, &views) {
-            (Some(_), Some(_)) => None,
-            _ => Some(hold_reason(
-                hand_pose.is_some(),
-                self.snapshot.as_ref(),
-                snapshot_fresh,
-                &self.component_names,
-            )),
-        };
+        let views = planning_inputs(
+            hand_pose.is_some(),
+            self.snapshot.as_ref(),
+            snapshot_fresh,
+            &self.component_names,
+        );
+        let reason = views.as_ref().err().cloned();
+        let views = views.ok();
         if reason != self.hold_reason {
             self.node
                 .set_field("hold_reason", serde_json::json!(reason));
@@ -555,23 +580,31 @@ mod tests {
     fn a_hold_names_what_is_missing_first_the_hand_then_the_snapshot_then_the_parts() {
         let names: Vec<String> = ["beam1", "pinA", "beam2"].map(String::from).to_vec();
         let s = snapshot(&[false, true, true]);
-        assert!(hold_reason(false, Some(&s), true, &names).contains("hand state"));
-        assert!(hold_reason(true, None, false, &names).contains("no world snapshot"));
-        assert!(hold_reason(true, Some(&s), false, &names).contains("stale"));
-        let why = hold_reason(true, Some(&s), true, &names);
-        assert!(why.ends_with("pinA, beam2"), "{why}");
-        assert!(!why.contains("beam1"), "{why}");
-        let why = hold_reason(true, Some(&snapshot(&[false, false])), true, &names);
-        assert!(why.contains("2 components, the scenario 3"), "{why}");
+        let why = |hand, snap: Option<&WorldSnapshot>, fresh| {
+            planning_inputs(hand, snap, fresh, &names).expect_err("a hold")
+        };
+        assert!(why(false, Some(&s), true).contains("hand state"));
+        assert!(why(true, None, false).contains("no world snapshot"));
+        assert!(why(true, Some(&s), false).contains("stale"));
+        let reason = why(true, Some(&s), true);
+        assert!(reason.ends_with("pinA, beam2"), "{reason}");
+        assert!(!reason.contains("beam1"), "{reason}");
+        let reason = why(true, Some(&snapshot(&[false, false])), true);
+        assert!(reason.contains("2 components, the scenario 3"), "{reason}");
         let mut nan = snapshot(&[false, false, false]);
         nan.components[2].pose.x = f64::NAN;
-        let why = hold_reason(true, Some(&nan), true, &names);
-        assert!(why.ends_with("beam2"), "{why}");
-        // What the planner would plan on: no reason is made up for it.
-        assert!(views_from_snapshot(&snapshot(&[false, false, false]), 3).is_some());
+        let reason = why(true, Some(&nan), true);
+        assert!(reason.ends_with("beam2"), "{reason}");
         assert_eq!(
-            hold_reason(true, Some(&snapshot(&[false, false, false])), true, &names),
-            "inputs unusable"
+            views_from_snapshot(&nan, 3).map(|v| v.len()),
+            Err(Unusable::NotFinite(vec![2]))
+        );
+        // What the planner plans on: every component, no reason.
+        let fine = snapshot(&[false, false, false]);
+        assert_eq!(views_from_snapshot(&fine, 3).map(|v| v.len()), Ok(3));
+        assert_eq!(
+            planning_inputs(true, Some(&fine), true, &names).map(|v| v.len()),
+            Ok(3)
         );
     }
 }

@@ -13,6 +13,7 @@ use std::fmt;
 use std::str::FromStr;
 
 use crate::images::{decode, Grey};
+use PixelFormat as Format;
 
 /// A V4L2 pixel format this crate can turn into grey.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -306,8 +307,6 @@ pub fn to_grey(layout: &Layout, data: &[u8]) -> Result<Grey, BufferError> {
         pixels,
     })
 }
-
-use PixelFormat as Format;
 
 /// Whether a JPEG's headers (before its first scan) define Huffman tables.
 fn has_huffman_tables(jpeg: &[u8]) -> bool {

@@ -37,6 +37,24 @@ fn looping_camera(hub: &str, keys: &Keys, extra: &[&str]) -> std::process::Child
         .expect("tag-filter camera starts")
 }
 
+/// The cell's hub, played by the test, and a subscriber to camera `top`'s
+/// frames.
+async fn hub_with_frames(
+    hub: &str,
+    keys: &Keys,
+) -> (
+    zenoh::Session,
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) {
+    let config = BusConfig::hub(hub).to_zenoh().expect("config");
+    let session = zenoh::open(config).await.expect("hub session");
+    let sub = session
+        .declare_subscriber(keys.camera_image("top"))
+        .await
+        .expect("subscriber");
+    (session, sub)
+}
+
 /// The next sample of `sub`, within 20 s.
 async fn next_sample(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
@@ -63,12 +81,7 @@ fn a_directory_of_photographs_becomes_numbered_frames_in_name_order_that_detect_
     assert_eq!(files.len(), 3);
     let rt = tokio::runtime::Runtime::new().expect("runtime");
     let frames: Vec<Frame> = rt.block_on(async {
-        let config = BusConfig::hub(&hub).to_zenoh().expect("config");
-        let session = zenoh::open(config).await.expect("hub session");
-        let sub = session
-            .declare_subscriber(keys.camera_image("top"))
-            .await
-            .expect("subscriber");
+        let (_hub, sub) = hub_with_frames(&hub, &keys).await;
         let mut camera = looping_camera(&hub, &keys, &["--pan-tilt", "-90,35"]);
         let mut frames = Vec::new();
         // Looping: whichever frames arrive first, six cover every file twice.
@@ -128,12 +141,7 @@ fn with_head_from_bus_each_frame_carries_the_angles_the_head_driver_reported_at_
     let pan_at = move |stamp_us: u64| 0.2 + 0.5 * (stamp_us.saturating_sub(t0) as f64 / 1e6);
     let rt = tokio::runtime::Runtime::new().expect("runtime");
     let (live, stopped): (Vec<Frame>, Vec<Frame>) = rt.block_on(async {
-        let config = BusConfig::hub(&hub).to_zenoh().expect("config");
-        let session = zenoh::open(config).await.expect("hub session");
-        let sub = session
-            .declare_subscriber(keys.camera_image("top"))
-            .await
-            .expect("subscriber");
+        let (session, sub) = hub_with_frames(&hub, &keys).await;
         let head_key = keys.camera_head("top");
         let driver_session = session.clone();
         let driver = tokio::spawn(async move {
