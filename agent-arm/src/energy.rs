@@ -3,7 +3,7 @@
 //! over universal-joint features; `docs/method.md` explains each choice.
 
 use nalgebra::Vector3;
-use world_state::{feature_distance_sq, Feature, Workspace};
+use world_state::{feature_distance_sq, Constraints, Feature, Workspace};
 
 /// Hard contact test of equation `eq:contact_dynamics`:
 /// `P(h_i, c_n) = 1` iff `‖c̃_n − h̃_i‖²₂ < ε`. It decides grasping.
@@ -61,10 +61,23 @@ pub fn barrier(workspace: &Workspace, p: &Vector3<f64>, mu: f64) -> f64 {
 /// Gradient of [`barrier`]: `∇B(p) = −μ Σ_k ∇s_k / s_k`.
 #[must_use]
 pub fn barrier_gradient(workspace: &Workspace, p: &Vector3<f64>, mu: f64) -> Vector3<f64> {
+    barrier_gradient_of(&workspace.constraints(p), mu)
+}
+
+/// [`barrier_gradient`] from the constraints at the point, evaluated once.
+/// The box faces' gradients are `±e_axis`, so their terms go straight to
+/// their axis.
+#[must_use]
+pub fn barrier_gradient_of(constraints: &Constraints, mu: f64) -> Vector3<f64> {
+    let faces = constraints.box_slacks();
     let mut grad = Vector3::zeros();
-    workspace.for_each_constraint(p, |s, ds| {
+    for axis in 0..3 {
+        grad[axis] -= mu / faces[2 * axis].max(f64::MIN_POSITIVE);
+        grad[axis] += mu / faces[2 * axis + 1].max(f64::MIN_POSITIVE);
+    }
+    if let Some((s, ds)) = constraints.reach() {
         grad -= ds * (mu / s.max(f64::MIN_POSITIVE));
-    });
+    }
     grad
 }
 
@@ -79,20 +92,43 @@ pub fn fraction_to_boundary(
     delta: &Vector3<f64>,
     tau: f64,
 ) -> f64 {
+    fraction_to_boundary_of(workspace, &workspace.constraints(p), p, delta, tau)
+}
+
+/// [`fraction_to_boundary`] with the constraints at `p` evaluated once
+/// ([`Workspace::constraints`]).
+#[must_use]
+pub fn fraction_to_boundary_of(
+    workspace: &Workspace,
+    at_p: &Constraints,
+    p: &Vector3<f64>,
+    delta: &Vector3<f64>,
+    tau: f64,
+) -> f64 {
     let mut alpha: f64 = 1.0;
-    workspace.for_each_constraint(p, |s, ds| {
+    let faces = at_p.box_slacks();
+    for axis in 0..3 {
+        // The lower face's slack falls at rate `Δ_axis`, the upper's at `−Δ_axis`.
+        let d = delta[axis];
+        if d < 0.0 {
+            alpha = alpha.min(tau * faces[2 * axis] / -d);
+        }
+        if d > 0.0 {
+            alpha = alpha.min(tau * faces[2 * axis + 1] / d);
+        }
+    }
+    if let Some((s, ds)) = at_p.reach() {
         let rate = ds.dot(delta);
         if rate < 0.0 {
             alpha = alpha.min(tau * s / -rate);
         }
-    });
-    let before = workspace.slacks(p);
+    }
+    let before = at_p.slacks().as_slice();
     let floor_ok = |a: f64| {
         let after = workspace.slacks(&(p + delta * a));
-        before
-            .iter()
-            .zip(after.iter())
-            .all(|(s0, s)| *s >= (1.0 - tau) * s0)
+        let after = after.as_slice();
+        after.len() == before.len()
+            && (0..before.len()).all(|k| after[k] >= (1.0 - tau) * before[k])
     };
     let mut tries = 0;
     while !floor_ok(alpha) && tries < 60 {

@@ -15,8 +15,8 @@ use world_state::{
 };
 
 use crate::energy::{
-    achievable_goal_loss, barrier_gradient, contact_log_gradient, energy, fraction_to_boundary,
-    in_contact, reachable_goal,
+    achievable_goal_loss, barrier_gradient_of, contact_log_gradient, energy,
+    fraction_to_boundary_of, in_contact, reachable_goal,
 };
 
 /// Fraction-to-boundary parameter `τ`: a step may use up to 90 % of the
@@ -584,12 +584,16 @@ impl Planner {
         c: ComponentId,
         components: &'a [ComponentView],
     ) -> impl Iterator<Item = &'a ComponentView> + 'a {
-        let goal = self.shapes.get(usize::from(c.0));
+        let goal = self.shapes.get(usize::from(c.0)).map(|(goal, half)| {
+            (
+                goal,
+                half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0),
+            )
+        });
         components.iter().filter(move |m| {
-            let Some((goal, half)) = goal else {
+            let Some((goal, grown)) = &goal else {
                 return false;
             };
-            let grown = half + Vector3::new(GOAL_CLEARANCE, GOAL_CLEARANCE, 0.0);
             m.id != c
                 && m.held_by.is_none()
                 && needs_work(m.goal_loss(), self.params.goal_threshold)
@@ -597,7 +601,7 @@ impl Planner {
                     .shapes
                     .get(usize::from(m.id.0))
                     .is_some_and(|(_, m_half)| {
-                        uprights_overlap(goal, &grown, &m.pose, m_half, self.slop)
+                        uprights_overlap(goal, grown, &m.pose, m_half, self.slop)
                     })
         })
     }
@@ -903,14 +907,21 @@ impl Planner {
     fn constrained_step(&self, hand: &HandView, desired: &Isometry3<f64>) -> Isometry3<f64> {
         let p = &self.params;
         let from = hand.pose.translation.vector;
+        let at_hand = self.workspace.constraints(&from);
         let mut delta = desired.translation.vector
             - from
-            - p.step_size * barrier_gradient(&self.workspace, &from, p.barrier_weight);
+            - p.step_size * barrier_gradient_of(&at_hand, p.barrier_weight);
         let len = delta.norm();
         if len > p.max_translation {
             delta *= p.max_translation / len;
         }
-        let alpha = fraction_to_boundary(&self.workspace, &from, &delta, FRACTION_TO_BOUNDARY);
+        let alpha = fraction_to_boundary_of(
+            &self.workspace,
+            &at_hand,
+            &from,
+            &delta,
+            FRACTION_TO_BOUNDARY,
+        );
         let to = from + delta * alpha;
         let (sin, cos) = clamped_turn(&hand.pose, desired, self.max_turn);
         table_pose_sin_cos(to.x, to.y, to.z, sin, cos)
@@ -1067,6 +1078,7 @@ fn needs_work(goal_loss: f64, goal_threshold: f64) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::energy::barrier_gradient;
     use proptest::prelude::*;
     use world_state::{table_pose, ArmSpec};
 

@@ -26,7 +26,7 @@ pub use scenario::{
     Randomise, RuntimeParams, Scenario, ScenarioError, SimParams, TagSpec,
 };
 pub use support::{footprints_overlap, goal_supports, rests_on, uprights_overlap};
-pub use workspace::{Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};
+pub use workspace::{Constraints, Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};
 
 /// Normalised total goal loss: `Σ_n g_n / max_total`, the quantity of the
 /// paper's convergence figure ("normalised so that the maximum goal loss is

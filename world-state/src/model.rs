@@ -129,8 +129,57 @@ pub struct ComponentState {
 /// a unit quaternion; anything else is rejected at the edges of the system.
 #[must_use]
 pub fn pose_is_finite(pose: &Isometry3<f64>) -> bool {
-    let q = pose.rotation.coords;
-    pose.translation.vector.iter().all(|v| v.is_finite())
-        && q.iter().all(|v| v.is_finite())
-        && (q.norm() - 1.0).abs() < 1e-6
+    // A quaternion with a non-finite coordinate has a non-finite norm and
+    // fails the unit test by itself. The planner asks this of its hand and
+    // parts every tick.
+    let t = pose.translation.vector;
+    t.x.is_finite()
+        && t.y.is_finite()
+        && t.z.is_finite()
+        && (pose.rotation.coords.norm() - 1.0).abs() < 1e-6
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Quaternion, Translation3, UnitQuaternion};
+    use proptest::prelude::*;
+
+    /// The test as written first: every coordinate finite, a unit rotation.
+    fn plainly_finite(pose: &Isometry3<f64>) -> bool {
+        let q = pose.rotation.coords;
+        pose.translation.vector.iter().all(|v| v.is_finite())
+            && q.iter().all(|v| v.is_finite())
+            && (q.norm() - 1.0).abs() < 1e-6
+    }
+
+    fn coordinate() -> impl Strategy<Value = f64> {
+        prop_oneof![
+            4 => -10.0..10.0f64,
+            1 => Just(f64::NAN),
+            1 => Just(f64::INFINITY),
+            1 => Just(f64::NEG_INFINITY),
+            1 => Just(f64::MAX),
+            1 => Just(-f64::MAX),
+        ]
+    }
+
+    proptest! {
+        #[test]
+        fn the_cheap_finiteness_test_agrees_with_the_plain_one(
+            t in prop::array::uniform3(coordinate()),
+            q in prop::array::uniform4(coordinate()),
+            unit in any::<bool>(),
+        ) {
+            let raw = Quaternion::new(q[0], q[1], q[2], q[3]);
+            // Half the cases a unit quaternion (normalised when it can be).
+            let rotation = if unit && raw.norm().is_finite() && raw.norm() > 0.0 {
+                UnitQuaternion::from_quaternion(raw)
+            } else {
+                UnitQuaternion::new_unchecked(raw)
+            };
+            let pose = Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), rotation);
+            prop_assert_eq!(pose_is_finite(&pose), plainly_finite(&pose));
+        }
+    }
 }

@@ -34,6 +34,49 @@ impl Slacks {
     }
 }
 
+/// Every constraint of a set at one point ([`Workspace::constraints`]):
+/// the slacks `s_k(p)` of [`Slacks`] with their gradients `∇s_k`, `±e_axis`
+/// for the box faces and the unit vector toward the base for the reach
+/// ball.
+#[derive(Debug, Clone, Copy)]
+pub struct Constraints {
+    slacks: Slacks,
+    reach_gradient: Vector3<f64>,
+}
+
+impl Constraints {
+    /// The slacks, in the order of [`Workspace::for_each_constraint`].
+    #[must_use]
+    pub fn slacks(&self) -> &Slacks {
+        &self.slacks
+    }
+
+    /// The slacks of the box faces, `[x − min_x, max_x − x, y − min_y, …]`.
+    #[must_use]
+    pub fn box_slacks(&self) -> [f64; 6] {
+        let v = &self.slacks.values;
+        [v[0], v[1], v[2], v[3], v[4], v[5]]
+    }
+
+    /// The reach ball's slack and gradient, if the set has one.
+    #[must_use]
+    pub fn reach(&self) -> Option<(f64, Vector3<f64>)> {
+        (self.slacks.len == MAX_CONSTRAINTS).then(|| (self.slacks.values[6], self.reach_gradient))
+    }
+
+    /// Calls `f(slack, ∇slack)` for every constraint, in order.
+    pub fn for_each(&self, mut f: impl FnMut(f64, Vector3<f64>)) {
+        for (k, s) in self.box_slacks().into_iter().enumerate() {
+            let mut e = Vector3::zeros();
+            e[k / 2] = if k % 2 == 0 { 1.0 } else { -1.0 };
+            f(s, e);
+        }
+        if let Some((s, gradient)) = self.reach() {
+            f(s, gradient);
+        }
+    }
+}
+
 /// A reach ball: points within `radius` of `base`.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Reach {
@@ -120,18 +163,19 @@ impl Workspace {
 
     /// Calls `f(slack, ∇slack)` for every constraint of the set at `p`.
     /// Slacks are distances in metres, positive inside.
-    pub fn for_each_constraint(&self, p: &Vector3<f64>, mut f: impl FnMut(f64, Vector3<f64>)) {
-        for axis in 0..3 {
-            let mut e = Vector3::zeros();
-            e[axis] = 1.0;
-            f(p[axis] - self.min[axis], e);
-            f(self.max[axis] - p[axis], -e);
-        }
-        if let Some(reach) = &self.reach {
-            let d = p - reach.base;
-            let n = d.norm();
-            let grad = if n > 1e-12 { -d / n } else { Vector3::zeros() };
-            f(reach.radius - n, grad);
+    pub fn for_each_constraint(&self, p: &Vector3<f64>, f: impl FnMut(f64, Vector3<f64>)) {
+        self.constraints(p).for_each(f);
+    }
+
+    /// Every constraint of the set at `p`, slacks and gradients, computed
+    /// once: the interior-point step reads them three times (the barrier
+    /// gradient, the fraction to the boundary, the floor test).
+    #[must_use]
+    pub fn constraints(&self, p: &Vector3<f64>) -> Constraints {
+        let (slacks, reach_gradient) = self.evaluate::<true>(p);
+        Constraints {
+            slacks,
+            reach_gradient,
         }
     }
 
@@ -139,19 +183,32 @@ impl Workspace {
     /// without allocating.
     #[must_use]
     pub fn slacks(&self, p: &Vector3<f64>) -> Slacks {
+        self.evaluate::<false>(p).0
+    }
+
+    /// The slacks at `p` and, with `GRADIENT`, the reach slack's gradient
+    /// (zero without it): the one definition of both.
+    #[inline(always)]
+    fn evaluate<const GRADIENT: bool>(&self, p: &Vector3<f64>) -> (Slacks, Vector3<f64>) {
         let mut values = [0.0; MAX_CONSTRAINTS];
         for axis in 0..3 {
             values[2 * axis] = p[axis] - self.min[axis];
             values[2 * axis + 1] = self.max[axis] - p[axis];
         }
+        let mut gradient = Vector3::zeros();
         let len = match &self.reach {
             Some(reach) => {
-                values[6] = reach.radius - (p - reach.base).norm();
+                let d = p - reach.base;
+                let n = d.norm();
+                values[6] = reach.radius - n;
+                if GRADIENT && n > 1e-12 {
+                    gradient = -d / n;
+                }
                 7
             }
             None => 6,
         };
-        Slacks { values, len }
+        (Slacks { values, len }, gradient)
     }
 
     /// The smallest slack at `p`: positive strictly inside, negative outside.
