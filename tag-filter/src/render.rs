@@ -128,6 +128,10 @@ pub struct Renderer {
     /// Undistorted ray directions (z = 1) per sample, row-major over
     /// samples; NaN where the lens model has no inverse.
     rays: Vec<Vector2<f64>>,
+    /// The box of the finite rays, `(lo, hi)` (`None` when none is).
+    ray_box: Option<(Vector2<f64>, Vector2<f64>)>,
+    /// The samples whose ray is NaN: they always show the background.
+    nan_rays: Vec<usize>,
 }
 
 impl Renderer {
@@ -150,11 +154,83 @@ impl Renderer {
                 );
             }
         }
+        let mut ray_box: Option<(Vector2<f64>, Vector2<f64>)> = None;
+        let mut nan_rays = Vec::new();
+        for (i, r) in rays.iter().enumerate() {
+            if !(r.x.is_finite() && r.y.is_finite()) {
+                nan_rays.push(i);
+                continue;
+            }
+            ray_box = Some(ray_box.map_or((*r, *r), |(lo, hi)| (lo.inf(r), hi.sup(r))));
+        }
         Self {
             camera: camera.clone(),
             ss,
             rays,
+            ray_box,
+            nan_rays,
         }
+    }
+
+    /// The floor among `quads`, if there is one: a uniform quad that every
+    /// ray of the camera hits, with every other quad wholly on the camera's
+    /// side of its plane. Then every other quad is nearer than the floor
+    /// wherever both are hit, and the floor can be painted as the
+    /// background without a ray cast per sample (the table under a camera
+    /// looking down: most of a frame's rays, before); the frame is the same
+    /// bit for bit.
+    fn floor(&self, quads: &[Quad]) -> Option<usize> {
+        let (lo, hi) = self.ray_box?;
+        let k = quads
+            .iter()
+            .position(|q| matches!(q.texture, Texture::Uniform(_)))?;
+        let floor = &quads[k];
+        let normal = floor.pose.rotation * Vector3::z();
+        let centre = floor.pose.translation.vector;
+        let side = |p: &Vector3<f64>| normal.dot(&(p - centre));
+        let camera_side = side(&Vector3::zeros());
+        if camera_side.abs() < 1e-9 {
+            return None;
+        }
+        let corners = |q: &Quad| {
+            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                .map(|(sx, sy)| (q.pose * Point3::new(sx * q.half.x, sy * q.half.y, 0.0)).coords)
+        };
+        let in_front = quads.iter().enumerate().all(|(j, q)| {
+            j == k
+                || corners(q)
+                    .iter()
+                    .all(|p| side(p) * camera_side.signum() > 1e-9)
+        });
+        if !in_front {
+            return None;
+        }
+        // Every ray hits the floor inside its edges iff the box of the rays
+        // lies inside the floor's central projection on `z = 1`, a convex
+        // quadrilateral when all four corners are in front of the camera.
+        let mut projected = [Vector2::zeros(); 4];
+        for (out, p) in projected.iter_mut().zip(corners(floor)) {
+            if p.z <= 1e-9 {
+                return None;
+            }
+            *out = Vector2::new(p.x / p.z, p.y / p.z);
+        }
+        let cross = |a: Vector2<f64>, b: Vector2<f64>, p: Vector2<f64>| {
+            (b.x - a.x) * (p.y - a.y) - (b.y - a.y) * (p.x - a.x)
+        };
+        let turn = cross(projected[0], projected[1], projected[2]).signum();
+        let inside = |p: Vector2<f64>| {
+            (0..4).all(|e| cross(projected[e], projected[(e + 1) % 4], p) * turn > 1e-9)
+        };
+        [
+            Vector2::new(lo.x, lo.y),
+            Vector2::new(hi.x, lo.y),
+            Vector2::new(hi.x, hi.y),
+            Vector2::new(lo.x, hi.y),
+        ]
+        .into_iter()
+        .all(inside)
+        .then_some(k)
     }
 
     /// The camera.
@@ -166,15 +242,41 @@ impl Renderer {
     /// Render the quads (nearest wins where they overlap).
     #[must_use]
     pub fn render(&self, quads: &[Quad], options: &RenderOptions) -> Grey {
+        self.render_with(quads, options, true)
+    }
+
+    /// [`Self::render`], painting the floor ([`Self::floor`]) as the
+    /// background when `floor_as_background`, else ray-casting it too.
+    fn render_with(
+        &self,
+        quads: &[Quad],
+        options: &RenderOptions,
+        floor_as_background: bool,
+    ) -> Grey {
         let (w, h, ss) = (
             self.camera.width as usize,
             self.camera.height as usize,
             self.ss,
         );
         let (sw, sh) = (w * ss, h * ss);
-        let mut value = vec![f32::from(options.background); sw * sh];
+        let background = f32::from(options.background);
+        let mut value = vec![background; sw * sh];
+        let floor = if floor_as_background {
+            self.floor(quads)
+        } else {
+            None
+        };
+        if let Some(Texture::Uniform(g)) = floor.map(|k| &quads[k].texture) {
+            value.fill(f32::from(*g));
+            for &i in &self.nan_rays {
+                value[i] = background;
+            }
+        }
         let mut depth = vec![f64::INFINITY; sw * sh];
-        for quad in quads {
+        for (k, quad) in quads.iter().enumerate() {
+            if Some(k) == floor {
+                continue;
+            }
             let Some((x0, y0, x1, y1)) = self.footprint(quad) else {
                 continue;
             };
@@ -205,19 +307,25 @@ impl Renderer {
                 }
             }
         }
-        // Box-filter the samples into pixels.
-        let mut px = vec![0f32; w * h];
-        let norm = 1.0 / (ss * ss) as f32;
-        for y in 0..h {
-            for x in 0..w {
-                let mut s = 0.0;
-                for dy in 0..ss {
-                    let row = (y * ss + dy) * sw + x * ss;
-                    s += value[row..row + ss].iter().sum::<f32>();
+        // Box-filter the samples into pixels (at one sample a pixel, the
+        // samples are the pixels).
+        let mut px = if ss == 1 {
+            value
+        } else {
+            let mut px = vec![0f32; w * h];
+            let norm = 1.0 / (ss * ss) as f32;
+            for y in 0..h {
+                for x in 0..w {
+                    let mut s = 0.0;
+                    for dy in 0..ss {
+                        let row = (y * ss + dy) * sw + x * ss;
+                        s += value[row..row + ss].iter().sum::<f32>();
+                    }
+                    px[y * w + x] = s * norm;
                 }
-                px[y * w + x] = s * norm;
             }
-        }
+            px
+        };
         if options.blur_px > 0.0 {
             px = blur(&px, w, h, options.blur_px);
         }
@@ -416,6 +524,79 @@ mod tests {
     }
     use crate::apriltag::Family;
     use nalgebra::{Translation3, UnitQuaternion};
+
+    /// A table under a camera looking down from 1.5 m, tilted a little,
+    /// with parts, tags and hands on it.
+    fn table_scene(tilt: f64) -> (TableScene, Isometry3<f64>) {
+        let bitmap = |id| Family::Tag36h11.bitmap(id).expect("bitmap");
+        let part = |x: f64, y: f64, yaw: f64| world_state_pose(x, y, 0.021, yaw);
+        let scene = TableScene {
+            parts: vec![
+                (part(0.1, 0.05, 0.3), Vector3::new(0.5, 0.042, 0.042)),
+                (part(-0.3, -0.2, -1.1), Vector3::new(0.042, 0.042, 0.042)),
+            ],
+            tags: vec![
+                (
+                    bitmap(0),
+                    0.0336,
+                    part(0.1, 0.05, 0.3) * Isometry3::translation(0.0, 0.0, 0.021),
+                ),
+                (
+                    bitmap(5),
+                    0.0336,
+                    part(-0.3, -0.2, -1.1) * Isometry3::translation(0.0, 0.0, 0.021),
+                ),
+            ],
+            hands: vec![(world_state_pose(0.2, 0.1, 0.3, 0.5), 0.04)],
+        };
+        let camera = Isometry3::from_parts(
+            Translation3::new(0.05, -0.02, 1.5),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI + tilt, 0.5 * tilt, 0.2),
+        );
+        (scene, camera)
+    }
+
+    fn world_state_pose(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::new(x, y, z),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw),
+        )
+    }
+
+    #[test]
+    fn painting_the_table_as_the_background_gives_the_same_bits_as_casting_its_rays() {
+        let mut distorted = Intrinsics::ideal(160, 120, 70.0);
+        distorted.distortion =
+            crate::camera::Distortion::PlumbBob([-0.2, 0.05, 0.001, -0.001, 0.0, 0.0, 0.0, 0.0]);
+        for cam in [Intrinsics::ideal(160, 120, 70.0), distorted] {
+            for ss in [1, 2] {
+                let r = Renderer::new(&cam, ss);
+                for tilt in [0.0, 0.08, -0.15] {
+                    let (scene, camera) = table_scene(tilt);
+                    let quads = scene.quads(&camera);
+                    assert_eq!(r.floor(&quads), Some(0), "the table is the floor");
+                    let options = RenderOptions::default();
+                    assert_eq!(
+                        r.render_with(&quads, &options, true),
+                        r.render_with(&quads, &options, false),
+                        "ss {ss}, tilt {tilt}"
+                    );
+                }
+            }
+        }
+        // A part below the table's plane, or a camera seeing past its edge:
+        // no floor, every ray cast.
+        let r = Renderer::new(&Intrinsics::ideal(160, 120, 70.0), 1);
+        let (mut scene, camera) = table_scene(0.0);
+        scene.parts[1].0 = world_state_pose(-0.3, -0.2, -0.05, 0.0);
+        assert_eq!(r.floor(&scene.quads(&camera)), None);
+        let (scene, _) = table_scene(0.0);
+        let high = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 9.0),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
+        assert_eq!(r.floor(&scene.quads(&high)), None);
+    }
 
     #[test]
     fn a_frontal_quad_covers_the_pixels_it_projects_to() {
