@@ -250,9 +250,11 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
             name: "tag-filter".into(),
             program: binary("tag-filter")?,
             // Tags of the default size are about 20 pixels wide in the
-            // synthetic 1280×720 frames: too few cells for decimation.
+            // synthetic 1280×720 frames: too few cells for decimation. It
+            // tracks the tags it knows, reading whole frames now and then
+            // (docs/perception.md): the cell's cameras share two cores.
             args: common(if args.camera == sim::world::CameraMode::Synthetic {
-                &["--decimate", "1"]
+                &["--decimate", "1", "--track"]
             } else {
                 &[]
             }),

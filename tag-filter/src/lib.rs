@@ -33,5 +33,6 @@ pub mod render;
 pub mod rest;
 pub mod service;
 pub mod source;
+pub mod track;
 #[cfg(feature = "v4l2")]
 pub mod v4l2;

@@ -22,6 +22,7 @@ use crate::filter::{AlphaBeta, Gains};
 use crate::fusion::{component_from_tag, fuse, Consistency};
 use crate::pose::Choice;
 use crate::rest::{support_prior, Holds};
+use crate::track::{detect_in, merge, tag_regions, Schedule};
 
 /// tag-filter: AprilTag detections to filtered component poses.
 #[derive(Debug, Parser)]
@@ -44,6 +45,25 @@ pub struct Args {
     /// Detector decimation for camera frames (1 = full resolution).
     #[arg(long, default_value_t = 2.0)]
     pub decimate: f32,
+    /// Track: detect in camera frames only around the tags of components
+    /// whose pose is known (their last estimate; world-state's, from the
+    /// hand, for a carried part), and in the whole frame every
+    /// `--full-frame-every` frames of a camera and while a component has no
+    /// pose yet (docs/perception.md).
+    #[arg(long)]
+    pub track: bool,
+    /// With `--track`: every how many frames of a camera the whole frame is
+    /// read.
+    #[arg(long, default_value_t = 5)]
+    pub full_frame_every: u32,
+    /// With `--track`: how far a resting part may have moved since its last
+    /// estimate and still be found in its region, m.
+    #[arg(long, default_value_t = 0.03)]
+    pub track_margin: f64,
+    /// With `--track`: the same for a carried part, from world-state's pose
+    /// of it (its hand's, at the last snapshot), m.
+    #[arg(long, default_value_t = 0.12)]
+    pub held_margin: f64,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -89,6 +109,23 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut holds = Holds::default();
+    // With `--track`: world-state's pose of each carried part (the newest
+    // snapshot's; `None` for a part no hand holds), and when to read whole
+    // frames.
+    let mut carried: Vec<Option<Isometry3<f64>>> = vec![None; scenario.components.len()];
+    let mut carried_stamp_us = 0u64;
+    let mut schedule = Schedule::new(args.full_frame_every);
+    for (name, value) in [
+        ("track_margin", args.track_margin),
+        ("held_margin", args.held_margin),
+    ] {
+        if !(value.is_finite() && value >= 0.0) {
+            anyhow::bail!(
+                "--{}: {value} is not a distance in metres",
+                name.replace('_', "-")
+            );
+        }
+    }
     let mut detector = Detector::new(
         &[Family::Tag36h11],
         DetectorConfig {
@@ -209,6 +246,17 @@ pub async fn run(args: Args) -> Result<()> {
         for sample in std::iter::from_fn(|| snapshots.try_recv().ok().flatten()) {
             if let Some(snapshot) = node.decode_sample::<WorldSnapshot>(&sample) {
                 holds.on_snapshot(&snapshot, scenario.components.len());
+                if snapshot.stamp_us >= carried_stamp_us {
+                    carried_stamp_us = snapshot.stamp_us;
+                    carried.fill(None);
+                    for c in &snapshot.components {
+                        if let (Some(_), Some(slot)) =
+                            (c.held_by, carried.get_mut(usize::from(c.id)))
+                        {
+                            *slot = c.pose.to_isometry("pose").ok();
+                        }
+                    }
+                }
             }
         }
         // Frames: the latest per camera; older ones are dropped (counted).
@@ -258,11 +306,55 @@ pub async fn run(args: Args) -> Result<()> {
                 ));
                 continue;
             }
-            let found = match detector.detect(GreyView {
+            let now_poses: Vec<Option<Isometry3<f64>>> = filters
+                .iter()
+                .map(|f| f.as_ref().map(|(f, _)| f.pose()))
+                .collect();
+            let view = GreyView {
                 width: frame.width as usize,
                 height: frame.height as usize,
                 pixels: &frame.pixels,
-            }) {
+            };
+            let found = if args.track {
+                // Where each component's tags should be: a carried part's
+                // from its hand, else its last estimate.
+                let mut regions = Vec::new();
+                let mut unknown = false;
+                for (c, model) in models.iter().enumerate() {
+                    if model.is_empty() {
+                        continue;
+                    }
+                    let (pose, margin) = match (carried[c], now_poses[c]) {
+                        (Some(p), _) => (p, args.held_margin),
+                        (None, Some(p)) => (p, args.track_margin),
+                        (None, None) => {
+                            unknown = true;
+                            continue;
+                        }
+                    };
+                    regions.extend(tag_regions(
+                        intrinsics,
+                        &camera_in_table,
+                        &pose,
+                        model,
+                        margin,
+                    ));
+                }
+                if schedule.whole(&name, unknown) {
+                    node.count("whole_frames");
+                    detector.detect(view)
+                } else {
+                    node.count("tracked_frames");
+                    detect_in(
+                        &mut detector,
+                        view,
+                        &merge(&regions, view.width, view.height),
+                    )
+                }
+            } else {
+                detector.detect(view)
+            };
+            let found = match found {
                 Ok(f) => f,
                 Err(e) => {
                     node.set_error(format!("camera {name}: {e}"));
@@ -278,10 +370,6 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("tags_detected");
             }
             let mut per_component = Estimates::new();
-            let now_poses: Vec<Option<Isometry3<f64>>> = filters
-                .iter()
-                .map(|f| f.as_ref().map(|(f, _)| f.pose()))
-                .collect();
             for (c, model) in models.iter().enumerate() {
                 if model.is_empty() {
                     continue;
