@@ -30,9 +30,11 @@ pub struct LaunchArgs {
     /// Seed of the simulated initial poses and camera noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// Run the simulation this many times faster than real time.
-    #[arg(long, default_value_t = 10.0)]
-    pub speed: f64,
+    /// Run the simulation this many times faster than real time (default:
+    /// 10, or 1 with `--camera synthetic`: rendering and detecting frames
+    /// take real time, docs/perception.md).
+    #[arg(long)]
+    pub speed: Option<f64>,
     /// Give up after this many seconds (wall clock).
     #[arg(long, default_value_t = 300.0)]
     pub timeout: f64,
@@ -66,9 +68,11 @@ pub struct LaunchArgs {
     /// tag-filter detects the tags in them; docs/perception.md).
     #[arg(long, value_enum, default_value = "detections")]
     pub camera: sim::world::CameraMode,
-    /// Synthetic frames per second of simulated time (`--camera synthetic`).
-    #[arg(long, default_value_t = 5.0)]
-    pub frame_hz: f64,
+    /// Synthetic frames per second of simulated time, per camera (`--camera
+    /// synthetic`; default: 5, or 12 shared among the cameras when there are
+    /// more than two).
+    #[arg(long)]
+    pub frame_hz: Option<f64>,
     /// Draw the hands into synthetic frames, hiding the tags under them.
     #[arg(long)]
     pub occlude_hands: bool,
@@ -168,6 +172,27 @@ pub struct DeadProcess {
     pub at_s: f64,
 }
 
+impl LaunchArgs {
+    /// `--speed`, or its default for the camera mode.
+    #[must_use]
+    pub fn speed(&self) -> f64 {
+        self.speed.unwrap_or(match self.camera {
+            sim::world::CameraMode::Synthetic => 1.0,
+            sim::world::CameraMode::Detections => 10.0,
+        })
+    }
+
+    /// `--frame-hz`, or its default for `cameras` cameras: each camera's
+    /// frames are rendered by sim-world and detected by tag-filter, both on
+    /// the cell's cores.
+    #[must_use]
+    pub fn frame_hz(&self, cameras: usize) -> f64 {
+        #[allow(clippy::cast_precision_loss)]
+        let shared = 12.0 / cameras.max(1) as f64;
+        self.frame_hz.unwrap_or(shared.min(5.0))
+    }
+}
+
 /// Process name of `--record`'s recorder.
 const RECORDER: &str = "record";
 
@@ -202,14 +227,14 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
             "--hub".into(),
             args.hub.clone(),
             "--speed".into(),
-            args.speed.to_string(),
+            args.speed().to_string(),
             "--exit-with-launcher".into(),
         ];
         v.extend(extra.iter().map(|s| (*s).to_owned()));
         v
     };
     let seed = args.seed.to_string();
-    let frame_hz = args.frame_hz.to_string();
+    let frame_hz = args.frame_hz(scenario.perception.cameras.len()).to_string();
     let mut world = vec!["--seed", &seed];
     if args.camera == sim::world::CameraMode::Synthetic {
         world.extend(["--camera", "synthetic", "--frame-hz", &frame_hz]);
@@ -236,7 +261,7 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
                 "--seed".into(),
                 seed.clone(),
                 "--speed".into(),
-                args.speed.to_string(),
+                args.speed().to_string(),
             ],
         });
     }

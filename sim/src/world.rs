@@ -58,6 +58,8 @@ pub enum CameraMode {
 
 struct Camera<'a> {
     spec: &'a world_state::CameraSpec,
+    /// Its lens: a tag is detected only where the camera sees it.
+    intrinsics: tag_filter::camera::Intrinsics,
     publisher: bus::TypedPublisher<Detections>,
     seq: u64,
 }
@@ -91,11 +93,14 @@ pub async fn run(args: Args) -> Result<()> {
     for spec in &scenario.perception.cameras {
         match args.camera {
             CameraMode::Detections => {
+                let intrinsics = tag_filter::camera::Intrinsics::of_camera(spec)
+                    .with_context(|| format!("camera {}", spec.name))?;
                 let publisher = node
                     .publisher::<Detections>(keys.camera_detections(&spec.name))
                     .await?;
                 cameras.push(Camera {
                     spec,
+                    intrinsics,
                     publisher,
                     seq: 0,
                 });
@@ -189,11 +194,23 @@ pub async fn run(args: Args) -> Result<()> {
             let camera_inv = cam.spec.pose.inverse();
             let mut tags = Vec::new();
             for tag in &scenario.perception.tags {
+                let component = table.poses()[usize::from(tag.component.0)];
+                let mut in_table = component * tag.offset;
+                // Only what is in the camera's view, its print whole (the
+                // margin of `unseen_components`): a cell of several cameras
+                // sees each tag once or where their views overlap.
+                let centre = nalgebra::Point3::from(in_table.translation.vector);
+                if !tag_filter::camera::sees(
+                    &cam.intrinsics,
+                    &cam.spec.pose,
+                    &centre,
+                    tag_filter::camera::VIEW_MARGIN_PX,
+                ) {
+                    continue;
+                }
                 if rng.random::<f64>() < noise.dropout {
                     continue;
                 }
-                let component = table.poses()[usize::from(tag.component.0)];
-                let mut in_table = component * tag.offset;
                 let jitter = Vector3::new(
                     position_noise.sample(&mut rng),
                     position_noise.sample(&mut rng),

@@ -424,6 +424,10 @@ pub fn sees(
         })
 }
 
+/// How far inside a frame's edge a tag's centre must project for the
+/// camera to see it, pixels: its whole print must be in the frame.
+pub const VIEW_MARGIN_PX: f64 = 10.0;
+
 /// The components none of whose tags any of the scenario's cameras sees
 /// (at the cameras' configured poses) with the components at `poses` (by
 /// id): a cell perceiving from pixels never sees them there. A component
@@ -441,8 +445,6 @@ pub fn unseen_components(
         .iter()
         .map(|c| Ok((Intrinsics::of_camera(c)?, c.pose)))
         .collect::<Result<Vec<_>, CameraError>>()?;
-    // A tag's whole print must be in the frame: its centre a few pixels in.
-    const MARGIN_PX: f64 = 10.0;
     Ok((0..scenario.components.len())
         .filter(|&i| {
             let Some(pose) = poses.get(i) else {
@@ -455,7 +457,7 @@ pub fn unseen_components(
                 .filter(|t| usize::from(t.component.0) == i)
                 .any(|t| {
                     let at = Point3::from((pose * t.offset).translation.vector);
-                    cameras.iter().any(|(k, c)| sees(k, c, &at, MARGIN_PX))
+                    cameras.iter().any(|(k, c)| sees(k, c, &at, VIEW_MARGIN_PX))
                 })
         })
         .collect())

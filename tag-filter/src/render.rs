@@ -442,18 +442,21 @@ fn blur(px: &[f32], w: usize, h: usize, sigma: f64) -> Vec<f32> {
     let clamp = |i: isize, n: usize| i.clamp(0, n as isize - 1) as usize;
     let mut across = vec![0f32; w * h];
     for (src, out) in px.chunks_exact(w).zip(across.chunks_exact_mut(w)) {
-        for (x, o) in out.iter_mut().enumerate() {
-            let mut s = 0.0;
-            if x >= r && x + r < w {
-                for (kv, v) in kernel.iter().zip(&src[x - r..=x + r]) {
-                    s += kv * v;
-                }
-            } else {
-                for (k, kv) in kernel.iter().enumerate() {
-                    s += kv * src[clamp(x as isize + k as isize - r as isize, w)];
+        // The interior, tap by tap over the whole row (each pixel's sum
+        // still in tap order, so the same bits), then the clamped edges.
+        if w > 2 * r {
+            for (k, kv) in kernel.iter().enumerate() {
+                for (o, v) in out[r..w - r].iter_mut().zip(&src[k..k + w - 2 * r]) {
+                    *o += kv * v;
                 }
             }
-            *o = s;
+        }
+        for x in (0..w).filter(|&x| x < r || x + r >= w) {
+            let mut s = 0.0;
+            for (k, kv) in kernel.iter().enumerate() {
+                s += kv * src[clamp(x as isize + k as isize - r as isize, w)];
+            }
+            out[x] = s;
         }
     }
     let mut out = vec![0f32; w * h];
