@@ -73,6 +73,14 @@ pub struct LaunchArgs {
     /// more than two).
     #[arg(long)]
     pub frame_hz: Option<f64>,
+    /// The simulated gripper takes a part whose yaw differs from the hand's
+    /// by up to this many degrees (default: 5 with `--camera synthetic`, as
+    /// a parallel gripper's fingers turn a beam into line; else the
+    /// scenario's `sim.grasp_yaw_tolerance_deg`, 0 by default: the paper's
+    /// contact test). From pixels a part's yaw is known to a few tenths of
+    /// a degree, and the paper's test allows 0.57° (docs/perception.md).
+    #[arg(long)]
+    pub grasp_yaw_tolerance_deg: Option<f64>,
     /// Draw the hands into synthetic frames, hiding the tags under them.
     #[arg(long)]
     pub occlude_hands: bool,
@@ -193,6 +201,10 @@ impl LaunchArgs {
     }
 }
 
+/// The simulated gripper's yaw tolerance in a cell perceiving from pixels,
+/// degrees (`--grasp-yaw-tolerance-deg`).
+pub const SYNTHETIC_GRASP_YAW_DEG: f64 = 5.0;
+
 /// Process name of `--record`'s recorder.
 const RECORDER: &str = "record";
 
@@ -241,6 +253,13 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
         if args.occlude_hands {
             world.push("--occlude-hands");
         }
+    }
+    let tolerance = args
+        .grasp_yaw_tolerance_deg
+        .or((args.camera == sim::world::CameraMode::Synthetic).then_some(SYNTHETIC_GRASP_YAW_DEG))
+        .map(|d| d.to_string());
+    if let Some(deg) = &tolerance {
+        world.extend(["--grasp-yaw-tolerance-deg", deg]);
     }
     let mut out = Vec::new();
     if let Some(file) = &args.record {

@@ -42,6 +42,11 @@ pub struct Args {
     /// Draw the hands into synthetic frames (they then hide tags).
     #[arg(long)]
     pub occlude_hands: bool,
+    /// The simulated gripper takes a part whose yaw differs from the hand's
+    /// by up to this many degrees, turning it into line, as a parallel
+    /// gripper's fingers do (`sim.grasp_yaw_tolerance_deg`, replaced).
+    #[arg(long)]
+    pub grasp_yaw_tolerance_deg: Option<f64>,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -70,6 +75,8 @@ struct Synthetic<'a> {
     renderer: tag_filter::render::Renderer,
     publisher: bus::TypedPublisher<Frame>,
     seq: u64,
+    /// Simulated time of its next frame, s.
+    next_s: f64,
 }
 
 /// Run the simulated world.
@@ -77,7 +84,13 @@ struct Synthetic<'a> {
 /// # Errors
 /// Bad scenario or no valid initial state, or a bus failure at start.
 pub async fn run(args: Args) -> Result<()> {
-    let scenario = Scenario::load(&args.scenario)?;
+    let mut scenario = Scenario::load(&args.scenario)?;
+    if let Some(deg) = args.grasp_yaw_tolerance_deg {
+        if !(deg.is_finite() && (0.0..=45.0).contains(&deg)) {
+            anyhow::bail!("--grasp-yaw-tolerance-deg {deg}: must be 0..=45 degrees");
+        }
+        scenario.sim.grasp_yaw_tolerance_deg = deg;
+    }
     let initial = sample_initial_poses(&scenario, args.seed).context("initial poses")?;
     let mut table = Table::new(&scenario, &initial)?;
     let keys = args.bus.keys()?;
@@ -116,6 +129,7 @@ pub async fn run(args: Args) -> Result<()> {
                     renderer: tag_filter::render::Renderer::new(&intrinsics, 1),
                     publisher,
                     seq: 0,
+                    next_s: 0.0,
                 });
             }
         }
@@ -131,7 +145,18 @@ pub async fn run(args: Args) -> Result<()> {
         .collect::<Result<Vec<_>, _>>()
         .context("tag ids of the scenario (tag36h11 has ids 0..587)")?;
     let frame_period_s = 1.0 / args.frame_hz;
-    let mut next_frame_s = 0.0;
+    // The cameras take turns through a frame period, not all at once: each
+    // frame is rendered and published as soon as it is due, instead of
+    // waiting behind the others' renders (six cameras' renders took a
+    // quarter of a second in a row, and their frames reached tag-filter
+    // together).
+    #[allow(clippy::cast_precision_loss)]
+    let turn_s = frame_period_s / synthetic.len().max(1) as f64;
+    for (k, cam) in synthetic.iter_mut().enumerate() {
+        #[allow(clippy::cast_precision_loss)]
+        let offset = turn_s * k as f64;
+        cam.next_s = offset;
+    }
     let noise = scenario.perception.noise;
     let position_noise = Normal::new(0.0, noise.position_m.max(0.0)).context("noise")?;
     let yaw_noise = Normal::new(0.0, noise.yaw_deg.max(0.0).to_radians()).context("noise")?;
@@ -238,8 +263,7 @@ pub async fn run(args: Args) -> Result<()> {
                 },
             ));
         }
-        if !synthetic.is_empty() && sim_s >= next_frame_s {
-            next_frame_s = sim_s + frame_period_s;
+        if synthetic.iter().any(|c| sim_s >= c.next_s) {
             let scene = tag_filter::render::TableScene {
                 parts: table
                     .poses()
@@ -271,7 +295,11 @@ pub async fn run(args: Args) -> Result<()> {
                     Vec::new()
                 },
             };
-            for cam in &mut synthetic {
+            for cam in synthetic.iter_mut().filter(|c| sim_s >= c.next_s) {
+                while cam.next_s <= sim_s {
+                    cam.next_s += frame_period_s;
+                }
+                let stamp_us = bus::now_us();
                 let options = tag_filter::render::RenderOptions {
                     seed: args.seed ^ NOISE_SALT ^ cam.seq,
                     ..tag_filter::render::RenderOptions::default()

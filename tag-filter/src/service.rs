@@ -179,6 +179,13 @@ pub async fn run(args: Args) -> Result<()> {
         ..Gains::default()
     };
     let stale_us = scenario.runtime.perception_stale_ms * 1000;
+    // A part is stale when not seen for `perception_stale_ms`, or for three
+    // frame intervals of the camera that saw it last, whichever is longer:
+    // a camera at 2 frames a second (six synthetic cameras sharing two
+    // cores) looks at a part every half second, and one dropped frame must
+    // not stop the arms.
+    let mut frame_interval_us: HashMap<String, (u64, f64)> = HashMap::new();
+    let mut seen_by: Vec<Option<String>> = vec![None; scenario.components.len()];
     let mut filters: Vec<Option<(AlphaBeta, u64)>> = vec![None; scenario.components.len()];
     let mut seq = 0u64;
     let gone = launcher_gone(&node, args.bus.exit_with_launcher);
@@ -215,8 +222,9 @@ pub async fn run(args: Args) -> Result<()> {
         if first_detections.is_some() || first_image.is_some() {
             publish_every.reset();
         }
-        // Estimates per frame: (stamp, per component [(pose, weight)]).
-        let mut frames: Vec<(u64, Estimates)> = Vec::new();
+        // Estimates per frame: (stamp, the camera when tag-filter detected
+        // the frame itself, per component [(pose, weight)]).
+        let mut frames: Vec<(u64, Option<String>, Estimates)> = Vec::new();
         let pending = std::iter::from_fn(|| detections.try_recv().ok().flatten());
         for sample in first_detections.into_iter().chain(pending) {
             let Some(frame) = node.decode_sample::<Detections>(&sample) else {
@@ -241,7 +249,7 @@ pub async fn run(args: Args) -> Result<()> {
                     tag.quality.max(1e-3),
                 ));
             }
-            frames.push((frame.stamp_us, per_component));
+            frames.push((frame.stamp_us, None, per_component));
         }
         for sample in std::iter::from_fn(|| snapshots.try_recv().ok().flatten()) {
             if let Some(snapshot) = node.decode_sample::<WorldSnapshot>(&sample) {
@@ -284,6 +292,20 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("dropped_frames");
             }
             *last = (*last).max(frame.seq);
+            // The camera's frame interval (smoothed), from its stamps.
+            let interval = frame_interval_us
+                .entry(name.clone())
+                .or_insert((frame.stamp_us, 0.0));
+            if frame.stamp_us > interval.0 {
+                #[allow(clippy::cast_precision_loss)]
+                let dt = (frame.stamp_us - interval.0) as f64;
+                interval.1 = if interval.1 > 0.0 {
+                    0.8 * interval.1 + 0.2 * dt
+                } else {
+                    dt
+                };
+                interval.0 = frame.stamp_us;
+            }
             let (Some(spec), Some(intrinsics)) =
                 (cameras.get(name.as_str()), intrinsics.get(name.as_str()))
             else {
@@ -411,9 +433,9 @@ pub async fn run(args: Args) -> Result<()> {
                     Err(_) => node.count("unsolved_component"),
                 }
             }
-            frames.push((frame.stamp_us, per_component));
+            frames.push((frame.stamp_us, Some(name.clone()), per_component));
         }
-        for (stamp_us, per_component) in frames {
+        for (stamp_us, camera, per_component) in frames {
             // Fixed order: the filter state must not depend on hash order.
             let mut ids: Vec<ComponentId> = per_component.keys().copied().collect();
             ids.sort();
@@ -426,6 +448,9 @@ pub async fn run(args: Args) -> Result<()> {
                     node.count("rejected_tag");
                 }
                 let t = stamp_us as f64 / 1e6;
+                if let Some(by) = seen_by.get_mut(usize::from(id.0)) {
+                    by.clone_from(&camera);
+                }
                 let slot = &mut filters[usize::from(id.0)];
                 match slot {
                     Some((f, seen)) => {
@@ -442,11 +467,21 @@ pub async fn run(args: Args) -> Result<()> {
             .enumerate()
             .filter_map(|(i, f)| {
                 let (filter, seen) = f.as_ref()?;
+                let limit_us = seen_by
+                    .get(i)
+                    .and_then(Option::as_ref)
+                    .and_then(|c| frame_interval_us.get(c))
+                    .map_or(stale_us, |(_, dt)| {
+                        // Intervals are stamps' differences: finite, ≥ 0.
+                        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
+                        let three = (3.0 * dt) as u64;
+                        stale_us.max(three)
+                    });
                 Some(ComponentPose {
                     id: u16::try_from(i).ok()?,
                     pose: WirePose::from_isometry(&filter.pose()),
                     last_seen_us: *seen,
-                    stale: now.saturating_sub(*seen) > stale_us,
+                    stale: now.saturating_sub(*seen) > limit_us,
                 })
             })
             .collect();

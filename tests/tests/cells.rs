@@ -1158,6 +1158,20 @@ fn with_a_synthetic_camera_the_square_converges_from_rendered_frames() {
         eprintln!(
             "synthetic camera: {frames} frames, {tags} tags detected, {resting} resting estimates"
         );
+        // Tracking (the launcher passes `--track`): once every part has a
+        // pose, frames are read only around the tags it knows, every fifth
+        // whole.
+        wait_for(
+            "frames read whole and around known tags",
+            Duration::from_secs(20),
+            async || {
+                let s = status(&session, &filter_key).await?;
+                let count = |k: &str| s["counters"][k].as_u64().unwrap_or(0);
+                (count("whole_frames") > 0 && count("tracked_frames") > count("whole_frames"))
+                    .then_some(())
+            },
+        )
+        .await;
         frames
     });
     let (_, result, _dir) = cell.finish();
