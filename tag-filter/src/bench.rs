@@ -74,6 +74,11 @@ pub struct BenchResult {
     pub bundle_table: Errors,
     /// Detection time per frame, µs.
     pub detect_us: Vec<f64>,
+    /// Detection time per frame when tracking ([`crate::track`]): regions
+    /// around the tags as predicted 1 cm and 2° off, 3 cm margin, µs.
+    pub tracked_detect_us: Vec<f64>,
+    /// Tags the tracked detection found, of those the whole frame found.
+    pub tracked_found: (usize, usize),
     /// Rendering time per frame (the synthetic camera: rays, blur, sensor
     /// noise), µs.
     pub render_us: Vec<f64>,
@@ -312,6 +317,26 @@ pub fn run(config: &BenchConfig) -> Result<BenchResult, crate::apriltag::DetectE
         let t0 = Instant::now();
         let found = detector.detect(image.view())?;
         out.detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        // Tracking: the regions where a previous estimate 1 cm and 2° off
+        // puts the tags, grown by the cell's resting margin.
+        let predicted = truth
+            * Isometry3::from_parts(
+                Translation3::new(0.007, -0.007, 0.0),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), 2f64.to_radians()),
+            );
+        let regions = crate::track::merge(
+            &crate::track::tag_regions(&camera, &camera_in_table, &predicted, &tags, 0.03),
+            w as usize,
+            h as usize,
+        );
+        let t0 = Instant::now();
+        let tracked = crate::track::detect_in(&mut detector, image.view(), &regions)?;
+        out.tracked_detect_us.push(t0.elapsed().as_secs_f64() * 1e6);
+        out.tracked_found.0 += tracked
+            .iter()
+            .filter(|d| found.iter().any(|f| f.id == d.id))
+            .count();
+        out.tracked_found.1 += found.iter().filter(|d| d.id <= 1).count();
         let (found, _) = reject_duplicates(found);
         out.false_detections += found.iter().filter(|d| d.id > 1).count();
         out.tags_in_view += visible.len();
@@ -429,6 +454,13 @@ pub fn print(config: &BenchConfig, r: &BenchResult) {
         quantile(&r.detect_us, 0.99),
         quantile(&r.estimate_us, 0.5),
         quantile(&r.estimate_us, 0.99),
+    );
+    println!(
+        "  tracked (regions around the tags predicted 1 cm and 2 deg off, 3 cm margin): detect per frame us median {:.0} p99 {:.0}; found {} of the {} tags the whole frame found",
+        quantile(&r.tracked_detect_us, 0.5),
+        quantile(&r.tracked_detect_us, 0.99),
+        r.tracked_found.0,
+        r.tracked_found.1,
     );
 }
 

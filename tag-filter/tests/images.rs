@@ -332,6 +332,10 @@ fn perspective_scenes_at_known_poses_bundle_and_table_prior_make_yaw_trustworthy
         let rate = r.tags_detected as f64 / r.tags_in_view as f64;
         assert!(rate >= 0.95, "frontal {frontal}: detection rate {rate}");
         assert_eq!(r.false_detections, 0);
+        // Tracking finds in its regions every tag the whole frame found.
+        assert!(r.tracked_found.1 > 0);
+        assert_eq!(r.tracked_found.0, r.tracked_found.1, "frontal {frontal}");
+        assert_eq!(r.tracked_detect_us.len(), 16);
         assert!(
             quantile(&r.corner_px, 0.5) < 0.2,
             "{:?}",
