@@ -699,6 +699,82 @@ mod tests {
         }
     }
 
+    /// The launcher's arguments as `bgbg launch ARGS` would parse them.
+    fn parsed(args: &[&str]) -> LaunchArgs {
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            launch: LaunchArgs,
+        }
+        <Cli as clap::Parser>::parse_from(std::iter::once("launch").chain(args.iter().copied()))
+            .launch
+    }
+
+    fn args_of<'a>(specs: &'a [Spec], name: &str) -> &'a [String] {
+        &specs
+            .iter()
+            .find(|s| s.name == name)
+            .unwrap_or_else(|| panic!("no {name}"))
+            .args
+    }
+
+    fn after<'a>(args: &'a [String], flag: &str) -> Option<&'a str> {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1))
+            .map(String::as_str)
+    }
+
+    #[test]
+    fn a_cell_from_pixels_runs_in_real_time_tracks_and_grips_as_a_parallel_gripper() {
+        let square = Scenario::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../scenarios/square.toml"
+        )))
+        .expect("square");
+        let Ok(pixels) = specs(&parsed(&["--camera", "synthetic"]), &square) else {
+            // The cell's programs are built beside the tests by `cargo test
+            // --workspace`; alone, `binary` cannot find them.
+            eprintln!("skipped: the cell's programs are not built");
+            return;
+        };
+        let world = args_of(&pixels, "sim-world");
+        assert_eq!(after(world, "--speed"), Some("1"));
+        // Six cameras of the default rig share 12 frames a second.
+        assert_eq!(after(world, "--frame-hz"), Some("2"));
+        assert_eq!(after(world, "--grasp-yaw-tolerance-deg"), Some("5"));
+        let filter = args_of(&pixels, "tag-filter");
+        assert!(filter.iter().any(|a| a == "--track"), "{filter:?}");
+        assert_eq!(after(filter, "--decimate"), Some("1"));
+        // Simulated detections: as before, and the scenario's gripper.
+        let detections = specs(&parsed(&[]), &square).expect("specs");
+        let world = args_of(&detections, "sim-world");
+        assert_eq!(after(world, "--speed"), Some("10"));
+        assert_eq!(after(world, "--grasp-yaw-tolerance-deg"), None);
+        assert!(!args_of(&detections, "tag-filter")
+            .iter()
+            .any(|a| a == "--track"));
+        // What the user says wins.
+        let strict = specs(
+            &parsed(&[
+                "--camera",
+                "synthetic",
+                "--speed",
+                "2",
+                "--frame-hz",
+                "3",
+                "--grasp-yaw-tolerance-deg",
+                "0",
+            ]),
+            &square,
+        )
+        .expect("specs");
+        let world = args_of(&strict, "sim-world");
+        assert_eq!(after(world, "--speed"), Some("2"));
+        assert_eq!(after(world, "--frame-hz"), Some("3"));
+        assert_eq!(after(world, "--grasp-yaw-tolerance-deg"), Some("0"));
+    }
+
     #[test]
     fn placement_error_is_horizontal_distance_and_wrapped_yaw() {
         let snapshot = WorldSnapshot {
