@@ -221,15 +221,14 @@ pub async fn run(args: Args) -> Result<()> {
             for tag in &scenario.perception.tags {
                 let component = table.poses()[usize::from(tag.component.0)];
                 let mut in_table = component * tag.offset;
-                // Only what is in the camera's view, its print whole (the
-                // margin of `unseen_components`): a cell of several cameras
-                // sees each tag once or where their views overlap.
-                let centre = nalgebra::Point3::from(in_table.translation.vector);
-                if !tag_filter::camera::sees(
+                // Only what is in the camera's view, its print whole (as
+                // `unseen_components` asks): a cell of several cameras sees
+                // each tag once, or twice where their views overlap.
+                if !tag_filter::camera::sees_tag(
                     &cam.intrinsics,
                     &cam.spec.pose,
-                    &centre,
-                    tag_filter::camera::VIEW_MARGIN_PX,
+                    &in_table,
+                    tag.size,
                 ) {
                     continue;
                 }

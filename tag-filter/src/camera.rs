@@ -424,9 +424,29 @@ pub fn sees(
         })
 }
 
-/// How far inside a frame's edge a tag's centre must project for the
-/// camera to see it, pixels: its whole print must be in the frame.
-pub const VIEW_MARGIN_PX: f64 = 10.0;
+/// How far inside a frame's edge a tag's printed corners must project for
+/// the camera to see the tag, pixels (the detector needs a little beyond
+/// the white border).
+pub const VIEW_MARGIN_PX: f64 = 2.0;
+
+/// Whether a camera sees a whole tag: the four corners of its print (the
+/// black square of edge `size` and its white border, tag36h11: 10/8 of
+/// it) at `tag_in_table` project inside the image by [`VIEW_MARGIN_PX`].
+#[must_use]
+pub fn sees_tag(
+    intrinsics: &Intrinsics,
+    camera_in_table: &Isometry3<f64>,
+    tag_in_table: &Isometry3<f64>,
+    size: f64,
+) -> bool {
+    let half = size * 0.625;
+    [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+        .iter()
+        .all(|(sx, sy)| {
+            let corner = tag_in_table * Point3::new(sx * half, sy * half, 0.0);
+            sees(intrinsics, camera_in_table, &corner, VIEW_MARGIN_PX)
+        })
+}
 
 /// The components none of whose tags any of the scenario's cameras sees
 /// (at the cameras' configured poses) with the components at `poses` (by
@@ -456,8 +476,8 @@ pub fn unseen_components(
                 .iter()
                 .filter(|t| usize::from(t.component.0) == i)
                 .any(|t| {
-                    let at = Point3::from((pose * t.offset).translation.vector);
-                    cameras.iter().any(|(k, c)| sees(k, c, &at, VIEW_MARGIN_PX))
+                    let at = pose * t.offset;
+                    cameras.iter().any(|(k, c)| sees_tag(k, c, &at, t.size))
                 })
         })
         .collect())
@@ -514,6 +534,13 @@ mod tests {
         );
         poses[2] = Isometry3::translation(3.0, 0.0, 0.021);
         assert_eq!(unseen_components(&s, &poses).expect("cameras"), vec![2]);
+        // A tag whose centre is in the image but whose print crosses the
+        // edge is not seen: at 1.5 m a 33.6 mm tag's print is 26 pixels.
+        let edge_x = 1.05 * (1.0 - 8.0 / 640.0);
+        let tag = |x: f64| Isometry3::translation(x, 0.0, 0.0);
+        assert!(sees(&k, &down, &Point3::new(edge_x, 0.0, 0.0), 2.0));
+        assert!(!sees_tag(&k, &down, &tag(edge_x), 0.0336));
+        assert!(sees_tag(&k, &down, &tag(edge_x - 0.03), 0.0336));
         assert_eq!(
             unseen_components(&s, &poses[..1]).expect("cameras"),
             vec![1, 2, 3]
