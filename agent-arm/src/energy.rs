@@ -123,12 +123,13 @@ pub fn fraction_to_boundary_of(
             alpha = alpha.min(tau * s / -rate);
         }
     }
-    let before = at_p.slacks().as_slice();
+    let before = at_p.slacks();
     let floor_ok = |a: f64| {
         let after = workspace.slacks(&(p + delta * a));
-        let after = after.as_slice();
-        after.len() == before.len()
-            && (0..before.len()).all(|k| after[k] >= (1.0 - tau) * before[k])
+        before
+            .iter()
+            .zip(after.iter())
+            .all(|(s0, s)| *s >= (1.0 - tau) * s0)
     };
     let mut tries = 0;
     while !floor_ok(alpha) && tries < 60 {

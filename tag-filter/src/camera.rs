@@ -439,12 +439,15 @@ pub fn sees_tag(
     tag_in_table: &Isometry3<f64>,
     size: f64,
 ) -> bool {
-    let half = size * 0.625;
-    [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+    crate::pose::tag_corners(size * crate::pose::PRINT_PER_SQUARE)
         .iter()
-        .all(|(sx, sy)| {
-            let corner = tag_in_table * Point3::new(sx * half, sy * half, 0.0);
-            sees(intrinsics, camera_in_table, &corner, VIEW_MARGIN_PX)
+        .all(|corner| {
+            sees(
+                intrinsics,
+                camera_in_table,
+                &(tag_in_table * corner),
+                VIEW_MARGIN_PX,
+            )
         })
 }
 

@@ -71,6 +71,10 @@ impl Solutions {
     }
 }
 
+/// A tag36h11 print, its white border included, is this many times its
+/// black square's edge (10 cells of 8).
+pub const PRINT_PER_SQUARE: f64 = 1.25;
+
 /// The corners of a tag of edge `size` (the black square), in the tag
 /// frame, in the detector's corner order.
 #[must_use]

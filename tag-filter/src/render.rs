@@ -58,6 +58,12 @@ impl Quad {
         }
     }
 
+    /// Its four corners, in the frame its pose is in.
+    fn corners(&self) -> [Point3<f64>; 4] {
+        [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+            .map(|(sx, sy)| self.pose * Point3::new(sx * self.half.x, sy * self.half.y, 0.0))
+    }
+
     /// The grey level at local coordinates `(x, y)`, `None` outside.
     fn shade(&self, x: f64, y: f64, light: &Light) -> Option<f32> {
         if x.abs() > self.half.x || y.abs() > self.half.y {
@@ -187,18 +193,14 @@ impl Renderer {
         let floor = &quads[k];
         let normal = floor.pose.rotation * Vector3::z();
         let centre = floor.pose.translation.vector;
-        let side = |p: &Vector3<f64>| normal.dot(&(p - centre));
-        let camera_side = side(&Vector3::zeros());
+        let side = |p: &Point3<f64>| normal.dot(&(p.coords - centre));
+        let camera_side = side(&Point3::origin());
         if camera_side.abs() < 1e-9 {
             return None;
         }
-        let corners = |q: &Quad| {
-            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
-                .map(|(sx, sy)| (q.pose * Point3::new(sx * q.half.x, sy * q.half.y, 0.0)).coords)
-        };
         let in_front = quads.iter().enumerate().all(|(j, q)| {
             j == k
-                || corners(q)
+                || q.corners()
                     .iter()
                     .all(|p| side(p) * camera_side.signum() > 1e-9)
         });
@@ -209,7 +211,7 @@ impl Renderer {
         // lies inside the floor's central projection on `z = 1`, a convex
         // quadrilateral when all four corners are in front of the camera.
         let mut projected = [Vector2::zeros(); 4];
-        for (out, p) in projected.iter_mut().zip(corners(floor)) {
+        for (out, p) in projected.iter_mut().zip(floor.corners()) {
             if p.z <= 1e-9 {
                 return None;
             }
@@ -355,8 +357,7 @@ impl Renderer {
         let (w, h) = (f64::from(self.camera.width), f64::from(self.camera.height));
         let mut lo = Vector2::new(f64::INFINITY, f64::INFINITY);
         let mut hi = -lo;
-        for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
-            let p = quad.pose * Point3::new(sx * quad.half.x, sy * quad.half.y, 0.0);
+        for p in quad.corners() {
             let Some(uv) = self.camera.project(&p) else {
                 return Some((0, 0, w as usize, h as usize));
             };

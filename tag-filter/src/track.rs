@@ -10,11 +10,12 @@
 //!
 //! Pure geometry and bookkeeping here; the detector is the caller's.
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 
 use crate::apriltag::{DetectError, Detection, Detector, GreyView};
 use crate::bundle::TagModel;
 use crate::camera::Intrinsics;
+use crate::pose::{tag_corners, PRINT_PER_SQUARE};
 
 /// The detector's thresholding works on 4×4 pixel tiles from the image's
 /// corner: regions start on that grid so a tag is thresholded as it would
@@ -78,12 +79,12 @@ pub fn tag_regions(
     let (w, h) = (f64::from(camera.width), f64::from(camera.height));
     let mut out = Vec::with_capacity(tags.len());
     for tag in tags {
-        let half = tag.size * 0.625 + margin.max(0.0);
+        let edge = tag.size * PRINT_PER_SQUARE + 2.0 * margin.max(0.0);
         let mut lo = [f64::INFINITY; 2];
         let mut hi = [f64::NEG_INFINITY; 2];
         let mut behind = false;
-        for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
-            let p = to_camera * tag.offset * Point3::new(sx * half, sy * half, 0.0);
+        for corner in tag_corners(edge) {
+            let p = to_camera * tag.offset * corner;
             let Some(uv) = camera.project(&p) else {
                 behind = true;
                 break;
