@@ -39,6 +39,9 @@ pub struct Holds {
     last_held_us: Vec<Option<u64>>,
     /// Snapshot stamps seen, newest, µs; `None` before the first.
     newest_us: Option<u64>,
+    /// Per component id: its pose in the newest snapshot if a hand held it
+    /// there (world-state's, from the hand), else `None`.
+    carried: Vec<Option<Isometry3<f64>>>,
 }
 
 impl Holds {
@@ -47,6 +50,15 @@ impl Holds {
     pub fn on_snapshot(&mut self, snapshot: &WorldSnapshot, components: usize) {
         if self.last_held_us.len() < components {
             self.last_held_us.resize(components, None);
+            self.carried.resize(components, None);
+        }
+        if self.newest_us.is_none_or(|t| snapshot.stamp_us >= t) {
+            self.carried.fill(None);
+            for c in snapshot.components.iter().filter(|c| c.held_by.is_some()) {
+                if let Some(slot) = self.carried.get_mut(usize::from(c.id)) {
+                    *slot = c.pose.to_isometry("pose").ok();
+                }
+            }
         }
         for c in &snapshot.components {
             if c.held_by.is_some() {
@@ -59,6 +71,13 @@ impl Holds {
             self.newest_us
                 .map_or(snapshot.stamp_us, |t| t.max(snapshot.stamp_us)),
         );
+    }
+
+    /// Where world-state's newest snapshot has part `id` if a hand holds it
+    /// there: where tracking looks for a carried part (`crate::track`).
+    #[must_use]
+    pub fn carried(&self, id: usize) -> Option<Isometry3<f64>> {
+        self.carried.get(id).copied().flatten()
     }
 
     /// Whether part `id` rested from shortly before `frame_us` until the
@@ -147,6 +166,26 @@ mod tests {
                 })
                 .collect(),
         }
+    }
+
+    #[test]
+    fn a_carried_part_is_where_the_newest_snapshot_has_it_and_nowhere_once_let_go() {
+        let mut holds = Holds::default();
+        assert_eq!(holds.carried(1), None, "no word from world-state yet");
+        let mut held = snapshot(2_000_000, &[None, Some(0)]);
+        let at = table_pose(0.3, -0.1, 0.2, 0.5);
+        held.components[1].pose = WirePose::from_isometry(&at);
+        holds.on_snapshot(&held, 2);
+        let got = holds.carried(1).expect("carried");
+        assert!((got.to_homogeneous() - at.to_homogeneous()).norm() < 1e-9);
+        assert_eq!(holds.carried(0), None, "not held");
+        // An older snapshot arriving late changes nothing; a newer one
+        // that has it let go clears it.
+        holds.on_snapshot(&snapshot(1_000_000, &[None, None]), 2);
+        assert!(holds.carried(1).is_some());
+        holds.on_snapshot(&snapshot(3_000_000, &[None, None]), 2);
+        assert_eq!(holds.carried(1), None);
+        assert_eq!(holds.carried(7), None, "unknown id");
     }
 
     #[test]

@@ -109,11 +109,7 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut holds = Holds::default();
-    // With `--track`: world-state's pose of each carried part (the newest
-    // snapshot's; `None` for a part no hand holds), and when to read whole
-    // frames.
-    let mut carried: Vec<Option<Isometry3<f64>>> = vec![None; scenario.components.len()];
-    let mut carried_stamp_us = 0u64;
+    // With `--track`: when to read whole frames.
     let mut schedule = Schedule::new(args.full_frame_every);
     for (name, value) in [
         ("track_margin", args.track_margin),
@@ -254,17 +250,6 @@ pub async fn run(args: Args) -> Result<()> {
         for sample in std::iter::from_fn(|| snapshots.try_recv().ok().flatten()) {
             if let Some(snapshot) = node.decode_sample::<WorldSnapshot>(&sample) {
                 holds.on_snapshot(&snapshot, scenario.components.len());
-                if snapshot.stamp_us >= carried_stamp_us {
-                    carried_stamp_us = snapshot.stamp_us;
-                    carried.fill(None);
-                    for c in &snapshot.components {
-                        if let (Some(_), Some(slot)) =
-                            (c.held_by, carried.get_mut(usize::from(c.id)))
-                        {
-                            *slot = c.pose.to_isometry("pose").ok();
-                        }
-                    }
-                }
             }
         }
         // Frames: the latest per camera; older ones are dropped (counted).
@@ -337,36 +322,29 @@ pub async fn run(args: Args) -> Result<()> {
                 height: frame.height as usize,
                 pixels: &frame.pixels,
             };
+            // Where each component's tags should be: a carried part's from
+            // its hand, else its last estimate; `None` if it has no pose.
+            let predicted = |c: usize| match (holds.carried(c), now_poses[c]) {
+                (Some(p), _) => Some((p, args.held_margin)),
+                (None, Some(p)) => Some((p, args.track_margin)),
+                (None, None) => None,
+            };
             let found = if args.track {
-                // Where each component's tags should be: a carried part's
-                // from its hand, else its last estimate.
-                let mut regions = Vec::new();
-                let mut unknown = false;
-                for (c, model) in models.iter().enumerate() {
-                    if model.is_empty() {
-                        continue;
-                    }
-                    let (pose, margin) = match (carried[c], now_poses[c]) {
-                        (Some(p), _) => (p, args.held_margin),
-                        (None, Some(p)) => (p, args.track_margin),
-                        (None, None) => {
-                            unknown = true;
-                            continue;
-                        }
-                    };
-                    regions.extend(tag_regions(
-                        intrinsics,
-                        &camera_in_table,
-                        &pose,
-                        model,
-                        margin,
-                    ));
-                }
+                let unknown =
+                    (0..models.len()).any(|c| !models[c].is_empty() && predicted(c).is_none());
                 if schedule.whole(&name, unknown) {
                     node.count("whole_frames");
                     detector.detect(view)
                 } else {
                     node.count("tracked_frames");
+                    let regions: Vec<_> = models
+                        .iter()
+                        .enumerate()
+                        .filter_map(|(c, model)| Some((model, predicted(c)?)))
+                        .flat_map(|(model, (pose, margin))| {
+                            tag_regions(intrinsics, &camera_in_table, &pose, model, margin)
+                        })
+                        .collect();
                     detect_in(
                         &mut detector,
                         view,
