@@ -215,21 +215,14 @@ pub async fn run(args: Args) -> Result<()> {
             }
         }
         let stamp_us = bus::now_us();
+        let reporters = reporting_cameras(&cameras, &scenario, table.poses());
         for (c, cam) in cameras.iter_mut().enumerate() {
             let camera_inv = cam.spec.pose.inverse();
             let mut tags = Vec::new();
-            for tag in &scenario.perception.tags {
+            for (t, tag) in scenario.perception.tags.iter().enumerate() {
                 let component = table.poses()[usize::from(tag.component.0)];
                 let mut in_table = component * tag.offset;
-                // Only what is in the camera's view, its print whole (as
-                // `unseen_components` asks): a cell of several cameras sees
-                // each tag once, or twice where their views overlap.
-                if !tag_filter::camera::sees_tag(
-                    &cam.intrinsics,
-                    &cam.spec.pose,
-                    &in_table,
-                    tag.size,
-                ) {
+                if !reporters.get(t).is_some_and(|r| r.contains(&c)) {
                     continue;
                 }
                 if rng.random::<f64>() < noise.dropout {
@@ -338,6 +331,58 @@ pub async fn run(args: Args) -> Result<()> {
             serde_json::json!(table.total_goal_loss()),
         );
     }
+}
+
+/// For each tag of the scenario, the cameras that report it: those that see
+/// its whole print (`tag_filter::camera::sees_tag`), so a cell of several
+/// cameras reports a tag once, or twice where views overlap; a tag none
+/// sees, by the camera nearest it. Simulated detections stand for
+/// perception that works, as they did with one camera reporting every tag:
+/// a part carried high near the edge of a 1.5 m rig, or held by an arm
+/// killed mid-carry, leaves every view, and the survivors would hold
+/// forever (the kill test, seed 5). `--camera synthetic` has the blind
+/// spots a real rig has.
+fn reporting_cameras(
+    cameras: &[Camera<'_>],
+    scenario: &Scenario,
+    poses: &[Isometry3<f64>],
+) -> Vec<Vec<usize>> {
+    scenario
+        .perception
+        .tags
+        .iter()
+        .map(|tag| {
+            let Some(component) = poses.get(usize::from(tag.component.0)) else {
+                return Vec::new();
+            };
+            let in_table = component * tag.offset;
+            let seen: Vec<usize> = cameras
+                .iter()
+                .enumerate()
+                .filter(|(_, cam)| {
+                    tag_filter::camera::sees_tag(
+                        &cam.intrinsics,
+                        &cam.spec.pose,
+                        &in_table,
+                        tag.size,
+                    )
+                })
+                .map(|(c, _)| c)
+                .collect();
+            if !seen.is_empty() {
+                return seen;
+            }
+            let distance = |cam: &Camera<'_>| {
+                (cam.spec.pose.translation.vector - in_table.translation.vector).norm()
+            };
+            cameras
+                .iter()
+                .enumerate()
+                .min_by(|(_, a), (_, b)| distance(a).total_cmp(&distance(b)))
+                .map(|(c, _)| vec![c])
+                .unwrap_or_default()
+        })
+        .collect()
 }
 
 /// A fixed salt so the camera noise stream differs from the initial poses'.
