@@ -116,6 +116,17 @@ impl Cell {
         assert!(ok.success(), "kill -{signal} {process}");
     }
 
+    /// Ask a lingering launcher to end the cell now (SIGTERM, as Ctrl-C would); `finish` then
+    /// collects its result.
+    fn stop(&self) {
+        let ok = Command::new("kill")
+            .arg("-TERM")
+            .arg(self.child.id().to_string())
+            .status()
+            .expect("kill");
+        assert!(ok.success(), "kill -TERM the launcher");
+    }
+
     /// Wait for the launcher; returns (exit success, result.json).
     fn finish(mut self) -> (bool, serde_json::Value, tempfile::TempDir) {
         let deadline = Instant::now() + Duration::from_secs(150);
@@ -813,7 +824,18 @@ fn garbage_on_every_key_is_counted_and_survived() {
             let dropped = st["counters"]["dropped_bad_sample"].as_u64().unwrap_or(0);
             assert!(dropped > 0, "{role:?}/{name} counted no bad samples: {st}");
         }
+        // The cell lingers (so that it is still up for the garbage above); once it has
+        // assembled, end it rather than wait out its timeout.
+        wait_for("the assembly", Duration::from_secs(25), async || {
+            status(&s, &keys.status(bus::Role::WorldState, "main"))
+                .await
+                .filter(|st| st["assembled"] == true)
+        })
+        .await;
+        // The launcher reads progress every 50 ms; give it that one message.
+        tokio::time::sleep(Duration::from_millis(300)).await;
     });
+    cell.stop();
     let (_, result, _dir) = cell.finish();
     assert!(
         result["died"].as_array().is_some_and(Vec::is_empty),
