@@ -493,13 +493,21 @@ impl Planner {
                 continue;
             };
             let d2 = feature_distance_sq(hand_f, &grasp);
+            // `in_contact(hand_f, &grasp, ε)`, from the distance at hand.
+            let touching = d2 < p.contact_threshold;
             let repeats = input.memory.releases(c.id).min(MAX_REPEATS);
-            let f = energy(
-                g,
-                d2,
-                in_contact(hand_f, &grasp, p.contact_threshold),
-                p.contact_scale,
-            ) * repeat_factor(p.repeat_cost, repeats);
+            let scale = repeat_factor(p.repeat_cost, repeats);
+            if let (true, false, Some((_, least, _))) = (clear_goals, touching, best) {
+                // Out of contact `f = g·exp(d²/σ²)·r ≥ g·(1 + d²/σ²)·r`: a
+                // part whose bound already exceeds the least energy so far
+                // loses to it below (the rank is the energy alone here), and
+                // needs no `exp`. The margin covers the bound's and `exp`'s
+                // rounding (a few ulps) many times over.
+                if g * (1.0 + d2 / p.contact_scale) * scale > least * (1.0 + BOUND_MARGIN) {
+                    continue;
+                }
+            }
+            let f = energy(g, d2, touching, p.contact_scale) * scale;
             let rank = if clear_goals {
                 (0, 0.0, f)
             } else {
@@ -1050,6 +1058,13 @@ fn clamped_turn(
     let m_sin = if turn_sin >= 0.0 { m_sin } else { -m_sin };
     (s0 * m_cos + c0 * m_sin, c0 * m_cos - s0 * m_sin)
 }
+
+/// Relative margin by which the selection's lower bound of a part's energy
+/// must exceed the least energy so far before the part is skipped without
+/// its `exp` ([`Planner::best`]). A part so skipped would have lost to the
+/// least anyway, so the selection is the same; the margin only has to exceed
+/// the rounding of the bound and of `exp`, about 1e-15 relative.
+const BOUND_MARGIN: f64 = 1e-9;
 
 /// The repeat cost `ρ^r` of a part let go of `r` times; `r = 0`, nearly
 /// every part every tick, without a call to `powf`.
@@ -2244,6 +2259,56 @@ mod tests {
 
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(256))]
+        /// The selection's lower bound (`BOUND_MARGIN`) skips only parts
+        /// that lose anyway: the part chosen is the argmin of the energy
+        /// `f = g·exp(d²/σ²)` (`g` in contact) over the parts that need work,
+        /// in whatever order the parts come.
+        #[test]
+        fn selection_is_the_energy_argmin_in_any_order(
+            parts in prop::collection::vec(
+                (prop::array::uniform2(-0.8..0.8f64), -3.0..3.0f64, prop::array::uniform2(-0.8..0.8f64)),
+                2..40,
+            ),
+            at in prop::array::uniform3(-0.8..0.8f64),
+            on_part in prop::option::of(0usize..40),
+        ) {
+            let p = planner();
+            let params = PlannerParams::default();
+            let comps: Vec<ComponentView> = parts
+                .iter()
+                .enumerate()
+                .map(|(i, (xy, yaw, goal))| {
+                    view(
+                        u16::try_from(i).unwrap_or(u16::MAX),
+                        table_pose(xy[0], xy[1], 0.021, *yaw),
+                        table_pose(goal[0], goal[1], 0.021, 0.0),
+                        None,
+                    )
+                })
+                .collect();
+            let h = match on_part.filter(|k| *k < comps.len()) {
+                Some(k) => HandView { pose: comps[k].pose, gripper_closed: false },
+                None => hand(at[0], at[1], 0.05 + 0.5 * at[2].abs()),
+            };
+            let hand_f = pose_feature(&h.pose);
+            let expected = comps
+                .iter()
+                .filter(|c| needs_work(c.goal_loss(), params.goal_threshold))
+                .map(|c| {
+                    let d2 = feature_distance_sq(&hand_f, &c.feature);
+                    let touching = in_contact(&hand_f, &c.feature, params.contact_threshold);
+                    (c.id, energy(c.goal_loss(), d2, touching, params.contact_scale))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(id, _)| id);
+            let mut reversed = comps.clone();
+            reversed.reverse();
+            for order in [&comps, &reversed] {
+                let out = tick(&p, &h, order, &[]);
+                prop_assert_eq!(out.sub_goal.component, expected);
+            }
+        }
+
         /// The log barrier with the fraction-to-boundary rule keeps a hand
         /// inside its set whatever it is drawn toward.
         #[test]

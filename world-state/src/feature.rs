@@ -120,6 +120,7 @@ pub fn feature_pose(feature: &Feature, fallback: &Isometry3<f64>) -> Isometry3<f
 
 /// Goal loss `g(c̃) = ‖c̃ − c̃*‖²₂`, equation `eq:goal`.
 #[must_use]
+#[inline]
 pub fn goal_loss(component: &Feature, goal: &Feature) -> f64 {
     (component - goal).norm_squared()
 }
@@ -134,6 +135,7 @@ pub fn goal_loss_gradient(component: &Feature, goal: &Feature) -> Feature {
 /// Squared feature distance `‖ã − b̃‖²₂`, the quantity the contact test of
 /// equation `eq:contact_dynamics` thresholds.
 #[must_use]
+#[inline]
 pub fn feature_distance_sq(a: &Feature, b: &Feature) -> f64 {
     (a - b).norm_squared()
 }
