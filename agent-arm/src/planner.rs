@@ -493,8 +493,7 @@ impl Planner {
                 continue;
             };
             let d2 = feature_distance_sq(hand_f, &grasp);
-            // `in_contact(hand_f, &grasp, ε)`, from the distance at hand.
-            let touching = d2 < p.contact_threshold;
+            let touching = in_contact(hand_f, &grasp, p.contact_threshold);
             let repeats = input.memory.releases(c.id).min(MAX_REPEATS);
             let scale = repeat_factor(p.repeat_cost, repeats);
             if let (true, false, Some((_, least, _))) = (clear_goals, touching, best) {

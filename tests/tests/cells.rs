@@ -44,6 +44,16 @@ struct Cell {
     prefix: String,
 }
 
+/// `kill -<signal> <pid>`; `what` names the process in the failure.
+fn send_signal(pid: u32, signal: &str, what: &str) {
+    let ok = Command::new("kill")
+        .arg(format!("-{signal}"))
+        .arg(pid.to_string())
+        .status()
+        .expect("kill");
+    assert!(ok.success(), "kill -{signal} {what}");
+}
+
 impl Cell {
     fn start(scenario: &str, seed: u64, extra: &[&str]) -> Self {
         Self::start_for(scenario, seed, 120, extra)
@@ -107,24 +117,13 @@ impl Cell {
     }
 
     fn signal(&self, process: &str, signal: &str) {
-        let pid = self.pid(process);
-        let ok = Command::new("kill")
-            .arg(format!("-{signal}"))
-            .arg(pid.to_string())
-            .status()
-            .expect("kill");
-        assert!(ok.success(), "kill -{signal} {process}");
+        send_signal(self.pid(process), signal, process);
     }
 
     /// Ask a lingering launcher to end the cell now (SIGTERM, as Ctrl-C would); `finish` then
     /// collects its result.
     fn stop(&self) {
-        let ok = Command::new("kill")
-            .arg("-TERM")
-            .arg(self.child.id().to_string())
-            .status()
-            .expect("kill");
-        assert!(ok.success(), "kill -TERM the launcher");
+        send_signal(self.child.id(), "TERM", "the launcher");
     }
 
     /// Wait for the launcher; returns (exit success, result.json).
