@@ -9,6 +9,14 @@
 //! measured pose; without a fresh hand state it publishes no target at all
 //! and the bridge's watchdog stops the arm.
 //!
+//! Standing aside: while the cell's e-stop is engaged ([`bus::EStopLatch`]),
+//! or (unless `--require-bridge-ready=false`) while its bridge's ready token
+//! `<prefix>/alive/ready/<arm>` is absent, the arm publishes nothing at all:
+//! no sub-goal and no hand target (its bridge holds the arm). Its peers stop
+//! seeing its sub-goals and, after `runtime.peer_stale_ms`, take over its
+//! workspace as for a killed arm. When it may take part again it plans only
+//! on inputs stamped since ([`Gate`]).
+//!
 //! Latency: the arm plans in the snapshot subscriber's callback, on the
 //! zenoh thread that received the snapshot, and publishes from there (no
 //! hand-over to another thread); a timer plans only when snapshots stop or
@@ -22,7 +30,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    HandStateMsg, HandTarget, Keys, Node, Role, SubGoalMsg, TypedPublisher, WirePose, WorldSnapshot,
+    EStopLatch, HandStateMsg, HandTarget, Keys, Node, Role, SubGoalMsg, TypedPublisher, WirePose,
+    WorldSnapshot,
 };
 use clap::Parser;
 use world_state::{ArmId, ArmSpec, ComponentId, ComponentState, RuntimeParams, Scenario};
@@ -45,9 +54,84 @@ pub struct Args {
     /// Scenario file (TOML).
     #[arg(long)]
     pub scenario: PathBuf,
+    /// Plan only while the arm's bridge declares its ready token
+    /// `<prefix>/alive/ready/<arm>` (it drives the arm, not held); without
+    /// it, stand aside as under the e-stop (the default).
+    /// `--require-bridge-ready=false` plans whether the token is there or
+    /// not (a bridge of its own that declares none).
+    #[arg(long, value_name = "BOOL", default_value_t = true, num_args = 0..=1,
+          default_missing_value = "true", action = clap::ArgAction::Set)]
+    pub require_bridge_ready: bool,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
+}
+
+/// The `hold_reason` of an arm standing aside while its bridge's ready
+/// token is absent.
+pub const BRIDGE_NOT_READY: &str = "bridge not ready";
+
+/// Whether an arm takes part in the cell on a tick ([`Gate::decide`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Participation {
+    /// It stands aside: publishes no sub-goal and no hand target. Why (its
+    /// status `hold_reason`).
+    Aside(String),
+    /// It takes part again after standing aside, this tick: plan from fresh
+    /// state ([`Gate::admits`]).
+    Resumed,
+    /// It takes part, as on the tick before.
+    TakingPart,
+}
+
+/// Whether an arm takes part in the cell, free of I/O: it stands aside while
+/// the e-stop is engaged or its bridge is not ready, and afterwards plans
+/// only on inputs stamped at or after the moment it resumed, so nothing it
+/// received while aside is acted on.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Gate {
+    aside: Option<String>,
+    resumed_us: u64,
+}
+
+impl Gate {
+    /// Decide a tick at `now_us` (µs since the Unix epoch) from the e-stop
+    /// the arm's latch holds and whether its bridge is ready (its token is
+    /// present, or not required). The e-stop's reason comes first.
+    pub fn decide(
+        &mut self,
+        estop: &bus::EStopState,
+        bridge_ready: bool,
+        now_us: u64,
+    ) -> Participation {
+        let reason = if estop.engaged {
+            Some(format!(
+                "e-stop engaged by {}",
+                estop.by.as_deref().unwrap_or("unknown")
+            ))
+        } else if bridge_ready {
+            None
+        } else {
+            Some(BRIDGE_NOT_READY.to_owned())
+        };
+        let was_aside = self.aside.is_some();
+        self.aside.clone_from(&reason);
+        match reason {
+            Some(why) => Participation::Aside(why),
+            None if was_aside => {
+                self.resumed_us = now_us;
+                Participation::Resumed
+            }
+            None => Participation::TakingPart,
+        }
+    }
+
+    /// Whether an input stamped `stamp_us` may be planned on: it was stamped
+    /// at or after the arm last resumed.
+    #[must_use]
+    pub fn admits(&self, stamp_us: u64) -> bool {
+        stamp_us >= self.resumed_us
+    }
 }
 
 /// Why a snapshot cannot be planned on ([`views_from_snapshot`]).
@@ -212,6 +296,15 @@ struct Agent {
     pending: bool,
     /// The `hold_reason` last put in the status (`None`: planning).
     hold_reason: Option<String>,
+    /// The cell's e-stop, as this process latches it.
+    estop: EStopLatch,
+    /// Standing aside (e-stop, bridge not ready) and resuming.
+    gate: Gate,
+    /// The bridge's ready token is present.
+    bridge_ready: bool,
+    /// Stand aside while the bridge's ready token is absent.
+    require_bridge_ready: bool,
+    ready: Subscriber<FifoChannelHandler<Sample>>,
     own_state: Subscriber<RingChannelHandler<Sample>>,
     subgoals: Subscriber<FifoChannelHandler<Sample>>,
     alive: Subscriber<FifoChannelHandler<Sample>>,
@@ -247,6 +340,14 @@ impl Agent {
 
     /// Take in what arrived on the other keys since the last step.
     fn drain_inputs(&mut self) {
+        while let Ok(Some(token)) = self.ready.try_recv() {
+            let ready = token.kind() == SampleKind::Put;
+            if ready != self.bridge_ready {
+                self.bridge_ready = ready;
+                self.node
+                    .set_field("bridge_ready", serde_json::json!(ready));
+            }
+        }
         while let Ok(Some(token)) = self.alive.try_recv() {
             let name = Keys::segment_from_end(token.key_expr().as_str(), 0).unwrap_or("");
             if let Some(id) = self.arm_ids.get(name) {
@@ -286,7 +387,26 @@ impl Agent {
         self.last_plan = Some(Instant::now());
         self.drain_inputs();
         let now = bus::now_us();
+        let estop = self.estop.poll();
+        let ready = self.bridge_ready || !self.require_bridge_ready;
+        match self.gate.decide(&estop, ready, now) {
+            Participation::Aside(why) => {
+                self.stand_aside(why);
+                return;
+            }
+            Participation::Resumed => {
+                tracing::info!("taking part again, on inputs from now on");
+                // The peers have dropped what they last saw of this arm.
+                self.published = None;
+            }
+            Participation::TakingPart => {}
+        }
         let fresh = |stamp: u64, limit_ms: u64| now.saturating_sub(stamp) <= limit_ms * 1000;
+        // Its own inputs also from since it resumed (its peers' sub-goals
+        // only by their age: they never stopped).
+        let gate = &self.gate;
+        let fresh_input =
+            |stamp: u64| fresh(stamp, self.runtime.input_stale_ms) && gate.admits(stamp);
         // Peers: alive, and their sub-goal stamps fresh (a stopped process
         // keeps its zenoh link for ~10 s; its stamps stop at once).
         self.peers.clear();
@@ -323,28 +443,24 @@ impl Agent {
         self.node
             .set_field("taking_over", serde_json::json!(taking_over));
 
-        let hand = self
-            .hand
-            .as_ref()
-            .filter(|h| fresh(h.stamp_us, self.runtime.input_stale_ms));
+        let hand = self.hand.as_ref().filter(|h| fresh_input(h.stamp_us));
         let hand_pose = hand.and_then(|h| h.pose.to_isometry("hand").ok());
         let snapshot_fresh = self
             .snapshot
             .as_ref()
-            .is_some_and(|s| fresh(s.stamp_us, self.runtime.input_stale_ms));
+            .is_some_and(|s| fresh_input(s.stamp_us));
         let views = planning_inputs(
             hand_pose.is_some(),
             self.snapshot.as_ref(),
             snapshot_fresh,
             &self.component_names,
         );
-        let reason = views.as_ref().err().cloned();
+        update_hold_reason(
+            &self.node,
+            &mut self.hold_reason,
+            views.as_ref().err().cloned(),
+        );
         let views = views.ok();
-        if reason != self.hold_reason {
-            self.node
-                .set_field("hold_reason", serde_json::json!(reason));
-            self.hold_reason = reason;
-        }
         self.seq += 1;
         let snapshot_seq = self.snapshot.as_ref().map_or(0, |s| s.seq);
         let (sub, target) = match (hand_pose, hand, views) {
@@ -422,6 +538,17 @@ impl Agent {
         self.report(&msg, workspace);
     }
 
+    /// A tick aside: publish nothing (the bridge holds the arm), say why.
+    fn stand_aside(&mut self, why: String) {
+        self.node.count("stood_aside");
+        if self.hold_reason.as_ref() != Some(&why) {
+            tracing::warn!("standing aside: {why}");
+            self.node
+                .set_field("sub_goal", sub_goal_json(None, Phase::Hold, 0.0, false));
+        }
+        update_hold_reason(&self.node, &mut self.hold_reason, Some(why));
+    }
+
     /// The arm's part of its JSON status.
     fn report(&self, sub: &SubGoalMsg, workspace: WorkspaceInUse) {
         let component = sub
@@ -429,12 +556,7 @@ impl Agent {
             .and_then(|c| self.component_names.get(usize::from(c)));
         self.node.set_field(
             "sub_goal",
-            serde_json::json!({
-                "component": component,
-                "phase": sub.phase.as_str(),
-                "energy": sub.energy,
-                "holding": sub.holding,
-            }),
+            sub_goal_json(component, sub.phase, sub.energy, sub.holding),
         );
         self.node
             .set_field("peers", serde_json::json!(self.peers.len()));
@@ -447,6 +569,30 @@ impl Agent {
             }),
         );
     }
+}
+
+/// Put `reason` in `node`'s status as `hold_reason` when it differs from
+/// the one `held` there.
+fn update_hold_reason(node: &Node, held: &mut Option<String>, reason: Option<String>) {
+    if reason != *held {
+        node.set_field("hold_reason", serde_json::json!(reason));
+        *held = reason;
+    }
+}
+
+/// An arm's status field `sub_goal`.
+fn sub_goal_json(
+    component: Option<&String>,
+    phase: Phase,
+    energy: f64,
+    holding: bool,
+) -> serde_json::Value {
+    serde_json::json!({
+        "component": component,
+        "phase": phase.as_str(),
+        "energy": energy,
+        "holding": holding,
+    })
 }
 
 /// Run the agent until the launcher goes or the process is stopped.
@@ -464,6 +610,14 @@ pub async fn run(args: Args) -> Result<()> {
     let session = node.session().clone();
     let err = |e: zenoh::Error| anyhow::anyhow!("subscribe: {e}");
     let period = args.bus.period(scenario.runtime.tick_hz);
+    let estop = EStopLatch::open(&node)
+        .await
+        .context("latching the e-stop")?;
+    node.set_field("bridge_ready", serde_json::json!(false));
+    node.set_field(
+        "bridge_ready_required",
+        serde_json::json!(args.require_bridge_ready),
+    );
     let agent = Agent {
         node: Arc::clone(&node),
         planner: Planner::for_scenario(&arm, &scenario),
@@ -494,6 +648,17 @@ pub async fn run(args: Args) -> Result<()> {
         // Differs from every reason and from planning: the first tick
         // puts the field in the status.
         hold_reason: Some(String::new()),
+        estop,
+        gate: Gate::default(),
+        bridge_ready: false,
+        require_bridge_ready: args.require_bridge_ready,
+        ready: session
+            .liveliness()
+            .declare_subscriber(keys.arm_ready(&arm.name))
+            .history(true)
+            .with(FifoChannel::new(16))
+            .await
+            .map_err(err)?,
         own_state: session
             .declare_subscriber(keys.arm_state(&arm.name))
             .with(RingChannel::new(1))
@@ -574,6 +739,72 @@ mod tests {
                 })
                 .collect(),
         }
+    }
+
+    fn estop(engaged: bool) -> bus::EStopState {
+        bus::EStopState {
+            engaged,
+            since_us: Some(10),
+            by: Some("ops@cell".into()),
+            changed: false,
+        }
+    }
+
+    #[test]
+    fn an_arm_stands_aside_under_the_estop_first_then_without_its_bridge() {
+        let mut gate = Gate::default();
+        // Never seen an e-stop, bridge ready: takes part, on any input.
+        assert_eq!(
+            gate.decide(&bus::EStopState::default(), true, 100),
+            Participation::TakingPart
+        );
+        assert!(gate.admits(0));
+        let engaged = Participation::Aside("e-stop engaged by ops@cell".into());
+        assert_eq!(gate.decide(&estop(true), true, 200), engaged);
+        // Both: the e-stop is named.
+        assert_eq!(gate.decide(&estop(true), false, 300), engaged);
+        // Released, bridge still not ready.
+        assert_eq!(
+            gate.decide(&estop(false), false, 400),
+            Participation::Aside(BRIDGE_NOT_READY.into())
+        );
+        assert_eq!(BRIDGE_NOT_READY, "bridge not ready");
+        // Ready again: resumes once, on inputs from then on only.
+        assert_eq!(
+            gate.decide(&estop(false), true, 500),
+            Participation::Resumed
+        );
+        assert!(!gate.admits(499), "a hand state from before the resume");
+        assert!(gate.admits(500));
+        assert_eq!(
+            gate.decide(&estop(false), true, 600),
+            Participation::TakingPart
+        );
+        assert!(!gate.admits(499) && gate.admits(600));
+        // Aside from the start (no token yet), then ready.
+        let mut fresh = Gate::default();
+        assert_eq!(
+            fresh.decide(&bus::EStopState::default(), false, 50),
+            Participation::Aside(BRIDGE_NOT_READY.into())
+        );
+        assert_eq!(
+            fresh.decide(&bus::EStopState::default(), true, 70),
+            Participation::Resumed
+        );
+        assert!(!fresh.admits(60));
+    }
+
+    #[test]
+    fn the_bridge_ready_requirement_is_on_unless_turned_off() {
+        let parse = |extra: &[&str]| {
+            let base = ["agent-arm", "--arm", "left", "--scenario", "s.toml"];
+            Args::try_parse_from(base.iter().chain(extra)).map(|a| a.require_bridge_ready)
+        };
+        assert_eq!(parse(&[]).ok(), Some(true));
+        assert_eq!(parse(&["--require-bridge-ready"]).ok(), Some(true));
+        assert_eq!(parse(&["--require-bridge-ready=false"]).ok(), Some(false));
+        assert_eq!(parse(&["--require-bridge-ready", "true"]).ok(), Some(true));
+        assert!(parse(&["--require-bridge-ready=maybe"]).is_err());
     }
 
     #[test]

@@ -222,6 +222,12 @@ impl Keys {
         format!("{}/alive/{}/*", self.prefix, role.as_str())
     }
 
+    /// `<prefix>/alive/**`: every liveliness token of the cell.
+    #[must_use]
+    pub fn alive_all(&self) -> String {
+        format!("{}/alive/**", self.prefix)
+    }
+
     /// `<prefix>/status/<role>/<name>`: JSON status queryable.
     #[must_use]
     pub fn status(&self, role: Role, name: &str) -> String {
@@ -232,6 +238,56 @@ impl Keys {
     #[must_use]
     pub fn all_statuses(&self) -> String {
         format!("{}/status/**", self.prefix)
+    }
+
+    /// `<prefix>/estop`: the cell's e-stop ([`crate::EStopMsg`]), engaged or
+    /// reset, latched by every [`crate::estop::EStopLatch`].
+    #[must_use]
+    pub fn estop(&self) -> String {
+        format!("{}/estop", self.prefix)
+    }
+
+    /// `<prefix>/estop/latch/<role>/<name>`: the queryable of one latch
+    /// holder, replying the latest [`crate::EStopMsg`] it holds (nothing when
+    /// it has seen none).
+    #[must_use]
+    pub fn estop_latch(&self, role: Role, name: &str) -> String {
+        format!("{}/estop/latch/{}/{name}", self.prefix, role.as_str())
+    }
+
+    /// `<prefix>/estop/latch/**`: every latch holder's queryable.
+    #[must_use]
+    pub fn all_estop_latches(&self) -> String {
+        format!("{}/estop/latch/**", self.prefix)
+    }
+
+    /// The latch key of the process whose liveliness token is `alive_key`
+    /// (`<prefix>/alive/<role>/<name>` → `<prefix>/estop/latch/<role>/<name>`);
+    /// `None` for a key of another prefix or shape.
+    #[must_use]
+    pub fn estop_latch_of_alive(&self, alive_key: &str) -> Option<String> {
+        let rest = alive_key
+            .strip_prefix(self.prefix.as_str())?
+            .strip_prefix("/alive/")?;
+        let (role, name) = rest.split_once('/')?;
+        (valid_segment(role) && valid_segment(name))
+            .then(|| format!("{}/estop/latch/{role}/{name}", self.prefix))
+    }
+
+    /// `<prefix>/alive/ready/<arm>`: liveliness token the arm's bridge
+    /// declares while it drives its arm (undeclared while it holds it, for
+    /// any reason).
+    #[must_use]
+    pub fn arm_ready(&self, arm: &str) -> String {
+        format!("{}/alive/ready/{arm}", self.prefix)
+    }
+
+    /// `<prefix>/arm/<arm>/fault-reset`: the bridge's queryable that asks
+    /// the arm's controller to reset a fault; it replies
+    /// [`crate::FaultResetReply`] as JSON.
+    #[must_use]
+    pub fn arm_fault_reset(&self, arm: &str) -> String {
+        format!("{}/arm/{arm}/fault-reset", self.prefix)
     }
 
     /// The last segment of a key, e.g. the arm name of
@@ -262,6 +318,21 @@ mod tests {
             k.status(Role::WorldState, "main"),
             "bgbg/status/world-state/main"
         );
+        assert_eq!(k.estop(), "bgbg/estop");
+        assert_eq!(
+            k.estop_latch(Role::Arm, "left"),
+            "bgbg/estop/latch/arm/left"
+        );
+        assert_eq!(k.all_estop_latches(), "bgbg/estop/latch/**");
+        assert_eq!(k.arm_ready("left"), "bgbg/alive/ready/left");
+        assert_eq!(
+            k.estop_latch_of_alive("bgbg/alive/world-state/main")
+                .as_deref(),
+            Some("bgbg/estop/latch/world-state/main")
+        );
+        assert_eq!(k.estop_latch_of_alive("other/alive/arm/left"), None);
+        assert_eq!(k.estop_latch_of_alive("bgbg/alive/arm/left/x"), None);
+        assert_eq!(k.arm_fault_reset("left"), "bgbg/arm/left/fault-reset");
         assert_eq!(
             Keys::segment_from_end("bgbg/arm/left/subgoal", 1),
             Some("left")

@@ -4,16 +4,18 @@
 
 pub mod cli;
 pub mod codec;
+pub mod estop;
 pub mod keys;
 pub mod messages;
 pub mod node;
 pub mod session;
 
 pub use codec::{decode, encode, DecodeError, EncodeError, MAX_PAYLOAD};
+pub use estop::{EStopLatch, EStopState};
 pub use keys::{KeyError, Keys, Role, DEFAULT_PREFIX};
 pub use messages::*;
-pub use node::{Node, NodeError, StatusReport, TypedPublisher};
-pub use session::{encoding_of, qos_for, BusConfig, Qos, Stream, DEFAULT_HUB};
+pub use node::{Node, NodeError, NodeStatus, StatusReport, TypedPublisher};
+pub use session::{ask_all, encoding_of, qos_for, BusConfig, Qos, Stream, DEFAULT_HUB};
 
 /// Wall-clock microseconds since the Unix epoch (the stamp of every message).
 #[must_use]

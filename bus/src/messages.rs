@@ -23,6 +23,9 @@ pub enum Invalid {
     /// A quaternion that is far from unit length.
     #[error("{0} is not a rotation (quaternion norm far from 1)")]
     NotARotation(&'static str),
+    /// Text longer than its limit or with control characters.
+    #[error("{0} is too long or not printable text")]
+    NotPrintable(&'static str),
 }
 
 /// A pose on the wire: position (m) and unit quaternion `(w, x, y, z)`.
@@ -548,6 +551,52 @@ impl Message for ComponentPoses {
     }
 }
 
+/// Longest [`EStopMsg::by`], bytes.
+pub const MAX_ESTOP_BY: usize = 64;
+
+/// `<prefix>/estop`: the cell's e-stop, engaged or reset by an operator
+/// (`bgbg estop`). Every [`crate::estop::EStopLatch`] holds the newest one it
+/// has seen: a message applies only if its `stamp_us` is not older than the
+/// one held, so a delayed reset cannot release a newer engage.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EStopMsg {
+    /// Per-sender sequence number.
+    pub seq: u64,
+    /// When the operator acted, µs since the Unix epoch: the order of e-stop
+    /// messages.
+    pub stamp_us: u64,
+    /// Engaged (`true`) or reset (`false`).
+    pub engaged: bool,
+    /// Who acted (`user@host`): at most [`MAX_ESTOP_BY`] bytes, printable.
+    pub by: String,
+}
+
+impl Message for EStopMsg {
+    const KIND: u16 = 11;
+    const NAME: &'static str = "bgbg.EStop";
+    const STREAM: Stream = Stream::Safety;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.by.len() > MAX_ESTOP_BY || self.by.chars().any(char::is_control) {
+            return Err(Invalid::NotPrintable("e-stop by"));
+        }
+        Ok(())
+    }
+}
+
+/// The JSON reply of a bridge's fault-reset queryable
+/// (`<prefix>/arm/<arm>/fault-reset`, [`crate::Keys::arm_fault_reset`]):
+/// whether the controller's fault reset succeeded, and what it said.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FaultResetReply {
+    /// The controller reset its fault.
+    pub success: bool,
+    /// The controller's or the bridge's words on it.
+    pub message: String,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -657,6 +706,42 @@ mod tests {
     }
 
     #[test]
+    fn an_estop_names_who_in_printable_text_of_at_most_64_bytes() {
+        let m = EStopMsg {
+            seq: 1,
+            stamp_us: 1_700_000_000_000_000,
+            engaged: true,
+            by: "ops@cell-1".into(),
+        };
+        let bytes = crate::encode(&m).expect("encode");
+        assert_eq!(crate::codec::peek_kind(&bytes), Some(EStopMsg::KIND));
+        assert_eq!(crate::decode::<EStopMsg>(&bytes).expect("decode"), m);
+        let with = |by: &str| EStopMsg {
+            by: by.into(),
+            ..m.clone()
+        };
+        assert!(with(&"x".repeat(MAX_ESTOP_BY)).validate().is_ok());
+        assert!(with("").validate().is_ok());
+        for bad in [
+            "x".repeat(MAX_ESTOP_BY + 1),
+            "a\nb".into(),
+            "\u{1b}[31m".into(),
+        ] {
+            let bytes = crate::encode(&with(&bad)).expect("encode");
+            assert_eq!(
+                crate::decode::<EStopMsg>(&bytes),
+                Err(crate::DecodeError::Invalid(Invalid::NotPrintable(
+                    "e-stop by"
+                ))),
+                "{bad:?}"
+            );
+        }
+        let reply: FaultResetReply =
+            serde_json::from_str(r#"{"success": false, "message": "no fault"}"#).expect("json");
+        assert!(!reply.success);
+    }
+
+    #[test]
     fn every_message_kind_is_its_own() {
         let kinds = [
             WorldSnapshot::KIND,
@@ -669,6 +754,7 @@ mod tests {
             JointStateMsg::KIND,
             Frame::KIND,
             HeadAngles::KIND,
+            EStopMsg::KIND,
         ];
         let unique: std::collections::BTreeSet<u16> = kinds.iter().copied().collect();
         assert_eq!(unique.len(), kinds.len());

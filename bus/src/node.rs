@@ -65,6 +65,109 @@ pub struct StatusReport {
     pub fields: BTreeMap<String, serde_json::Value>,
 }
 
+/// A process's status report as it is being kept: counters, role-specific
+/// fields and the last error. Cheap to clone: a handle that a subscriber's
+/// or a queryable's callback keeps to report through its node
+/// ([`Node::status`]).
+#[derive(Debug, Clone, Default)]
+pub struct NodeStatus {
+    state: Arc<Mutex<StatusState>>,
+}
+
+impl NodeStatus {
+    fn with<R>(&self, f: impl FnOnce(&mut StatusState) -> R) -> R {
+        let mut st = self
+            .state
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        f(&mut st)
+    }
+
+    /// Add one to a status counter.
+    pub fn count(&self, counter: &str) {
+        self.with(|st| *st.counters.entry(counter.to_owned()).or_default() += 1);
+    }
+
+    /// A status counter's value.
+    #[must_use]
+    pub fn counter(&self, counter: &str) -> u64 {
+        self.with(|st| st.counters.get(counter).copied().unwrap_or(0))
+    }
+
+    /// Set a role-specific status field.
+    pub fn set_field(&self, key: &str, value: serde_json::Value) {
+        self.with(|st| {
+            st.fields.insert(key.to_owned(), value);
+        });
+    }
+
+    /// A role-specific status field's value.
+    #[must_use]
+    pub fn field(&self, key: &str) -> Option<serde_json::Value> {
+        self.with(|st| st.fields.get(key).cloned())
+    }
+
+    /// Record an error for the status report and the log.
+    pub fn set_error(&self, message: impl Into<String>) {
+        let message = message.into();
+        tracing::warn!("{message}");
+        self.with(|st| st.last_error = Some(message));
+    }
+
+    /// Decode a payload that came on `key` as `M`. A bad payload is dropped:
+    /// counted under `dropped_bad_sample`, remembered as the last error, and
+    /// logged at most once per interval.
+    pub fn decode_payload<M: Message>(&self, key: &str, bytes: &[u8]) -> Option<M> {
+        match decode::<M>(bytes) {
+            Ok(m) => {
+                self.count("received");
+                Some(m)
+            }
+            Err(e) => {
+                self.bad_sample(key, &e);
+                None
+            }
+        }
+    }
+
+    /// [`NodeStatus::decode_payload`] of a sample.
+    pub fn decode_sample<M: Message>(&self, sample: &Sample) -> Option<M> {
+        self.decode_payload(sample.key_expr().as_str(), &sample.payload().to_bytes())
+    }
+
+    fn bad_sample(&self, key: &str, error: &DecodeError) {
+        let message = format!("dropped a bad sample on {key}: {error}");
+        let log = self.with(|st| {
+            *st.counters
+                .entry("dropped_bad_sample".to_owned())
+                .or_default() += 1;
+            st.last_error = Some(message.clone());
+            let due = st
+                .last_bad_log
+                .is_none_or(|t| t.elapsed() >= BAD_SAMPLE_LOG_INTERVAL);
+            if due {
+                st.last_bad_log = Some(Instant::now());
+            }
+            due
+        });
+        if log {
+            tracing::warn!("{message} (further ones counted in status)");
+        }
+    }
+
+    fn report(&self, role: &str, name: &str, started: Instant) -> StatusReport {
+        self.with(|st| StatusReport {
+            role: role.to_owned(),
+            name: name.to_owned(),
+            version: env!("CARGO_PKG_VERSION").to_owned(),
+            uptime_s: started.elapsed().as_secs_f64(),
+            counters: st.counters.clone(),
+            last_error: st.last_error.clone(),
+            fields: st.fields.clone(),
+        })
+    }
+}
+
 /// One process on the bus.
 pub struct Node {
     session: Session,
@@ -72,7 +175,7 @@ pub struct Node {
     role: Role,
     name: String,
     started: Instant,
-    status: Arc<Mutex<StatusState>>,
+    status: NodeStatus,
     _token: LivelinessToken,
 }
 
@@ -105,31 +208,18 @@ impl Node {
             .declare_token(keys.alive(role, name))
             .await
             .map_err(zerr)?;
-        let status = Arc::new(Mutex::new(StatusState::default()));
+        let status = NodeStatus::default();
         let started = Instant::now();
         let queryable = session
             .declare_queryable(keys.status(role, name))
             .await
             .map_err(zerr)?;
-        let report_status = Arc::clone(&status);
+        let report_status = status.clone();
         let (role_s, name_s) = (role.as_str().to_owned(), name.to_owned());
         let own_key = keys.status(role, name);
         tokio::spawn(async move {
             while let Ok(query) = queryable.recv_async().await {
-                let report = {
-                    let st = report_status
-                        .lock()
-                        .unwrap_or_else(std::sync::PoisonError::into_inner);
-                    StatusReport {
-                        role: role_s.clone(),
-                        name: name_s.clone(),
-                        version: env!("CARGO_PKG_VERSION").to_owned(),
-                        uptime_s: started.elapsed().as_secs_f64(),
-                        counters: st.counters.clone(),
-                        last_error: st.last_error.clone(),
-                        fields: st.fields.clone(),
-                    }
-                };
+                let report = report_status.report(&role_s, &name_s, started);
                 let json = serde_json::to_string(&report).unwrap_or_else(|_| "{}".to_owned());
                 // Reply on our own key, not the query's (it may be a
                 // wildcard), so replies of different processes stay apart.
@@ -177,74 +267,38 @@ impl Node {
         self.started.elapsed()
     }
 
-    fn with_status<R>(&self, f: impl FnOnce(&mut StatusState) -> R) -> R {
-        let mut st = self
-            .status
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        f(&mut st)
+    /// The node's status report, as a handle callbacks can keep.
+    #[must_use]
+    pub fn status(&self) -> &NodeStatus {
+        &self.status
     }
 
-    /// Add one to a status counter.
+    /// Add one to a status counter ([`NodeStatus::count`]).
     pub fn count(&self, counter: &str) {
-        self.with_status(|st| *st.counters.entry(counter.to_owned()).or_default() += 1);
+        self.status.count(counter);
     }
 
-    /// A status counter's value.
+    /// A status counter's value ([`NodeStatus::counter`]).
     #[must_use]
     pub fn counter(&self, counter: &str) -> u64 {
-        self.with_status(|st| st.counters.get(counter).copied().unwrap_or(0))
+        self.status.counter(counter)
     }
 
-    /// Set a role-specific status field.
+    /// Set a role-specific status field ([`NodeStatus::set_field`]).
     pub fn set_field(&self, key: &str, value: serde_json::Value) {
-        self.with_status(|st| {
-            st.fields.insert(key.to_owned(), value);
-        });
+        self.status.set_field(key, value);
     }
 
-    /// Record an error for the status report and the log.
+    /// Record an error for the status report and the log
+    /// ([`NodeStatus::set_error`]).
     pub fn set_error(&self, message: impl Into<String>) {
-        let message = message.into();
-        tracing::warn!("{message}");
-        self.with_status(|st| st.last_error = Some(message));
+        self.status.set_error(message);
     }
 
-    /// Decode a sample as `M`. A bad sample is dropped: counted under
-    /// `dropped_bad_sample`, remembered as the last error, and logged at most
-    /// once per interval.
+    /// Decode a sample as `M`; a bad one is dropped and counted
+    /// ([`NodeStatus::decode_sample`]).
     pub fn decode_sample<M: Message>(&self, sample: &Sample) -> Option<M> {
-        let bytes = sample.payload().to_bytes();
-        match decode::<M>(&bytes) {
-            Ok(m) => {
-                self.count("received");
-                Some(m)
-            }
-            Err(e) => {
-                self.bad_sample(sample.key_expr().as_str(), &e);
-                None
-            }
-        }
-    }
-
-    fn bad_sample(&self, key: &str, error: &DecodeError) {
-        let message = format!("dropped a bad sample on {key}: {error}");
-        let log = self.with_status(|st| {
-            *st.counters
-                .entry("dropped_bad_sample".to_owned())
-                .or_default() += 1;
-            st.last_error = Some(message.clone());
-            let due = st
-                .last_bad_log
-                .is_none_or(|t| t.elapsed() >= BAD_SAMPLE_LOG_INTERVAL);
-            if due {
-                st.last_bad_log = Some(Instant::now());
-            }
-            due
-        });
-        if log {
-            tracing::warn!("{message} (further ones counted in status)");
-        }
+        self.status.decode_sample(sample)
     }
 
     /// Declare a publisher for `M` on `key` with the QoS of its stream

@@ -103,6 +103,32 @@ pub fn encoding_of<M: Message>() -> Encoding {
     ))
 }
 
+/// Ask every queryable matching `key` (all of them, each reply kept: no
+/// consolidation) and collect the samples of their successful replies,
+/// waiting at most `timeout`.
+///
+/// # Errors
+/// The query could not be sent.
+pub async fn ask_all(
+    session: &zenoh::Session,
+    key: &str,
+    timeout: std::time::Duration,
+) -> Result<Vec<zenoh::sample::Sample>, zenoh::Error> {
+    let replies = session
+        .get(key)
+        .target(zenoh::query::QueryTarget::All)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout)
+        .await?;
+    let mut out = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.into_result() {
+            out.push(sample);
+        }
+    }
+    Ok(out)
+}
+
 /// Quality of service of a publisher, chosen per key (see `docs/bus.md`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
@@ -134,6 +160,8 @@ pub enum Stream {
     Frames,
     /// Progress: background priority, every sample kept.
     Progress,
+    /// The e-stop: real-time priority, express, every sample kept.
+    Safety,
 }
 
 /// The QoS of each stream.
@@ -150,6 +178,7 @@ pub fn qos_for(stream: Stream) -> Qos {
         Stream::Detections => (Priority::DataHigh, CongestionControl::Drop, false),
         Stream::Frames => (Priority::DataLow, CongestionControl::Drop, false),
         Stream::Progress => (Priority::Background, CongestionControl::Block, false),
+        Stream::Safety => (Priority::RealTime, CongestionControl::Block, true),
     };
     Qos {
         priority,

@@ -427,6 +427,9 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
                 &args.hub,
                 "--speed",
                 &speed,
+                // This benchmark plays the bridges itself and declares no
+                // ready token.
+                "--require-bridge-ready=false",
             ]
             .map(str::to_owned)
             .to_vec()

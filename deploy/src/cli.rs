@@ -19,9 +19,12 @@ use crate::report::{
 /// complete.
 pub const EXIT_NOT_ASSEMBLED: u8 = 3;
 
-/// BGBG: decentralised gradient-based planning for bimanual assembly.
+/// BGBG: decentralised gradient-based planning for bimanual assembly. Simulated runs and the
+/// paper's benchmarks in one process; a multi-process cell (`launch`) and the tools of a running
+/// cell: `status`, `spy`, `record`, the latched e-stop (`estop`, `estop --reset`) and an arm's
+/// `fault-reset`.
 #[derive(Debug, Parser)]
-#[command(name = "bgbg", version, about, long_about = None)]
+#[command(name = "bgbg", version, long_about = None)]
 pub struct Cli {
     /// What to do.
     #[command(subcommand)]
@@ -40,8 +43,14 @@ pub enum Command {
     Launch(crate::launch::LaunchArgs),
     /// Print decoded samples of a running cell.
     Spy(crate::spy::SpyArgs),
-    /// Print every process's JSON status.
+    /// Print every process's JSON status (with the e-stop each latch holder has, `estop`).
     Status(crate::spy::StatusArgs),
+    /// Engage the running cell's latched e-stop, or release it with `--reset`, and confirm that
+    /// every latch holder has it (`docs/deploy.md`).
+    #[command(name = "estop")]
+    EStop(crate::estop::EStopArgs),
+    /// Ask an arm's bridge to reset its controller's fault (`docs/deploy.md`).
+    FaultReset(crate::fault_reset::FaultResetArgs),
     /// Record a cell's bus to an MCAP file until SIGINT or SIGTERM (`docs/recording.md`).
     Record(crate::record::RecordArgs),
     /// What an MCAP recording holds: counts per key, time spans, gaps, decode errors.
@@ -259,6 +268,14 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::spy::status(&args))?;
             Ok(ExitCode::SUCCESS)
+        }
+        Command::EStop(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::estop::estop(&args))
+        }
+        Command::FaultReset(args) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::fault_reset::fault_reset(&args))
         }
         Command::Record(args) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use bus::{decode, BusConfig, ComponentPoses, Keys};
+use bus::{decode, ComponentPoses, Keys};
 use world_state::Scenario;
 
 /// Options of `bgbg goals record`.
@@ -36,13 +36,7 @@ pub struct RecordArgs {
 pub async fn record(args: &RecordArgs) -> Result<()> {
     let scenario = Scenario::load(&args.scenario)?;
     let keys = Keys::new(&args.prefix)?;
-    let session = zenoh::open(
-        BusConfig::tool(&args.hub)
-            .to_zenoh()
-            .map_err(anyhow::Error::msg)?,
-    )
-    .await
-    .map_err(|e| anyhow::anyhow!("cannot reach the cell at {}: {e}", args.hub))?;
+    let session = crate::spy::tool_session(&args.hub).await?;
     let sub = session
         .declare_subscriber(keys.tags_components())
         .await

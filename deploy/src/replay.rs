@@ -12,7 +12,8 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use bus::{now_us, qos_for, BusConfig, Keys, Node, Role};
+use bus::codec::peek_kind;
+use bus::{now_us, qos_for, BusConfig, EStopMsg, Keys, Message, Node, Role};
 use zenoh::key_expr::KeyExpr;
 
 use crate::record::{RecordError, JSON_PREFIX};
@@ -81,7 +82,9 @@ pub struct Replayed {
 /// The messages of a recording (`bytes` of an MCAP file) to replay: those
 /// of the channels of payloads as sent whose key intersects one of `keys`
 /// (every one when `keys` is empty), in `log_time` order (recording order
-/// among equal times).
+/// among equal times). E-stop messages ([`EStopMsg`]) are never replayed:
+/// engaging or releasing a live cell's e-stop is an operator's act
+/// (`bgbg estop`), and a restamped old reset would release it.
 ///
 /// # Errors
 /// Not an MCAP file. A file that breaks off (a killed recorder) gives its
@@ -97,6 +100,9 @@ pub fn plan(bytes: &[u8], keys: &[KeyExpr<'_>]) -> Result<Vec<Replayed>, RecordE
         let Ok(m) = message else { break };
         let channel = &m.channel;
         if channel.message_encoding == "json" && channel.topic.starts_with(JSON_PREFIX) {
+            continue;
+        }
+        if peek_kind(&m.data) == Some(EStopMsg::KIND) {
             continue;
         }
         if !keys.is_empty() {
@@ -335,6 +341,40 @@ mod tests {
         assert_eq!(plan[3].payload, b"hi");
         assert_eq!(stream_of(&plan[0].payload), Some(Stream::SubGoal));
         assert_eq!(stream_of(&plan[3].payload), None);
+    }
+
+    #[test]
+    fn e_stop_messages_are_recorded_but_never_replayed() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("r.mcap");
+        let mut rec =
+            Recording::create(File::create(&path).expect("file"), BTreeMap::new()).expect("create");
+        let reset = bus::encode(&EStopMsg {
+            seq: 1,
+            stamp_us: 5,
+            engaged: false,
+            by: "ops@cell".into(),
+        })
+        .expect("encode");
+        rec.write(
+            "bgbg/estop",
+            "application/octet-stream;bgbg.EStop.v1",
+            &reset,
+            1_000,
+        )
+        .expect("write");
+        rec.write(
+            "bgbg/arm/left/subgoal",
+            "application/octet-stream;bgbg.SubGoal.v1",
+            &sub_goal(1),
+            2_000,
+        )
+        .expect("write");
+        rec.finish().expect("finish");
+        let bytes = std::fs::read(&path).expect("read");
+        let plan = plan(&bytes, &[]).expect("plan");
+        let keys: Vec<_> = plan.iter().map(|m| m.key.as_str()).collect();
+        assert_eq!(keys, ["bgbg/arm/left/subgoal"]);
     }
 
     #[test]

@@ -5,8 +5,9 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use bus::codec::peek_kind;
 use bus::{
-    decode, BusConfig, ComponentPoses, Detections, Frame, HandStateMsg, HandTarget, HeadAngles,
-    JointStateMsg, Keys, Message, Node, Progress, Role, Stream, SubGoalMsg, WorldSnapshot,
+    decode, BusConfig, ComponentPoses, Detections, EStopMsg, Frame, HandStateMsg, HandTarget,
+    HeadAngles, JointStateMsg, Keys, Message, Node, Progress, Role, Stream, SubGoalMsg,
+    WorldSnapshot,
 };
 use serde::Serialize;
 
@@ -48,6 +49,7 @@ macro_rules! by_kind {
             Some(Frame::KIND) => Some($f::<Frame>($bytes $(, $arg)*)),
             Some(HeadAngles::KIND) => Some($f::<HeadAngles>($bytes $(, $arg)*)),
             Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes $(, $arg)*)),
+            Some(EStopMsg::KIND) => Some($f::<EStopMsg>($bytes $(, $arg)*)),
             _ => None,
         }
     };
@@ -244,9 +246,10 @@ fn emit(line: &str) -> Result<bool> {
     }
 }
 
-/// Options of `bgbg status`.
+/// Where the running cell a tool talks to is: the options of `bgbg status`,
+/// `bgbg estop` and `bgbg fault-reset`.
 #[derive(Debug, Clone, clap::Args)]
-pub struct StatusArgs {
+pub struct CellArgs {
     /// Key prefix of the cell.
     #[arg(long, default_value = bus::DEFAULT_PREFIX)]
     pub prefix: String,
@@ -255,17 +258,42 @@ pub struct StatusArgs {
     pub hub: String,
 }
 
+impl CellArgs {
+    /// The cell's keys.
+    ///
+    /// # Errors
+    /// A bad prefix.
+    pub fn keys(&self) -> Result<Keys> {
+        Keys::new(&self.prefix).map_err(anyhow::Error::new)
+    }
+}
+
+/// Options of `bgbg status`.
+pub type StatusArgs = CellArgs;
+
+/// A tool's session with the cell at `hub` (client mode: gives up when no
+/// hub answers within the tool's timeout).
+///
+/// # Errors
+/// No hub there, or a bad endpoint.
+pub(crate) async fn tool_session(hub: &str) -> Result<zenoh::Session> {
+    let config = BusConfig::tool(hub)
+        .to_zenoh()
+        .map_err(anyhow::Error::msg)?;
+    zenoh::open(config)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot reach the cell at {hub}: {e}"))
+}
+
 /// Query every process's JSON status (`<prefix>/status/**`) and print one
-/// line per process.
+/// line per process (an arm's and world-state's line includes the e-stop
+/// their latches hold, `estop`).
 ///
 /// # Errors
 /// Bad prefix or a bus failure.
 pub async fn status(args: &StatusArgs) -> Result<()> {
-    let keys = Keys::new(&args.prefix)?;
-    let config = BusConfig::tool(&args.hub);
-    let session = zenoh::open(config.to_zenoh().map_err(anyhow::Error::msg)?)
-        .await
-        .map_err(|e| anyhow::anyhow!("cannot reach the cell at {}: {e}", args.hub))?;
+    let keys = args.keys()?;
+    let session = tool_session(&args.hub).await?;
     for (key, text) in statuses(&session, &keys, Duration::from_secs(2)).await? {
         out!("{key} {text}");
     }
@@ -281,20 +309,15 @@ pub async fn statuses(
     keys: &Keys,
     timeout: Duration,
 ) -> Result<Vec<(String, String)>> {
-    let replies = session
-        .get(keys.all_statuses())
-        .target(zenoh::query::QueryTarget::All)
-        .consolidation(zenoh::query::ConsolidationMode::None)
-        .timeout(timeout)
+    let mut out: Vec<(String, String)> = bus::ask_all(session, &keys.all_statuses(), timeout)
         .await
-        .map_err(|e| anyhow::anyhow!("query: {e}"))?;
-    let mut out = Vec::new();
-    while let Ok(reply) = replies.recv_async().await {
-        if let Ok(sample) = reply.result() {
+        .map_err(|e| anyhow::anyhow!("query: {e}"))?
+        .iter()
+        .map(|sample| {
             let text = String::from_utf8_lossy(&sample.payload().to_bytes()).into_owned();
-            out.push((sample.key_expr().to_string(), text));
-        }
-    }
+            (sample.key_expr().to_string(), text)
+        })
+        .collect();
     out.sort();
     Ok(out)
 }

@@ -1,7 +1,8 @@
 //! The `world-state` process: the shared picture of the components (poses
 //! from tag-filter, goals, goal loss, placed flags, who holds what),
 //! published as one consistent snapshot with a sequence number, plus
-//! assembly progress.
+//! assembly progress. It also holds a latch of the cell's e-stop
+//! ([`bus::EStopLatch`]), so the e-stop outlives any one arm.
 
 use std::collections::VecDeque;
 use std::path::PathBuf;
@@ -9,7 +10,8 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    ComponentPoses, HandStateMsg, Node, Progress, Role, SnapshotComponent, WirePose, WorldSnapshot,
+    ComponentPoses, EStopLatch, HandStateMsg, Node, Progress, Role, SnapshotComponent, WirePose,
+    WorldSnapshot,
 };
 use clap::Parser;
 use nalgebra::Isometry3;
@@ -393,6 +395,13 @@ pub async fn run(args: Args) -> Result<()> {
         .context("joining the bus")?;
     // The cell's speed, for tools that turn stamps into simulated time (`bgbg view`).
     node.set_field("speed", serde_json::json!(args.bus.speed));
+    // The cell's e-stop, held here too so that it outlives any one arm (an
+    // agent restarted while it is engaged starts engaged); the status field
+    // `estop` shows it. world-state itself moves nothing: it goes on
+    // publishing its picture.
+    let _estop = EStopLatch::open(&node)
+        .await
+        .context("latching the e-stop")?;
     let poses_sub = node
         .session()
         .declare_subscriber(keys.tags_components())
