@@ -20,6 +20,10 @@ pub trait ArmBackend {
         -> Result<(), String>;
     /// Measured hand pose and gripper state.
     fn measured(&self) -> (Isometry3<f64>, bool);
+    /// Brake to rest at the arm's deceleration limit this cycle of `dt`
+    /// seconds instead of following a set point (a hold), the gripper as it
+    /// is.
+    fn brake(&mut self, dt: f64);
 }
 
 /// First-order tracking of the set point with speed and acceleration limits:
@@ -74,6 +78,23 @@ impl ArmBackend for SimArm {
             .pose(),
             self.gripper_closed,
         )
+    }
+
+    fn brake(&mut self, dt: f64) {
+        if !(dt.is_finite() && dt > 0.0) {
+            return;
+        }
+        let speed = self.v.fixed_rows::<3>(0).norm();
+        let slower = (speed - self.limits.max_accel * dt).max(0.0);
+        if speed > 0.0 {
+            let scale = slower / speed;
+            for i in 0..3 {
+                self.v[i] *= scale;
+            }
+        }
+        let yaw = self.v[3];
+        self.v[3] = yaw.signum() * (yaw.abs() - self.limits.max_yaw_rate * dt).max(0.0);
+        self.q += self.v * dt;
     }
 }
 
@@ -179,6 +200,18 @@ impl Bridge {
         let sp = clamp_to_workspace(&sample, &self.limits.workspace);
         self.last_set_point = sp;
         sp
+    }
+
+    /// Start again at rest at `pose`, halted until the next target, the
+    /// gripper as commanded: after a hold the arm rejoins where it is, not
+    /// on the plan it had.
+    pub fn restart(&mut self, now: f64, pose: &Isometry3<f64>) {
+        let rest = SetPoint::at_rest(pose);
+        self.segment = Quintic::new(&rest, &rest.q, self.min_segment_s);
+        self.segment_start = now;
+        self.last_target_at = None;
+        self.halted = true;
+        self.last_set_point = rest;
     }
 
     /// The gripper command in force.

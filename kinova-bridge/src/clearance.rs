@@ -56,7 +56,7 @@ impl Default for ClearanceLimits {
             table_height: 0.0,
             table_clearance: 0.02,
             floor: 0.0,
-            // ros2_kortex's Cartesian twist limit (../shared/hardware/gen3.md).
+            // ros2_kortex's Cartesian twist limit (0.5 m/s, kortex_driver's twist controller).
             peer_speed: 0.5,
             max_peer_age: 0.2,
         }

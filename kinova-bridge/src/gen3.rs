@@ -278,6 +278,30 @@ impl ArmModel {
         out
     }
 
+    /// Whether joint `i` turns without limit (1, 3, 5 and 7 on the Gen3).
+    /// ros2_kortex reports such a joint wrapped to [-π, π].
+    #[must_use]
+    pub fn continuous(&self, i: usize) -> bool {
+        self.joints.get(i).is_some_and(|j| j.range.is_none())
+    }
+
+    /// Joints read wrapped to [-π, π] (as the Gen3's driver reports every
+    /// joint), made continuous: each continuous joint is taken at the
+    /// representative `measured + 2πk` nearest `reference` (the last state
+    /// the bridge knew), so a joint 3 at Home read as -3.14 instead of 3.14
+    /// is the same angle, not a full turn away. Limited joints are as read.
+    #[must_use]
+    pub fn unwrap_near(&self, measured: &Joints, reference: &Joints) -> Joints {
+        Joints::from_fn(|i, _| {
+            let m = measured[i];
+            if self.continuous(i) && reference[i].is_finite() {
+                reference[i] + world_state::wrap_angle(m - reference[i])
+            } else {
+                m
+            }
+        })
+    }
+
     /// The joint names, prefixed (e.g. `left_joint_1` with prefix `left_`).
     #[must_use]
     pub fn joint_names(&self, prefix: &str) -> [String; DOF] {
@@ -301,7 +325,8 @@ mod tests {
 
     #[test]
     fn forward_kinematics_meets_the_sanity_values_of_the_hardware_notes() {
-        // ../shared/hardware/gen3.md: flange and tool point at three named states.
+        // Flange and tool point at three named states, from ros2_kortex's
+        // `kortex_description/arms/gen3/7dof/urdf/gen3_macro.xacro` chained by hand.
         let m = model();
         let cases = [
             (

@@ -66,13 +66,28 @@ pub struct Gen3Arm {
     pub self_motion_speed: f64,
     /// The joints to send to the arm's controller this cycle, if any.
     command_out: Option<JointState>,
+    /// Measured against commanded at the last command (real arms).
+    tracking: Option<TrackingError>,
 }
 
 /// The latest measurement of a real arm's joints.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Measured {
-    q: Option<Joints>,
+    state: Option<JointState>,
     age: f64,
+    /// The next fresh measurement restarts the plan there, at rest: at the
+    /// start, after stale joints, after a hold.
+    restart: bool,
+}
+
+/// How far a real arm is from what was commanded: the joint furthest off
+/// and by how much, rad.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackingError {
+    /// Index of the joint furthest from its command.
+    pub joint: usize,
+    /// |measured − commanded| of that joint, rad.
+    pub error: f64,
 }
 
 impl Gen3Arm {
@@ -98,22 +113,56 @@ impl Gen3Arm {
             measurement_stale_after: 0.2,
             self_motion_speed: 0.05,
             command_out: None,
+            tracking: None,
         }
     }
 
-    /// Drive a real arm: its joints are measured ([`Self::set_measured`]),
-    /// every command starts from the measurement, and no command is made
-    /// while the measurement is missing or stale (the arm holds).
+    /// Drive a real arm: its joints are measured ([`Self::set_measured`]);
+    /// the plan starts at rest from the first fresh measurement and then
+    /// runs on its own commands (as the controller's own open-loop
+    /// interpolation does), compared every cycle with the measurement
+    /// ([`Self::tracking_error`]); no command is made while the measurement
+    /// is missing or stale (the arm holds), and the plan restarts from the
+    /// next fresh one.
     pub fn follow_measurements(&mut self) {
         self.measured = Some(Measured {
-            q: None,
+            state: None,
             age: f64::INFINITY,
+            restart: true,
         });
     }
 
-    /// The arm's measured joints and how old they are, s.
-    pub fn set_measured(&mut self, q: Joints, age: f64) {
-        self.measured = Some(Measured { q: Some(q), age });
+    /// The arm's measured joints (continuous, see
+    /// [`ArmModel::unwrap_near`]) and velocities, and how old they are, s.
+    pub fn set_measured(&mut self, state: JointState, age: f64) {
+        let restart = self.measured.is_none_or(|m| m.restart);
+        self.measured = Some(Measured {
+            state: Some(state),
+            age,
+            restart,
+        });
+    }
+
+    /// Plan again from the next fresh measurement, at rest (after a hold:
+    /// the arm rejoins on fresh state, not on the plan it had).
+    pub fn restart_from_measurement(&mut self) {
+        if let Some(m) = &mut self.measured {
+            m.restart = true;
+        }
+        self.tracking = None;
+    }
+
+    /// The last measured joint state, if any (real arms).
+    #[must_use]
+    pub fn measured_state(&self) -> Option<JointState> {
+        self.measured.and_then(|m| m.state)
+    }
+
+    /// How far the measured joints were from the commanded ones at the last
+    /// command (real arms, fresh measurements only).
+    #[must_use]
+    pub fn tracking_error(&self) -> Option<TrackingError> {
+        self.tracking
     }
 
     /// The gripper as the real one reports itself (closed or not): from now
@@ -127,7 +176,7 @@ impl Gen3Arm {
     #[must_use]
     pub fn measurement_stale(&self) -> bool {
         self.measured.is_some_and(|m| {
-            m.q.is_none() || !(m.age.is_finite() && m.age <= self.measurement_stale_after)
+            m.state.is_none() || !(m.age.is_finite() && m.age <= self.measurement_stale_after)
         })
     }
 
@@ -206,19 +255,32 @@ impl ArmBackend for Gen3Arm {
             return Err("non-finite set point".into());
         }
         self.gripper_closed = close_gripper;
-        if let Some(m) = self.measured {
-            if self.measurement_stale() {
+        if let Some(m) = &mut self.measured {
+            let stale =
+                m.state.is_none() || !(m.age.is_finite() && m.age <= self.measurement_stale_after);
+            if stale {
                 // Never command from stale joints: hold, and start again at
                 // rest from the next fresh measurement.
                 self.command_out = None;
-                if let Some(q) = m.q {
-                    self.state = JointState::at_rest(self.model.clamp(&q));
-                }
+                self.tracking = None;
+                m.restart = true;
                 return Ok(());
             }
-            if let Some(q) = m.q {
-                // Follow the arm: plan from where it is, keep the velocity.
-                self.state.q = self.model.clamp(&q);
+            if let Some(measured) = m.state {
+                if m.restart {
+                    // Start (again) where the arm is, at rest.
+                    self.state = JointState::at_rest(self.model.clamp(&measured.q));
+                    m.restart = false;
+                }
+                // The arm should be where the last command put it.
+                let off = measured.q - self.state.q;
+                self.tracking = off.iter().map(|e| e.abs()).enumerate().fold(
+                    None,
+                    |worst: Option<TrackingError>, (joint, error)| match worst {
+                        Some(w) if w.error >= error || error.is_nan() => Some(w),
+                        _ => Some(TrackingError { joint, error }),
+                    },
+                );
             }
         }
         let target = hand_target_in_base(&self.base, sp.q[0], sp.q[1], sp.q[2], sp.q[3]);
@@ -239,8 +301,15 @@ impl ArmBackend for Gen3Arm {
         Ok(())
     }
 
+    /// Nothing is sent to a real arm's controller from here: the bridge
+    /// sends it a stop.
+    fn brake(&mut self, dt: f64) {
+        self.state = brake(&self.model, &self.state, dt);
+        self.command_out = None;
+    }
+
     fn measured(&self) -> (Isometry3<f64>, bool) {
-        let q = self.measured.and_then(|m| m.q).unwrap_or(self.state.q);
+        let q = self.measured_state().map_or(self.state.q, |m| m.q);
         (
             hand_pose_of_tool(&self.base, &self.model.fk(&q)),
             self.gripper_measured.unwrap_or(self.gripper_closed),
@@ -414,20 +483,45 @@ mod tests {
         // The arm follows what is commanded (mock hardware), 10 ms old.
         let mut q = Joints::from(HOME);
         for _ in 0..500 {
-            arm.set_measured(q, 0.01);
+            arm.set_measured(JointState::at_rest(q), 0.01);
             arm.command(&goal, false, 0.01).expect("finite");
             let sent = arm.take_command().expect("fresh: a command");
             assert!(m.within_limits(&sent.q));
+            assert!(arm.tracking_error().expect("measured").error < 0.02);
             q = sent.q;
         }
         let (pose, _) = arm.measured();
         let err = (pose.translation.vector - goal.pose().translation.vector).norm();
         assert!(err < 0.005, "{err} m, reached {:?}", arm.reached());
         // The measurements stop: nothing more is sent.
-        arm.set_measured(q, 0.5);
+        arm.set_measured(JointState::at_rest(q), 0.5);
         arm.command(&goal, false, 0.01).expect("finite");
         assert!(arm.measurement_stale());
         assert_eq!(arm.take_command(), None);
+    }
+
+    #[test]
+    fn an_arm_that_does_not_follow_shows_a_growing_tracking_error_and_restarts_where_it_is() {
+        let m = model();
+        let mut arm = Gen3Arm::new(m.clone(), Isometry3::identity(), &Joints::from(HOME));
+        arm.follow_measurements();
+        let goal = SetPoint::at_rest(&table_pose(0.5, 0.1, 0.2, 0.0));
+        // The controller ignores every command: the arm stays at Home.
+        let still = JointState::at_rest(Joints::from(HOME));
+        let mut worst = 0.0f64;
+        for _ in 0..100 {
+            arm.set_measured(still, 0.01);
+            arm.command(&goal, false, 0.01).expect("finite");
+            worst = worst.max(arm.tracking_error().expect("fresh").error);
+        }
+        assert!(worst > 0.2, "{worst}");
+        // Restarted, the plan begins again where the arm is.
+        arm.restart_from_measurement();
+        arm.set_measured(still, 0.01);
+        arm.command(&goal, false, 0.01).expect("finite");
+        assert!(arm.tracking_error().expect("fresh").error < 1e-12);
+        let sent = arm.take_command().expect("a command");
+        assert!((sent.q - still.q).amax() < 0.01);
     }
 
     #[test]

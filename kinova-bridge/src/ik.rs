@@ -152,7 +152,14 @@ pub fn solve(
 /// strong near the ends).
 fn secondary_task(model: &ArmModel, q: &Joints, posture: &Joints, params: &IkParams) -> Joints {
     Joints::from_fn(|i, _| {
-        let mut z = params.posture_gain * (posture[i] - q[i]);
+        // A continuous joint goes to its posture the short way round: the
+        // Home posture's 3.14 and a joint read as -3.14 are one angle.
+        let to_posture = if model.continuous(i) {
+            world_state::wrap_angle(posture[i] - q[i])
+        } else {
+            posture[i] - q[i]
+        };
+        let mut z = params.posture_gain * to_posture;
         if let Some((lo, hi)) = model.joints[i].range {
             let mid = 0.5 * (lo + hi);
             let half = 0.5 * (hi - lo);
@@ -301,6 +308,43 @@ mod tests {
         );
         assert!(ok >= n * 8 / 10, "{ok}/{n}");
         assert!(p < 1e-4 && w.to_degrees() < 0.01);
+    }
+
+    #[test]
+    fn a_continuous_joint_read_wrapped_goes_to_its_posture_the_short_way_round() {
+        // Home with joint 3 read as -3.14 instead of 3.14, as ros2_kortex
+        // reports it: the same arm. Repeated solves on the same target must
+        // not turn joint 3 a full turn toward Home's +3.14.
+        let m = model();
+        let mut q = home();
+        q[2] = -3.14;
+        let target = m.fk(&q);
+        let start = q;
+        // The posture term alone (the limit term moves joint 3 a little to
+        // keep joint 4 off its end, which is not what this is about).
+        let p = IkParams {
+            limit_gain: 0.0,
+            ..IkParams::default()
+        };
+        for _ in 0..300 {
+            let s = solve(&m, &target, &q, &home(), &p);
+            assert!(s.reached);
+            q = s.q;
+        }
+        assert!(
+            (q[2] - start[2]).abs() < 0.05,
+            "joint 3 went from {} to {}",
+            start[2],
+            q[2]
+        );
+        // The unwrapped measurement of that arm is continuous with the state.
+        let unwrapped = m.unwrap_near(&start, &home());
+        assert!((unwrapped[2] - (-3.14 + std::f64::consts::TAU)).abs() < 1e-12);
+        assert!((unwrapped - home()).amax() < 1e-2);
+        // Limited joints are as read.
+        let mut far = home();
+        far[1] = 2.0;
+        assert_eq!(m.unwrap_near(&far, &home())[1], 2.0);
     }
 
     #[test]

@@ -11,6 +11,7 @@ pub mod bridge;
 pub mod clearance;
 pub mod gen3;
 pub mod gen3_arm;
+pub mod holds;
 pub mod ik;
 pub mod joint_motion;
 pub mod ros2;

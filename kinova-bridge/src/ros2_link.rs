@@ -1,29 +1,36 @@
 //! The bridge's link to one arm's ros2_kortex controllers, spoken directly in
 //! rmw_zenoh's wire format (`ros2` module): a zenoh session to the ROS side's
-//! router (`rmw_zenohd`), a one-point `JointTrajectory` stream to
-//! `<namespace>/joint_trajectory_controller/joint_trajectory`, the arm's
-//! `<namespace>/joint_states`, the gripper's action
-//! `<namespace>/robotiq_gripper_controller/gripper_cmd` ([`GripperLink`]),
-//! and liveliness tokens so `ros2 node list`, `ros2 topic list` and
-//! `ros2 service list` show the bridge.
+//! router (`rmw_zenohd`); the controller's trajectory topic
+//! `<namespace>/joint_trajectory_controller/joint_trajectory`, streamed with
+//! windows that end at rest ([`crate::ros2::stream`]) and checked against the
+//! controller's rules before they leave; the latest `<namespace>/joint_states`
+//! (read wrapped, made continuous); the gripper's action
+//! `<namespace>/robotiq_gripper_controller/gripper_cmd` ([`GripperLink`]); the
+//! fault controller's `internal_fault` and `reset_fault`; what the ROS graph
+//! holds of all that ([`crate::ros2::graph`]); and liveliness tokens so
+//! `ros2 node list`, `ros2 topic list` and `ros2 service list` show the
+//! bridge.
 
 use std::time::{Duration as WallDuration, Instant};
 
 use anyhow::{Context, Result};
 use sha2::{Digest, Sha256};
-use zenoh::handlers::FifoChannelHandler;
+use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 
 use crate::gen3::{ArmModel, Joints, DOF};
 use crate::joint_motion::JointState;
+use crate::ros2::graph::{self, GraphReport};
 use crate::ros2::gripper::{self, GripperAction, GripperOutcome};
 use crate::ros2::keys::{
-    action_part, qualified, service_key, topic_key, RosType, JOINT_STATE, JOINT_TRAJECTORY,
+    action_part, qualified, service_key, topic_key, Distro, RosType, BOOL, JOINT_STATE,
+    JOINT_TRAJECTORY, TRIGGER,
 };
-use crate::ros2::liveliness::{entity_token, node_token, zid_text, EntityKind, NodeId, Qos};
-use crate::ros2::msgs::{Duration, JointTrajectory, JointTrajectoryPoint};
+use crate::ros2::liveliness::{entity_token, node_token, EntityKind, NodeId, Qos};
+use crate::ros2::msgs::{Bool, JointTrajectory, TriggerRequest, TriggerResponse};
+use crate::ros2::stream::{self, Rejected};
 use crate::ros2::{decode, encode, Attachment};
 
 /// Where and as whom the bridge talks ROS 2.
@@ -31,11 +38,11 @@ use crate::ros2::{decode, encode, Attachment};
 pub struct Ros2Options {
     /// The ROS side's zenoh router, e.g. `tcp/127.0.0.1:7447`.
     pub router: String,
-    /// ROS domain id.
+    /// ROS domain id (`ROS_DOMAIN_ID` of the arm's driver).
     pub domain: u32,
-    /// The arm's namespace (ros2_kortex's launch `namespace`), e.g. `left`.
+    /// The arm's namespace: empty (`/`) for ros2_kortex's stock launch.
     pub namespace: String,
-    /// Prefix of the joint names (ros2_kortex's launch `prefix`), e.g. `left_`.
+    /// Prefix of the joint names: empty for the stock launch.
     pub joint_prefix: String,
     /// The ROS node name the bridge announces.
     pub node_name: String,
@@ -43,13 +50,20 @@ pub struct Ros2Options {
     pub gripper_action: GripperAction,
     /// How long a gripper goal may take, from sending it to its result.
     pub gripper_timeout: WallDuration,
+    /// How keys write type hashes.
+    pub distro: Distro,
 }
 
 /// What the link has seen, for status.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
 pub struct LinkCounters {
-    /// Trajectories sent.
+    /// Trajectories sent (windows and stops).
     pub sent: u64,
+    /// Stops sent (holds).
+    pub stops: u64,
+    /// Trajectories the bridge did not send because they broke one of the
+    /// controller's rules (never expected: a bug if counted).
+    pub not_sent: u64,
     /// Joint states decoded and used.
     pub joint_states: u64,
     /// Samples refused: no or bad attachment, bad CDR, wrong joints.
@@ -60,20 +74,27 @@ pub struct LinkCounters {
 pub struct Ros2Link {
     session: zenoh::Session,
     trajectory_key: String,
-    states: Subscriber<FifoChannelHandler<Sample>>,
+    states: Subscriber<RingChannelHandler<Sample>>,
+    faults: Subscriber<RingChannelHandler<Sample>>,
     _tokens: Vec<LivelinessToken>,
     names: [String; DOF],
     gid: [u8; 16],
     seq: i64,
-    latest: Option<(Joints, Instant)>,
+    latest: Option<(JointState, Instant)>,
+    fault: Option<bool>,
+    reset: ServiceClient,
+    graph: tokio::sync::watch::Receiver<Option<GraphReport>>,
+    /// The last trajectory refused by the bridge's own check, and why.
+    pub last_not_sent: Option<String>,
     /// Counts, for status.
     pub counters: LinkCounters,
     /// The gripper's action client.
     pub gripper: GripperLink,
 }
 
-/// The 16-byte GID of the bridge's publisher: stable for a given session,
-/// node and topic, as rmw_zenoh derives its own from the liveliness key.
+/// The 16-byte GID of one of the bridge's entities: stable for a given
+/// session, node and topic, as rmw_zenoh derives its own from the
+/// liveliness key.
 fn gid_of(token: &str) -> [u8; 16] {
     let digest = Sha256::digest(token.as_bytes());
     let mut gid = [0u8; 16];
@@ -81,9 +102,13 @@ fn gid_of(token: &str) -> [u8; 16] {
     gid
 }
 
+/// How often the ROS graph is looked at, until everything is found and
+/// after.
+const GRAPH_EVERY: [WallDuration; 2] = [WallDuration::from_secs(1), WallDuration::from_secs(5)];
+
 impl Ros2Link {
-    /// Connect to the ROS side and declare the stream, the subscription and
-    /// the tokens.
+    /// Connect to the ROS side and declare the stream, the subscriptions,
+    /// the service clients and the tokens; start watching the ROS graph.
     ///
     /// # Errors
     /// A zenoh failure.
@@ -94,50 +119,62 @@ impl Ros2Link {
         let session = zenoh::open(config)
             .await
             .map_err(|e| anyhow::anyhow!("joining the ROS side at {}: {e}", options.router))?;
+        let d = options.distro;
         let trajectory_topic = qualified(
             &options.namespace,
             "joint_trajectory_controller/joint_trajectory",
         );
         let states_topic = qualified(&options.namespace, "joint_states");
-        let trajectory_key = topic_key(options.domain, &trajectory_topic, &JOINT_TRAJECTORY);
-        let states_key = topic_key(options.domain, &states_topic, &JOINT_STATE);
+        let fault_topic = qualified(&options.namespace, "fault_controller/internal_fault");
+        let reset_service = qualified(&options.namespace, "fault_controller/reset_fault");
+        let trajectory_key = topic_key(options.domain, &trajectory_topic, &JOINT_TRAJECTORY, d);
+        // Only the latest sample of each: the joint states come at 1 kHz.
         let states = session
-            .declare_subscriber(states_key)
-            .with(zenoh::handlers::FifoChannel::new(64))
+            .declare_subscriber(topic_key(options.domain, &states_topic, &JOINT_STATE, d))
+            .with(RingChannel::new(1))
             .await
             .map_err(|e| anyhow::anyhow!("subscribe joint_states: {e}"))?;
+        let faults = session
+            .declare_subscriber(topic_key(options.domain, &fault_topic, &BOOL, d))
+            .with(RingChannel::new(1))
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribe internal_fault: {e}"))?;
         let node = NodeId {
             domain: options.domain,
-            zid: zid_text(&session.zid().to_le_bytes()),
+            zid: session.zid().to_string(),
             node: 0,
             enclave: "/".into(),
             namespace: format!("/{}", options.namespace.trim_matches('/')),
             name: options.node_name.clone(),
         };
-        let publisher_token = entity_token(
-            &node,
+        let token = |entity, kind, topic: &str, ty: &RosType| {
+            entity_token(
+                &node,
+                entity,
+                kind,
+                &format!("/{topic}"),
+                ty,
+                &Qos::default(),
+                d,
+            )
+        };
+        let publisher_token = token(
             1,
             EntityKind::Publisher,
-            &format!("/{trajectory_topic}"),
+            &trajectory_topic,
             &JOINT_TRAJECTORY,
-            &Qos::default(),
-        );
-        let subscription_token = entity_token(
-            &node,
-            2,
-            EntityKind::Subscription,
-            &format!("/{states_topic}"),
-            &JOINT_STATE,
-            &Qos::default(),
         );
         let gripper = GripperLink::new(&session, options, &node);
+        let reset = ServiceClient::new(options, &node, 7, &reset_service, &TRIGGER);
         let mut tokens = Vec::new();
         for key in [
             node_token(&node),
             publisher_token.clone(),
-            subscription_token,
+            token(2, EntityKind::Subscription, &states_topic, &JOINT_STATE),
             gripper.send_goal.token.clone(),
             gripper.get_result.token.clone(),
+            token(6, EntityKind::Subscription, &fault_topic, &BOOL),
+            reset.token.clone(),
         ] {
             tokens.push(
                 session
@@ -147,41 +184,51 @@ impl Ros2Link {
                     .map_err(|e| anyhow::anyhow!("liveliness token: {e}"))?,
             );
         }
+        let expected = graph::Expected {
+            domain: options.domain,
+            trajectory_topic: format!("/{trajectory_topic}"),
+            joint_states_topic: format!("/{states_topic}"),
+            send_goal_service: format!(
+                "/{}",
+                action_part(&options.namespace, gripper::ACTION, "send_goal")
+            ),
+            send_goal_type: options.gripper_action.send_goal_type().dds_name(),
+            other_send_goal_type: match options.gripper_action {
+                GripperAction::Parallel => GripperAction::GripperCommand,
+                GripperAction::GripperCommand => GripperAction::Parallel,
+            }
+            .send_goal_type()
+            .dds_name(),
+            reset_fault_service: format!("/{reset_service}"),
+        };
+        let (tx, graph) = tokio::sync::watch::channel(None);
+        tokio::spawn(watch_graph(session.clone(), expected, tx));
         Ok(Self {
             session,
             trajectory_key,
             states,
+            faults,
             _tokens: tokens,
             names: model.joint_names(&options.joint_prefix),
             gid: gid_of(&publisher_token),
             seq: 0,
             latest: None,
+            fault: None,
+            reset,
+            graph,
+            last_not_sent: None,
             counters: LinkCounters::default(),
             gripper,
         })
     }
 
-    /// Stream one point: where the arm should be `time_from_start` seconds
-    /// from now, with its velocities.
-    ///
-    /// # Errors
-    /// A non-finite joint or duration, or a zenoh failure.
-    pub async fn send(&mut self, state: &JointState, time_from_start: f64) -> Result<()> {
-        let tfs = Duration::from_secs(time_from_start).context("time_from_start")?;
-        if !state.q.iter().chain(state.dq.iter()).all(|v| v.is_finite()) {
-            anyhow::bail!("non-finite joints are never sent");
+    async fn put(&mut self, msg: &JointTrajectory) -> Result<()> {
+        if let Err(why) = stream::check(msg, &self.names) {
+            self.counters.not_sent += 1;
+            self.last_not_sent = Some(why.to_string());
+            return Err(anyhow::Error::new(why).context("not sent: the controller would refuse it"));
         }
-        let msg = JointTrajectory {
-            joint_names: self.names.to_vec(),
-            points: vec![JointTrajectoryPoint {
-                positions: state.q.iter().copied().collect(),
-                velocities: state.dq.iter().copied().collect(),
-                time_from_start: tfs,
-                ..JointTrajectoryPoint::default()
-            }],
-            ..JointTrajectory::default()
-        };
-        let payload = encode(&msg)?;
+        let payload = encode(msg)?;
         self.seq += 1;
         let attachment = Attachment::now(self.seq, self.gid);
         self.session
@@ -193,14 +240,50 @@ impl Ros2Link {
         Ok(())
     }
 
-    /// Drain the joint states received; the latest valid one, in the
-    /// model's joint order, and when it arrived.
-    pub fn poll(&mut self) -> Option<(Joints, Instant)> {
-        while let Ok(Some(sample)) = self.states.try_recv() {
+    /// Stream one window: the arm at `next` `lead` seconds from now, then at
+    /// rest where braking from there ends ([`stream::window`]).
+    ///
+    /// # Errors
+    /// A non-finite state, a window the controller would refuse (not sent),
+    /// or a zenoh failure.
+    pub async fn send(&mut self, model: &ArmModel, next: &JointState, lead: f64) -> Result<()> {
+        let msg = stream::window(model, &self.names, next, lead)
+            .ok_or(Rejected::NonFinite(0))
+            .context("window")?;
+        self.put(&msg).await
+    }
+
+    /// Stop the arm: to rest where braking from its measured state ends, in
+    /// no less than `min_s` ([`stream::stop`]).
+    ///
+    /// # Errors
+    /// As [`Self::send`].
+    pub async fn stop(
+        &mut self,
+        model: &ArmModel,
+        measured: &JointState,
+        min_s: f64,
+    ) -> Result<()> {
+        let msg = stream::stop(model, &self.names, measured, min_s)
+            .ok_or(Rejected::NonFinite(0))
+            .context("stop")?;
+        self.put(&msg).await?;
+        self.counters.stops += 1;
+        Ok(())
+    }
+
+    /// The latest valid joint state received, in the model's joint order,
+    /// continuous joints unwrapped against the previous one (or against
+    /// `reference`, the bridge's own idea of the joints, for the first), and
+    /// when it arrived.
+    pub fn poll(&mut self, model: &ArmModel, reference: &Joints) -> Option<(JointState, Instant)> {
+        if let Ok(Some(sample)) = self.states.try_recv() {
+            let near = self.latest.map_or(*reference, |(s, _)| s.q);
             match self.joints_of(&sample) {
-                Some(q) => {
+                Some(mut state) => {
+                    state.q = model.unwrap_near(&state.q, &near);
                     self.counters.joint_states += 1;
-                    self.latest = Some((q, Instant::now()));
+                    self.latest = Some((state, Instant::now()));
                 }
                 None => self.counters.refused += 1,
             }
@@ -208,23 +291,112 @@ impl Ros2Link {
         self.latest
     }
 
-    fn joints_of(&self, sample: &Sample) -> Option<Joints> {
+    fn joints_of(&self, sample: &Sample) -> Option<JointState> {
         // rmw_zenoh subscribers drop samples without an attachment; so do we.
         Attachment::from_bytes(&sample.attachment()?.to_bytes()).ok()?;
         let msg: crate::ros2::JointState = decode(&sample.payload().to_bytes()).ok()?;
-        if msg.position.len() != msg.name.len() {
+        if msg.position.len() != msg.name.len()
+            || !(msg.velocity.is_empty() || msg.velocity.len() == msg.name.len())
+        {
             return None;
         }
-        let mut q = Joints::zeros();
+        let mut state = JointState::at_rest(Joints::zeros());
         for (i, name) in self.names.iter().enumerate() {
             let k = msg.name.iter().position(|n| n == name)?;
-            let v = msg.position[k];
-            if !v.is_finite() {
+            let (q, dq) = (msg.position[k], msg.velocity.get(k).copied().unwrap_or(0.0));
+            if !(q.is_finite() && dq.is_finite()) {
                 return None;
             }
-            q[i] = v;
+            state.q[i] = q;
+            state.dq[i] = dq;
         }
-        Some(q)
+        Some(state)
+    }
+
+    /// The fault controller's `internal_fault` as last published; `None`
+    /// before any (fake hardware has no fault controller).
+    pub fn fault(&mut self) -> Option<bool> {
+        if let Ok(Some(sample)) = self.faults.try_recv() {
+            let attached = sample
+                .attachment()
+                .is_some_and(|a| Attachment::from_bytes(&a.to_bytes()).is_ok());
+            match decode::<Bool>(&sample.payload().to_bytes()) {
+                Ok(b) if attached => self.fault = Some(b.data),
+                _ => self.counters.refused += 1,
+            }
+        }
+        self.fault
+    }
+
+    /// Call the fault controller's `reset_fault` (an operator's act:
+    /// `bgbg fault-reset`); the answer comes on the receiver.
+    pub fn reset_fault(
+        &mut self,
+        timeout: WallDuration,
+    ) -> tokio::sync::oneshot::Receiver<Result<TriggerResponse, GoalError>> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let (key, attachment) = self.reset.next();
+        let session = self.session.clone();
+        tokio::spawn(async move {
+            let outcome = match encode(&TriggerRequest::default()) {
+                Ok(request) => call(&session, &key, &attachment, request, timeout)
+                    .await
+                    .and_then(|bytes| {
+                        decode::<TriggerResponse>(&bytes).map_err(|e| GoalError::Bad {
+                            service: "reset_fault".into(),
+                            why: e.to_string(),
+                        })
+                    }),
+                Err(e) => Err(GoalError::Bad {
+                    service: "reset_fault".into(),
+                    why: e.to_string(),
+                }),
+            };
+            let _ = tx.send(outcome);
+        });
+        rx
+    }
+
+    /// What the ROS graph held at the last look; `None` before the first.
+    #[must_use]
+    pub fn graph(&self) -> Option<GraphReport> {
+        self.graph.borrow().clone()
+    }
+}
+
+/// Look at the ROS graph now and then until the link is dropped.
+async fn watch_graph(
+    session: zenoh::Session,
+    expected: graph::Expected,
+    tx: tokio::sync::watch::Sender<Option<GraphReport>>,
+) {
+    let mut said: Vec<String> = Vec::new();
+    while !tx.is_closed() {
+        let mut keys = Vec::new();
+        if let Ok(replies) = session
+            .liveliness()
+            .get("@ros2_lv/**")
+            .timeout(WallDuration::from_millis(800))
+            .await
+        {
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result() {
+                    keys.push(sample.key_expr().as_str().to_owned());
+                }
+            }
+        }
+        let report = graph::report(&keys, &expected);
+        if report.problems != said {
+            for p in &report.problems {
+                tracing::warn!("ROS graph: {p}");
+            }
+            said.clone_from(&report.problems);
+        }
+        let complete = report.problems.is_empty();
+        if tx.send(Some(report)).is_err() {
+            return;
+        }
+        tokio::time::sleep(GRAPH_EVERY[usize::from(complete)]).await;
     }
 }
 
@@ -239,8 +411,7 @@ struct ServiceClient {
 }
 
 impl ServiceClient {
-    fn new(options: &Ros2Options, node: &NodeId, entity: u64, part: &str, ty: &RosType) -> Self {
-        let name = action_part(&options.namespace, gripper::ACTION, part);
+    fn new(options: &Ros2Options, node: &NodeId, entity: u64, name: &str, ty: &RosType) -> Self {
         let token = entity_token(
             node,
             entity,
@@ -248,9 +419,10 @@ impl ServiceClient {
             &format!("/{name}"),
             ty,
             &Qos::default(),
+            options.distro,
         );
         Self {
-            key: service_key(options.domain, &name, ty),
+            key: service_key(options.domain, name, ty, options.distro),
             gid: gid_of(&token),
             token,
             seq: 0,
@@ -333,12 +505,18 @@ impl GripperLink {
             session: session.clone(),
             action,
             joint: format!("{}{}", options.joint_prefix, gripper::GRIPPER_JOINT),
-            send_goal: ServiceClient::new(options, node, 3, "send_goal", &action.send_goal_type()),
+            send_goal: ServiceClient::new(
+                options,
+                node,
+                3,
+                &action_part(&options.namespace, gripper::ACTION, "send_goal"),
+                &action.send_goal_type(),
+            ),
             get_result: ServiceClient::new(
                 options,
                 node,
                 4,
-                "get_result",
+                &action_part(&options.namespace, gripper::ACTION, "get_result"),
                 &action.get_result_type(),
             ),
             timeout: options.gripper_timeout,
@@ -496,7 +674,14 @@ async fn call(
     request: Vec<u8>,
     timeout: WallDuration,
 ) -> Result<Vec<u8>, GoalError> {
-    let service = key.split("/_action/").nth(1).unwrap_or(key).to_owned();
+    // The service's own name: the segment before the type's.
+    let segments: Vec<&str> = key.split('/').collect();
+    let service = segments
+        .iter()
+        .position(|s| s.contains("::"))
+        .and_then(|i| i.checked_sub(1))
+        .and_then(|i| segments.get(i))
+        .map_or_else(|| key.to_owned(), |s| (*s).to_owned());
     let bad = |why: String| GoalError::Bad {
         service: service.clone(),
         why,

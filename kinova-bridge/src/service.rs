@@ -17,9 +17,11 @@ use crate::bridge::{ArmBackend, Bridge, SimArm};
 use crate::clearance::ClearanceLimits;
 use crate::gen3::{ArmModel, Joints, DOF, HOME};
 use crate::gen3_arm::{unreachable_points, Gen3Arm, PeerArm};
+use crate::holds::{HoldInputs, Holds, TrackingBounds, Transition};
 use crate::ik::{hand_target_in_base, solve, IkParams};
 use crate::joint_motion::JointState;
 use crate::ros2::gripper::GripperAction;
+use crate::ros2::keys::Distro;
 use crate::ros2_link::{Ros2Link, Ros2Options};
 use crate::tracking::Limits;
 
@@ -106,15 +108,39 @@ pub struct Args {
     /// bgbg's hub's too: on one host move one of them.
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     pub ros_router: String,
-    /// `ros2`: the ROS domain id.
+    /// `ros2`: the ROS domain id of the arm's driver (`ROS_DOMAIN_ID`): with
+    /// ros2_kortex's stock launch, one domain per arm.
     #[arg(long, default_value_t = 0)]
     pub ros_domain: u32,
-    /// `ros2`: the arm's namespace (default: the arm's name).
-    #[arg(long)]
-    pub ros_namespace: Option<String>,
-    /// `ros2`: prefix of the arm's joint names, e.g. `left_`.
+    /// `ros2`: the arm's namespace; empty (the root, `/`) for ros2_kortex's
+    /// stock launch, which pushes none.
+    #[arg(long, default_value = "")]
+    pub ros_namespace: String,
+    /// `ros2`: prefix of the arm's joint names; empty for the stock launch.
     #[arg(long, default_value = "")]
     pub joint_prefix: String,
+    /// `ros2`: the ROS side's distribution, for how rmw_zenoh writes type
+    /// hashes in keys: `jazzy` (Jazzy, Kilted, Rolling: RIHS01) or `humble`
+    /// (`TypeHashNotSupported`).
+    #[arg(long, value_enum, default_value = "jazzy")]
+    pub ros_distro: Distro,
+    /// `ros2`: the first point of each streamed window is where the plan
+    /// puts the arm this many stream periods from now (`docs/kinova.md`).
+    #[arg(long, default_value_t = 2.0)]
+    pub stream_lead_periods: f64,
+    /// `ros2`: a joint further than this from its command (rad) ...
+    #[arg(long, default_value_t = 0.1)]
+    pub tracking_tolerance_rad: f64,
+    /// `ros2`: ... for longer than this (ms) holds the arm ...
+    #[arg(long, default_value_t = 250)]
+    pub tracking_grace_ms: u64,
+    /// `ros2`: ... for this long (ms), then it tries again from fresh joints.
+    #[arg(long, default_value_t = 2000)]
+    pub tracking_retry_ms: u64,
+    /// `ros2`: do not hold the arm while the trajectory controller's
+    /// subscription is missing from the ROS graph (still reported).
+    #[arg(long)]
+    pub no_graph_hold: bool,
     /// `ros2`: joint states older than this (wall clock, ms) stop the stream:
     /// joint_state_broadcaster publishes at the controller rate, so a few of
     /// its periods without one mean the measurement is gone.
@@ -169,6 +195,12 @@ pub async fn run(args: Args) -> Result<()> {
             arm.name
         ),
         (Backend::Ros2, Some(mount)) => {
+            if !(args.stream_lead_periods.is_finite() && args.stream_lead_periods > 0.0) {
+                anyhow::bail!("--stream-lead-periods must be a positive number");
+            }
+            if !(args.tracking_tolerance_rad.is_finite() && args.tracking_tolerance_rad > 0.0) {
+                anyhow::bail!("--tracking-tolerance-rad must be a positive number");
+            }
             let mut gen3 = gen3_for(&arm, mount)?;
             gen3.clearance = clearance;
             gen3.follow_measurements();
@@ -176,14 +208,12 @@ pub async fn run(args: Args) -> Result<()> {
             let options = Ros2Options {
                 router: args.ros_router.clone(),
                 domain: args.ros_domain,
-                namespace: args
-                    .ros_namespace
-                    .clone()
-                    .unwrap_or_else(|| arm.name.clone()),
+                namespace: args.ros_namespace.clone(),
                 joint_prefix: args.joint_prefix.clone(),
                 node_name: format!("bgbg_bridge_{}", arm.name.replace('-', "_")),
                 gripper_action: args.gripper_action,
                 gripper_timeout: std::time::Duration::from_millis(args.gripper_timeout_ms),
+                distro: args.ros_distro,
             };
             let model = ArmModel::gen3()?;
             let link = Ros2Link::open(&options, &model).await?;
@@ -216,6 +246,27 @@ pub async fn run(args: Args) -> Result<()> {
     let release_after = (rt.agent_lost_release_ms > 0)
         .then(|| std::time::Duration::from_millis(rt.agent_lost_release_ms));
     let mut agent_lost_at: Option<Instant> = None;
+    // The cell's latched e-stop: a bridge that starts while it is engaged
+    // starts stopped.
+    let mut estop = bus::estop::EStopLatch::open(&node)
+        .await
+        .context("the e-stop latch")?;
+    // `bgbg fault-reset ARM` asks here; only the operator resets a fault.
+    let fault_resets = node
+        .session()
+        .declare_queryable(keys.arm_fault_reset(&arm.name))
+        .with(FifoChannel::new(4))
+        .await
+        .map_err(|e| anyhow::anyhow!("queryable: {e}"))?;
+    // Declared while the bridge drives its arm; withdrawn while it holds,
+    // so its agent stops and the other arms take over its workspace.
+    let mut ready: Option<zenoh::liveliness::LivelinessToken> = None;
+    let mut holds = Holds::new(TrackingBounds {
+        tolerance: args.tracking_tolerance_rad,
+        grace: args.tracking_grace_ms as f64 / 1000.0,
+        retry: args.tracking_retry_ms as f64 / 1000.0,
+    });
+    let mut estop_times = EstopTimes::default();
 
     let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
     let min_segment_s = 1.0 / rt.tick_hz;
@@ -238,6 +289,7 @@ pub async fn run(args: Args) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut heard: Vec<Option<(JointState, Instant)>> = vec![None; scenario.arms.len()];
     let mut last_sent: Option<Instant> = None;
+    let mut last_stop: Option<Instant> = None;
     let start = Instant::now();
     let mut last = 0.0;
     let mut seq = 0u64;
@@ -254,6 +306,7 @@ pub async fn run(args: Args) -> Result<()> {
             SimBackend::Ros2(..) => "ros2",
         }),
     );
+    let model = ArmModel::gen3()?;
     tracing::info!(arm = %arm.name, "bridge running");
     loop {
         tokio::select! {
@@ -261,6 +314,7 @@ pub async fn run(args: Args) -> Result<()> {
             _ = interval.tick() => {}
         }
         let now = start.elapsed().as_secs_f64() * k;
+        let wall = start.elapsed().as_secs_f64();
         while let Ok(Some(token)) = agent_alive.try_recv() {
             agent_lost_at = match token.kind() {
                 SampleKind::Put => None,
@@ -290,6 +344,12 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("stale_target");
                 continue;
             }
+            if holds.reason().is_some() {
+                // Held: targets are not taken (the agent should not send
+                // any); the arm rejoins on fresh ones after the hold.
+                node.count("target_while_held");
+                continue;
+            }
             let Ok(pose) = target.pose.to_isometry("target") else {
                 continue;
             };
@@ -302,9 +362,6 @@ pub async fn run(args: Args) -> Result<()> {
                 node.count("target");
             }
         }
-        // Command where the hand should be at the next cycle: a segment that
-        // was just (re)planned at `now` still advances, however often new
-        // targets arrive.
         while let Ok(Some(sample)) = peer_joints.try_recv() {
             let Some(msg) = node.decode_sample::<JointStateMsg>(&sample) else {
                 continue;
@@ -324,15 +381,6 @@ pub async fn run(args: Args) -> Result<()> {
                 *slot = Some((state, Instant::now()));
             }
         }
-        if let SimBackend::Ros2(gen3, link) = &mut backend {
-            if let Some((q, at)) = link.poll() {
-                gen3.set_measured(q, at.elapsed().as_secs_f64() * k);
-            }
-            // The gripper the cell sees is the one the controller reports.
-            link.gripper
-                .update(bridge.close_gripper(), !gen3.measurement_stale());
-            gen3.set_gripper_measured(link.gripper.reported_closed().unwrap_or(false));
-        }
         if let SimBackend::Gen3(gen3) | SimBackend::Ros2(gen3, _) = &mut backend {
             gen3.peers.clear();
             for (id, base) in &mounted {
@@ -348,50 +396,157 @@ pub async fn run(args: Args) -> Result<()> {
                 });
             }
         }
+
+        // Why the arm might be held this cycle.
+        let stop = estop.poll();
+        let mut inputs = HoldInputs {
+            estop: stop
+                .engaged
+                .then(|| stop.by.clone().unwrap_or_else(|| "?".into())),
+            ..HoldInputs::default()
+        };
+        if stop.changed && stop.engaged {
+            estop_times = EstopTimes {
+                engaged_us: stop.since_us,
+                seen_us: Some(bus::now_us()),
+                ..EstopTimes::default()
+            };
+        }
+        if let SimBackend::Ros2(gen3, link) = &mut backend {
+            if let Some((measured, at)) = link.poll(&model, &gen3.joints().q) {
+                gen3.set_measured(measured, at.elapsed().as_secs_f64() * k);
+            }
+            inputs.fault = link.fault() == Some(true);
+            inputs.missing = if args.no_graph_hold {
+                None
+            } else {
+                link.graph().and_then(|g| g.blocking())
+            };
+            inputs.joints_stale = gen3.measurement_stale();
+            inputs.tracking = gen3.tracking_error().map(|t| (t.joint, t.error));
+        }
+        let transition = holds.update(wall, &inputs);
+        match &transition {
+            Transition::Entered(reason) => {
+                tracing::warn!(arm = %arm.name, "holding: {reason}");
+                node.count("holds");
+                ready = None;
+                last_stop = None;
+            }
+            Transition::Released => {
+                tracing::info!(arm = %arm.name, "released: rejoining from where the arm is");
+                let (pose, _) = backend.arm().measured();
+                bridge.restart(now, &pose);
+                if let SimBackend::Gen3(gen3) | SimBackend::Ros2(gen3, _) = &mut backend {
+                    gen3.restart_from_measurement();
+                }
+            }
+            Transition::Driving | Transition::Holding(_) => {}
+        }
+        let held = holds.reason().is_some();
+        if !held && ready.is_none() {
+            ready = Some(
+                node.session()
+                    .liveliness()
+                    .declare_token(keys.arm_ready(&arm.name))
+                    .await
+                    .map_err(|e| anyhow::anyhow!("ready token: {e}"))?,
+            );
+        }
+        while let Ok(Some(query)) = fault_resets.try_recv() {
+            answer_fault_reset(&mut backend, query, &arm.name);
+        }
+
         let dt = (now - last).max(nominal_dt);
-        let sp = bridge.set_point(now + dt);
-        if let Err(e) = backend
-            .arm()
-            .command(&sp, bridge.close_gripper(), now - last)
-        {
-            node.set_error(format!("backend: {e}"));
+        if held {
+            backend.arm().brake(now - last);
+        } else {
+            let sp = bridge.set_point(now + dt);
+            if let Err(e) = backend
+                .arm()
+                .command(&sp, bridge.close_gripper(), now - last)
+            {
+                node.set_error(format!("backend: {e}"));
+            }
+            if !matches!(backend, SimBackend::Ros2(..)) && estop_times.engaged_us.is_none() {
+                estop_times.last_moving_us = Some(bus::now_us());
+            }
         }
         last = now;
         if let SimBackend::Ros2(gen3, link) = &mut backend {
+            // The gripper the cell sees is the one the controller reports;
+            // no goal while held or while the driver is not heard.
+            link.gripper
+                .update(bridge.close_gripper(), !gen3.measurement_stale() && !held);
+            gen3.set_gripper_measured(link.gripper.reported_closed().unwrap_or(false));
             // Stream the joints only when planned from fresh measurements.
             // At most `runtime.control_hz` of wall time: a real arm moves in
             // real time whatever `--speed` the simulation runs at.
             let send_period = 1.0 / rt.control_hz;
-            match gen3.take_command() {
-                Some(cmd)
-                    if last_sent
-                        .is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= send_period) =>
+            if held {
+                // Stop once on entering the hold, then again each second
+                // (it keeps the arm still whoever else commands it); never
+                // from stale joints.
+                let due = last_stop.is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= 1.0);
+                if let (true, Some(measured), false) =
+                    (due, gen3.measured_state(), gen3.measurement_stale())
                 {
-                    last_sent = Some(Instant::now());
-                    // Where to be two stream periods from now.
-                    if let Err(e) = link.send(&cmd, 2.0 * send_period).await {
-                        node.set_error(format!("ros2: {e}"));
+                    last_stop = Some(Instant::now());
+                    match link.stop(&model, &measured, 2.0 * send_period).await {
+                        Ok(()) => {
+                            if estop_times.engaged_us.is_some()
+                                && estop_times.stop_sent_us.is_none()
+                            {
+                                estop_times.stop_sent_us = Some(bus::now_us());
+                            }
+                        }
+                        Err(e) => node.set_error(format!("ros2: {e:#}")),
                     }
                 }
-                Some(_) => {}
-                None => node.count("held_stale_joints"),
+            } else {
+                match gen3.take_command() {
+                    Some(cmd)
+                        if last_sent
+                            .is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= send_period) =>
+                    {
+                        last_sent = Some(Instant::now());
+                        let lead = args.stream_lead_periods * send_period;
+                        match link.send(&model, &cmd, lead).await {
+                            Ok(()) => estop_times.last_moving_us = Some(bus::now_us()),
+                            Err(e) => node.set_error(format!("ros2: {e:#}")),
+                        }
+                    }
+                    Some(_) => {}
+                    None => node.count("held_stale_joints"),
+                }
             }
             node.set_field("joints_stale", serde_json::json!(gen3.measurement_stale()));
             node.set_field(
                 "ros2",
                 serde_json::json!({
                     "sent": link.counters.sent,
+                    "stops": link.counters.stops,
+                    "not_sent": link.counters.not_sent,
+                    "last_not_sent": link.last_not_sent,
                     "joint_states": link.counters.joint_states,
                     "refused": link.counters.refused,
                     "gripper": link.gripper.counters,
                     "gripper_busy": link.gripper.busy(),
                     "gripper_error": link.gripper.last_error,
+                    "fault": link.fault(),
+                    "graph": link.graph(),
+                    "tracking_error": gen3.tracking_error().map(|t| serde_json::json!({
+                        "joint": t.joint + 1, "rad": t.error,
+                    })),
+                    "tracking_holds": holds.tracking_holds,
                 }),
             );
         }
         let (pose, closed) = backend.arm().measured();
         if let SimBackend::Gen3(gen3) | SimBackend::Ros2(gen3, _) = &backend {
-            let j = gen3.joints();
+            // Held on stale joints: the last measurement, at rest, is the
+            // best the other arms' clearance checks can have.
+            let j = gen3.measured_state().unwrap_or(*gen3.joints());
             let msg = JointStateMsg {
                 arm: arm.id.0,
                 seq,
@@ -415,12 +570,67 @@ pub async fn run(args: Args) -> Result<()> {
             stamp_us: bus::now_us(),
             pose: WirePose::from_isometry(&pose),
             gripper_closed: closed,
-            halted: bridge.halted(),
+            halted: bridge.halted() || held,
         };
         if let Err(e) = state_pub.put(&msg).await {
             node.set_error(format!("publish state: {e}"));
         }
-        node.set_field("halted", serde_json::json!(bridge.halted()));
+        node.set_field("halted", serde_json::json!(bridge.halted() || held));
+        node.set_field(
+            "hold_reason",
+            serde_json::json!(holds.reason().map(ToString::to_string)),
+        );
+        node.set_field("hold", serde_json::json!(holds.reason()));
+        node.set_field("ready", serde_json::json!(ready.is_some()));
+        node.set_field("estop_times", serde_json::json!(estop_times));
         node.set_field("agent_alive", serde_json::json!(agent_lost_at.is_none()));
     }
+}
+
+/// When the e-stop reached this bridge and what it did (wall clock, µs since
+/// the epoch), for `bgbg bench estop`: the e-stop's own stamp, when the
+/// bridge saw it, when it sent its stop (`ros2`), and its last command that
+/// still moved the arm.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+struct EstopTimes {
+    engaged_us: Option<u64>,
+    seen_us: Option<u64>,
+    stop_sent_us: Option<u64>,
+    last_moving_us: Option<u64>,
+}
+
+/// Answer a `bgbg fault-reset` query: on `ros2`, call the fault controller's
+/// `reset_fault` and reply what it said; elsewhere, say there is none.
+fn answer_fault_reset(backend: &mut SimBackend, query: zenoh::query::Query, arm: &str) {
+    let key = query.key_expr().clone();
+    let rx = match backend {
+        SimBackend::Ros2(_, link) => {
+            tracing::warn!(arm, "operator: reset_fault");
+            Some(link.reset_fault(std::time::Duration::from_secs(4)))
+        }
+        _ => None,
+    };
+    tokio::spawn(async move {
+        let failed = |message: String| bus::FaultResetReply {
+            success: false,
+            message,
+        };
+        let answer = match rx {
+            None => {
+                failed("this bridge's backend has no fault controller (only `ros2` has one)".into())
+            }
+            Some(rx) => match rx.await {
+                Ok(Ok(r)) => bus::FaultResetReply {
+                    success: r.success,
+                    message: r.message,
+                },
+                Ok(Err(e)) => failed(e.to_string()),
+                Err(_) => failed("the call was dropped".into()),
+            },
+        };
+        let json = serde_json::to_string(&answer).unwrap_or_default();
+        if let Err(e) = query.reply(key, json).await {
+            tracing::warn!("fault-reset reply: {e}");
+        }
+    });
 }

@@ -91,7 +91,7 @@ mod tests {
 
     #[test]
     fn the_reference_attachment_round_trips() {
-        // ../shared/hardware/ros2-zenoh.md: sequence 1, 1.7e18 ns, GID 00..0f.
+        // rmw_zenoh's layout (`attachment_helpers.cpp`): sequence 1, 1.7e18 ns, GID 00..0f.
         let reference = "010000000000000000002a36fe9c971710000102030405060708090a0b0c0d0e0f";
         let bytes: Vec<u8> = (0..reference.len())
             .step_by(2)

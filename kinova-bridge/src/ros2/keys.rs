@@ -50,6 +50,18 @@ pub const GRIPPER_COMMAND_GET_RESULT: RosType = RosType {
     hash: "7e60a7606063d4a2728d21badac099e68b734a196ac3ab42d1d4c668eb0bb3cd",
 };
 
+/// `example_interfaces/msg/Bool`: the fault controller's `internal_fault`.
+pub const BOOL: RosType = RosType {
+    name: "example_interfaces/msg/Bool",
+    hash: "4765c142500f8fd4e1a32fb3edd7b7d9d822a16ec270445f5120e772c5f9aed5",
+};
+
+/// `example_interfaces/srv/Trigger`: the fault controller's `reset_fault`.
+pub const TRIGGER: RosType = RosType {
+    name: "example_interfaces/srv/Trigger",
+    hash: "cfeeee47f8105dd7685e4c92d46d4074669cb1c477402be1dea37486542a69e0",
+};
+
 /// Every type in this module, for the test against [`super::type_hash`].
 pub const ALL: &[RosType] = &[
     JOINT_TRAJECTORY,
@@ -58,7 +70,34 @@ pub const ALL: &[RosType] = &[
     PARALLEL_GRIPPER_GET_RESULT,
     GRIPPER_COMMAND_SEND_GOAL,
     GRIPPER_COMMAND_GET_RESULT,
+    BOOL,
+    TRIGGER,
 ];
+
+/// How keys and tokens write a type's hash: rmw_zenoh on Jazzy (0.2.4 and
+/// later), Kilted and Rolling write `RIHS01_<hash>`; Humble's rmw_zenoh
+/// (0.1.2 and later) writes the literal `TypeHashNotSupported` and is
+/// otherwise laid out the same (ros2/rmw_zenoh `liveliness_utils.cpp`, its
+/// humble branch and CHANGELOG.rst).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Distro {
+    /// Jazzy, Kilted, Rolling: RIHS01 type hashes.
+    #[default]
+    Jazzy,
+    /// Humble: no type hashes.
+    Humble,
+}
+
+impl Distro {
+    /// The hash segment of a key or token for `ty`.
+    #[must_use]
+    pub fn hash_segment(self, ty: &RosType) -> String {
+        match self {
+            Self::Jazzy => format!("RIHS01_{}", ty.hash),
+            Self::Humble => "TypeHashNotSupported".to_owned(),
+        }
+    }
+}
 
 impl RosType {
     /// `pkg::msg::dds_::Name_`, the DDS-mangled name in keys and tokens.
@@ -88,22 +127,22 @@ pub fn qualified(namespace: &str, topic: &str) -> String {
 }
 
 /// The data key of `topic` (fully qualified, see [`qualified`]) carrying `ty`
-/// in ROS domain `domain`.
+/// in ROS domain `domain`, its hash written as `distro`'s rmw_zenoh does.
 #[must_use]
-pub fn topic_key(domain: u32, topic: &str, ty: &RosType) -> String {
+pub fn topic_key(domain: u32, topic: &str, ty: &RosType, distro: Distro) -> String {
     format!(
-        "{domain}/{}/{}/RIHS01_{}",
+        "{domain}/{}/{}/{}",
         topic.trim_matches('/'),
         ty.dds_name(),
-        ty.hash
+        distro.hash_segment(ty)
     )
 }
 
 /// The key of the service `service` (fully qualified) of type `ty`: laid
 /// out as a topic's (rmw_zenoh's `TopicInfo` serves both).
 #[must_use]
-pub fn service_key(domain: u32, service: &str, ty: &RosType) -> String {
-    topic_key(domain, service, ty)
+pub fn service_key(domain: u32, service: &str, ty: &RosType, distro: Distro) -> String {
+    topic_key(domain, service, ty, distro)
 }
 
 /// The fully qualified name of one of an action's services or topics
@@ -128,13 +167,13 @@ mod tests {
             hash: "df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
         };
         assert_eq!(
-            topic_key(0, "/chatter", &string),
+            topic_key(0, "/chatter", &string, Distro::Jazzy),
             "0/chatter/std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
         );
         let topic = qualified("/left/", "joint_trajectory_controller/joint_trajectory");
         assert_eq!(topic, "left/joint_trajectory_controller/joint_trajectory");
         assert_eq!(
-            topic_key(0, &topic, &JOINT_TRAJECTORY),
+            topic_key(0, &topic, &JOINT_TRAJECTORY, Distro::Jazzy),
             "0/left/joint_trajectory_controller/joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e"
         );
         assert_eq!(qualified("", "/joint_states"), "joint_states");
@@ -142,9 +181,15 @@ mod tests {
             service_key(
                 0,
                 &action_part("/right", "robotiq_gripper_controller/gripper_cmd", "send_goal"),
-                &PARALLEL_GRIPPER_SEND_GOAL
+                &PARALLEL_GRIPPER_SEND_GOAL,
+                Distro::Jazzy
             ),
             "0/right/robotiq_gripper_controller/gripper_cmd/_action/send_goal/control_msgs::action::dds_::ParallelGripperCommand_SendGoal_/RIHS01_567c37373fed1260adbe047415688c73e4f3e94b2e3982761ecc71fd63d710a7"
+        );
+        // Humble's rmw_zenoh: the same layout, no hash.
+        assert_eq!(
+            topic_key(3, "joint_states", &JOINT_STATE, Distro::Humble),
+            "3/joint_states/sensor_msgs::msg::dds_::JointState_/TypeHashNotSupported"
         );
     }
 }

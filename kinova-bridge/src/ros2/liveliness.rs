@@ -9,7 +9,7 @@
 //! equal to rmw_zenoh's default (reliable, volatile, keep-last, depth 42,
 //! no deadline, lifespan or lease) is left empty.
 
-use super::keys::RosType;
+use super::keys::{Distro, RosType};
 
 /// What a token announces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,7 +81,8 @@ impl Qos {
 pub struct NodeId {
     /// ROS domain.
     pub domain: u32,
-    /// The zenoh session id, as [`zid_text`] writes it.
+    /// The zenoh session id as zenoh prints it (`session.zid().to_string()`),
+    /// which is what rmw_zenoh writes (`liveliness_utils.cpp`: `zid.to_string()`).
     pub zid: String,
     /// The node's number within its session.
     pub node: u64,
@@ -91,14 +92,6 @@ pub struct NodeId {
     pub namespace: String,
     /// Node name.
     pub name: String,
-}
-
-/// A zenoh session id as rmw_zenoh writes it in tokens: the id is a
-/// little-endian u128, written from its last byte to its first, each byte in
-/// lower-case hex without leading zeros.
-#[must_use]
-pub fn zid_text(le_bytes: &[u8]) -> String {
-    le_bytes.iter().rev().map(|b| format!("{b:x}")).collect()
 }
 
 /// '/' becomes '%'.
@@ -137,13 +130,14 @@ pub fn entity_token(
     topic: &str,
     ty: &RosType,
     qos: &Qos,
+    distro: Distro,
 ) -> String {
     format!(
-        "{}/{}/{}/RIHS01_{}/{}",
+        "{}/{}/{}/{}/{}",
         prefix(node, entity, kind),
         mangle(topic),
         ty.dds_name(),
-        ty.hash,
+        distro.hash_segment(ty),
         qos.token_text()
     )
 }
@@ -156,7 +150,7 @@ mod tests {
     fn node() -> NodeId {
         NodeId {
             domain: 0,
-            zid: zid_text(&[0x34, 0x12, 0x0a, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]),
+            zid: "a1234".into(),
             node: 0,
             enclave: "/".into(),
             namespace: "/left".into(),
@@ -166,11 +160,9 @@ mod tests {
 
     #[test]
     fn tokens_are_laid_out_as_rmw_zenoh_does() {
-        // Bytes written last to first without padding: ...00 0a 12 34.
-        assert_eq!(node().zid, "0000000000000a1234");
         assert_eq!(
             node_token(&node()),
-            "@ros2_lv/0/0000000000000a1234/0/0/NN/%/%left/bgbg_bridge"
+            "@ros2_lv/0/a1234/0/0/NN/%/%left/bgbg_bridge"
         );
         assert_eq!(
             entity_token(
@@ -180,8 +172,9 @@ mod tests {
                 "/left/joint_trajectory_controller/joint_trajectory",
                 &JOINT_TRAJECTORY,
                 &Qos::default(),
+                Distro::Jazzy,
             ),
-            "@ros2_lv/0/0000000000000a1234/0/3/MP/%/%left/bgbg_bridge/%left%joint_trajectory_controller%joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e/::,:,:,:,,"
+            "@ros2_lv/0/a1234/0/3/MP/%/%left/bgbg_bridge/%left%joint_trajectory_controller%joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e/::,:,:,:,,"
         );
         let custom = Qos {
             best_effort: true,

@@ -210,3 +210,27 @@ pub struct GripperCommandResult {
     /// At the commanded position.
     pub reached_goal: bool,
 }
+
+/// `example_interfaces/msg/Bool`: the fault controller's `internal_fault`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Bool {
+    /// The value.
+    pub data: bool,
+}
+
+/// `example_interfaces/srv/Trigger_Request`: empty in its `.srv`, so rosidl
+/// gives it one placeholder byte.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TriggerRequest {
+    /// rosidl's `structure_needs_at_least_one_member`, always 0.
+    pub structure_needs_at_least_one_member: u8,
+}
+
+/// `example_interfaces/srv/Trigger_Response`.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TriggerResponse {
+    /// Whether the call did what it was for.
+    pub success: bool,
+    /// The server's word on it.
+    pub message: String,
+}

@@ -345,6 +345,20 @@ impl Registry {
             state(),
             state(),
         );
+        // The fault controller's topic and service. Trigger's request is
+        // empty, so rosidl gives it its placeholder member (in the hash too).
+        r.message(
+            "example_interfaces/msg/Bool",
+            vec![Field::plain("data", BOOLEAN)],
+        )
+        .service(
+            "example_interfaces/srv/Trigger",
+            vec![Field::plain("structure_needs_at_least_one_member", UINT8)],
+            vec![
+                Field::plain("success", BOOLEAN),
+                Field::plain("message", STRING),
+            ],
+        );
         r
     }
 
@@ -494,7 +508,7 @@ mod tests {
     fn computed_hashes_match_the_ones_ros_2_publishes() {
         let r = with_references();
         for (ty, want) in [
-            // ../shared/hardware/ros2-zenoh.md (ROS 2 Jazzy).
+            // Published RIHS01 hashes (ROS 2 Jazzy's generated type descriptions).
             (
                 "std_msgs/msg/String",
                 "df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18",
