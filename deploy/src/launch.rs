@@ -58,11 +58,18 @@ pub struct LaunchArgs {
     /// How the bridges drive the arms: `sim` (simulated arms), or `ros2`
     /// (every arm needs `[arm.mount]`): each bridge on its `ros2` backend,
     /// speaking rmw_zenoh to a ros2_kortex stand-in with mock hardware
-    /// started per arm (domain 0, the arm's name as namespace, the mock
-    /// joints starting at the arm's home, the gripper through its action;
-    /// docs/kinova.md).
+    /// started per arm as ros2_kortex's stock launch runs (one ROS domain per
+    /// arm, numbered from 0, root namespace, no joint prefix; its own
+    /// loopback port; the mock joints starting at the arm's home). The
+    /// stand-in is an independent Python implementation (eclipse-zenoh and
+    /// rosbags; `--python`; docs/kinova.md).
     #[arg(long, value_enum, default_value = "sim")]
     pub arm_backend: ArmBackendChoice,
+    /// `--arm-backend ros2`: the Python that runs the ros2_kortex stand-ins,
+    /// with the packages `eclipse-zenoh` and `rosbags` (default:
+    /// `$BGBG_PYTHON`, else `python3`).
+    #[arg(long)]
+    pub python: Option<PathBuf>,
     /// What the cell's cameras publish: `detections` (simulated tag poses
     /// with noise) or `synthetic` (sim-world renders grey frames and
     /// tag-filter detects the tags in them; docs/perception.md).
@@ -228,6 +235,60 @@ fn binary(name: &str) -> Result<PathBuf> {
     )
 }
 
+/// The ros2_kortex stand-in (`tests/standins/ros2_kortex_standin.py`, an
+/// independent Python implementation of ROS 2 over zenoh), built into
+/// `bgbg` so a launch needs no source tree.
+const ROS2_STANDIN: &str = include_str!("../../tests/standins/ros2_kortex_standin.py");
+
+/// The Python that runs the stand-in and the script written into the run
+/// directory; a clear error when that Python lacks its packages.
+fn ros2_standin(args: &LaunchArgs) -> Result<(PathBuf, PathBuf)> {
+    let python = args
+        .python
+        .clone()
+        .or_else(|| std::env::var_os("BGBG_PYTHON").map(PathBuf::from))
+        .unwrap_or_else(|| PathBuf::from("python3"));
+    let ok = std::process::Command::new(&python)
+        .args(["-c", "import zenoh, rosbags"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        bail!(
+            "--arm-backend ros2 runs its ros2_kortex stand-ins in Python with eclipse-zenoh and \
+             rosbags, which `{}` lacks: `python3 -m venv .venv && .venv/bin/pip install \
+             eclipse-zenoh==1.10.2 rosbags==0.11.9`, then `--python .venv/bin/python` (or set \
+             BGBG_PYTHON)",
+            python.display()
+        );
+    }
+    std::fs::create_dir_all(&args.run_dir)
+        .with_context(|| format!("creating {}", args.run_dir.display()))?;
+    let script = args.run_dir.join("ros2_kortex_standin.py");
+    std::fs::write(&script, ROS2_STANDIN)
+        .with_context(|| format!("writing {}", script.display()))?;
+    Ok((python, script))
+}
+
+/// Where an operator homes a mounted arm before the cell starts: the joints
+/// that put its hand at its `home` (what the bridge expects), as the
+/// stand-in's `--initial-joints`.
+fn ros2_home_joints(arm: &world_state::ArmSpec) -> Result<String> {
+    let mount = arm
+        .mount
+        .as_ref()
+        .with_context(|| format!("arm `{}` has no [arm.mount]", arm.name))?;
+    let gen3 = kinova_bridge::service::gen3_for(arm, mount)?;
+    Ok(gen3
+        .joints()
+        .q
+        .iter()
+        .map(|q| format!("{q:.6}"))
+        .collect::<Vec<_>>()
+        .join(","))
+}
+
 fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
     let scenario_path = args.scenario.display().to_string();
     let common = |extra: &[&str]| {
@@ -325,18 +386,31 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
                     .context("a free port for a ros2_kortex stand-in")?
                     .port();
                 let router = format!("tcp/127.0.0.1:{port}");
+                let (python, script) = ros2_standin(args)?;
+                let home = ros2_home_joints(arm)?;
+                let domain = arm.id.0.to_string();
                 out.push(Spec {
                     name: format!("ros2-kortex-standin-{}", arm.name),
-                    program: binary("ros2-kortex-standin")?,
+                    program: python,
                     args: vec![
+                        "-u".into(),
+                        script.display().to_string(),
                         "--listen".into(),
                         router.clone(),
-                        "--namespace".into(),
-                        arm.name.clone(),
-                        "--scenario".into(),
-                        args.scenario.display().to_string(),
-                        "--arm".into(),
-                        arm.name.clone(),
+                        "--domain".into(),
+                        domain.clone(),
+                        // One argument: a value starting with '-' would
+                        // read as an option.
+                        format!("--initial-joints={home}"),
+                        "--control".into(),
+                        format!("{}/standin/{}", args.prefix, arm.name),
+                        // What it saw (trajectories accepted and refused),
+                        // written when the cell ends.
+                        "--report".into(),
+                        args.run_dir
+                            .join(format!("ros2-kortex-standin-{}.json", arm.name))
+                            .display()
+                            .to_string(),
                     ],
                 });
                 common(&[
@@ -346,6 +420,8 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
                     "ros2",
                     "--ros-router",
                     &router,
+                    "--ros-domain",
+                    &domain,
                 ])
             }
         };

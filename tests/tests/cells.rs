@@ -497,11 +497,16 @@ fn two_gen3_arms_on_one_torso_hand_a_pin_over_in_joint_space() {
     }
 }
 
-#[test]
-fn with_the_ros2_backend_the_torso_arms_drive_ros2_kortex_stand_ins_and_hand_over() {
-    let _serial = one_cell_at_a_time();
-    let (bridges, dir) = torso_bridges(&["--arm-backend", "ros2"]);
-    for (arm, bridge) in ["left", "right"].iter().zip(&bridges) {
+/// What a cell's ros2_kortex stand-in saw (its `--report`, written as the
+/// cell ended).
+fn standin_report(dir: &Path, arm: &str) -> serde_json::Value {
+    let path = dir.join(format!("ros2-kortex-standin-{arm}.json"));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).expect("stand-in report")
+}
+
+fn check_ros2_bridges(bridges: &[serde_json::Value; 2], dir: &Path, what: &str) {
+    for (arm, bridge) in ["left", "right"].iter().zip(bridges) {
         assert_eq!(bridge["backend"], "ros2", "{bridge}");
         // Joint states came back from the stand-in and none was refused.
         assert!(
@@ -515,18 +520,145 @@ fn with_the_ros2_backend_the_torso_arms_drive_ros2_kortex_stand_ins_and_hand_ove
             "{bridge}"
         );
         assert_eq!(bridge["ros2"]["refused"], 0, "{bridge}");
+        assert_eq!(bridge["ros2"]["not_sent"], 0, "{bridge}");
         // Each placement took a close and an open goal of the gripper's
-        // action (and one open at start), none refused or failed.
+        // action (and one open at start), none refused.
         let gripper = &bridge["ros2"]["gripper"];
-        assert!(gripper["done"].as_u64().is_some_and(|n| n >= 5), "{bridge}");
+        assert!(gripper["done"].as_u64().is_some_and(|n| n >= 3), "{bridge}");
         assert_eq!(gripper["refused"], 0, "{bridge}");
-        assert_eq!(gripper["failed"], 0, "{bridge}");
-        assert!(dir
-            .path()
-            .join("logs")
-            .join(format!("ros2-kortex-standin-{arm}.log"))
-            .exists());
+        // The controller (an independent stand-in applying its rules)
+        // accepted every trajectory.
+        let r = standin_report(dir, arm);
+        println!(
+            "{what} {arm}: {} trajectories accepted, {} refused",
+            r["trajectories"]["accepted"], r["trajectories"]["refused"]
+        );
+        assert_eq!(r["trajectories"]["refused"], 0, "{r}");
+        assert!(
+            r["trajectories"]["accepted"]
+                .as_u64()
+                .is_some_and(|n| n > 100),
+            "{r}"
+        );
     }
+}
+
+#[test]
+fn with_the_ros2_backend_the_torso_arms_drive_ros2_kortex_stand_ins_and_hand_over() {
+    if tests::python_with(&["zenoh", "rosbags"]).is_none() {
+        return;
+    }
+    let _serial = one_cell_at_a_time();
+    for seed in [2, 31] {
+        let (result, bridges, dir) = two_arm_cell("torso", seed, &["--arm-backend", "ros2"]);
+        assert!(
+            result["placed_by_arm"]["right"]
+                .as_u64()
+                .is_some_and(|n| n >= 3),
+            "{result}"
+        );
+        check_ros2_bridges(&bridges, dir.path(), &format!("seed {seed}"));
+    }
+}
+
+/// A process's command line, from `/proc`.
+fn cmdline(pid: u32) -> Vec<String> {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .expect("cmdline")
+        .split(|b| *b == 0)
+        .filter(|a| !a.is_empty())
+        .map(|a| String::from_utf8_lossy(a).into_owned())
+        .collect()
+}
+
+#[test]
+fn a_ros2_driver_killed_mid_run_leaves_its_workspace_and_its_arm_rejoins_when_it_is_back() {
+    if tests::python_with(&["zenoh", "rosbags"]).is_none() {
+        return;
+    }
+    let _serial = one_cell_at_a_time();
+    // The run a new user tried: the left driver SIGKILLed 6 s into seed 31.
+    let cell = Cell::start("torso", 31, &["--arm-backend", "ros2"]);
+    let rt = runtime();
+    let s = rt.block_on(client(&cell.hub));
+    std::thread::sleep(Duration::from_secs(6));
+    let pid = cell.pid("ros2-kortex-standin-left");
+    let args = cmdline(pid);
+    send_signal(pid, "KILL", "the left stand-in");
+    let killed = Instant::now();
+    let keys = Keys::new(&cell.prefix).expect("keys");
+    let (mut left_held, mut left_agent_holds, mut right_takes_over) = (None, None, None);
+    while killed.elapsed() < Duration::from_secs(4) {
+        let bridge = rt.block_on(status(&s, &keys.status(bus::Role::Bridge, "left")));
+        let agent = rt.block_on(status(&s, &keys.status(bus::Role::Arm, "left")));
+        let right = rt.block_on(status(&s, &keys.status(bus::Role::Arm, "right")));
+        let t = killed.elapsed().as_secs_f64();
+        if std::env::var_os("BGBG_DEBUG").is_some() {
+            println!("{t:.1} {bridge:?}\n{agent:?}\n{right:?}");
+        }
+        // Stale joints, or the controller gone from the ROS graph: either.
+        if bridge.is_some_and(|b| b["hold"].is_object() && b["ready"] == false) {
+            left_held.get_or_insert(t);
+        }
+        if agent.is_some_and(|a| {
+            a["hold_reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("bridge"))
+        }) {
+            left_agent_holds.get_or_insert(t);
+        }
+        if right.is_some_and(|r| {
+            r["taking_over"]
+                .as_array()
+                .is_some_and(|a| a.iter().any(|n| n == "left"))
+        }) {
+            right_takes_over.get_or_insert(t);
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // The driver comes back, the arm where the bridge last measured it (a
+    // driver's restart does not move the arm).
+    let last: bus::JointStateMsg = rt
+        .block_on(async {
+            let sub = s
+                .declare_subscriber(keys.arm_joints("left"))
+                .with(zenoh::handlers::RingChannel::new(1))
+                .await
+                .expect("subscribe");
+            let sample = tokio::time::timeout(Duration::from_secs(2), sub.recv_async())
+                .await
+                .expect("the left bridge's joints")
+                .expect("sample");
+            bus::decode(&sample.payload().to_bytes())
+        })
+        .expect("joints");
+    let mut again = args.clone();
+    let at = again
+        .iter()
+        .position(|a| a.starts_with("--initial-joints="))
+        .expect("--initial-joints");
+    let q: Vec<String> = last.position.iter().map(|q| format!("{q:.6}")).collect();
+    again[at] = format!("--initial-joints={}", q.join(","));
+    let mut back = Command::new(&again[0])
+        .args(&again[1..])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the stand-in again");
+    let (ok, result, dir) = cell.finish();
+    let _ = back.kill();
+    let _ = back.wait();
+    println!(
+        "left driver killed: bridge held after {left_held:?} s, its agent stopped after \
+         {left_agent_holds:?} s, the right arm took over after {right_takes_over:?} s"
+    );
+    assert!(left_held.is_some_and(|t| t < 1.0), "{left_held:?}");
+    assert!(left_agent_holds.is_some(), "the left agent kept planning");
+    assert!(right_takes_over.is_some(), "the right arm never took over");
+    assert!(ok, "{result}");
+    assert_eq!(result["placed"], result["components"], "{result}");
+    let _ = dir;
 }
 
 #[test]

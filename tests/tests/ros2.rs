@@ -1,16 +1,25 @@
-//! The bridge's `ros2` backend against a stand-in for ros2_kortex with mock
-//! hardware (`ros2-kortex-standin`, a separate process on its own zenoh
-//! port): the samples it streams and the gripper goals it sends are what an
-//! rmw_zenoh subscriber and action server accept (the stand-in decodes and
-//! checks each one), the hand and the gripper follow, and when the joint
-//! states stop, the gripper controller refuses or the driver goes away the
-//! bridge holds, says so, and recovers when the driver is back.
+//! The bridge's `ros2` backend against a stand-in for ros2_kortex that shares
+//! none of its code: `tests/standins/ros2_kortex_standin.py`, an independent
+//! Python implementation of ROS 2 over zenoh (eclipse-zenoh for the bus,
+//! rosbags for CDR and type hashes) that applies the joint trajectory
+//! controller's own acceptance rules, interpolates over `time_from_start`,
+//! publishes wrapped joint states at 1 kHz, serves the gripper's action and
+//! the fault controller, and faults on command.
+//!
+//! Needs a Python with `eclipse-zenoh` and `rosbags` (`BGBG_PYTHON`, which
+//! `.ci/run` sets); without one each test prints `SKIPPED` and passes.
 
+use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use bus::{BusConfig, Gripper, HandStateMsg, HandTarget, WirePose};
+use kinova_bridge::gen3::{ArmModel, Joints};
+use kinova_bridge::joint_motion::JointState;
+use kinova_bridge::ros2::keys::{topic_key, Distro, JOINT_TRAJECTORY};
+use kinova_bridge::ros2::{encode, Attachment, Duration as RosDuration, JointTrajectory};
+use serde_json::{json, Value};
 
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -28,42 +37,84 @@ fn program(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// One ros2_kortex stand-in for the arm `left` on `ros`.
-fn standin(ros: u16, extra: &[&str], report: &Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_ros2-kortex-standin"))
-        .args([
-            "--listen",
-            &format!("tcp/127.0.0.1:{ros}"),
-            "--namespace",
-            "left",
-        ])
-        .args(extra)
-        .arg("--report")
-        .arg(report)
-        .stdin(Stdio::null())
-        .spawn()
-        .expect("stand-in starts")
+/// The stand-ins and bridges of these tests share two cores with each other
+/// and with the cell tests' processes: one rig at a time.
+fn one_rig_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-fn read_report(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).expect("report")).expect("json")
+/// One ros2_kortex stand-in process.
+struct Standin {
+    child: Child,
+    control: String,
 }
 
-/// The left arm of the gen3 pair alone on the `ros2` backend, its bus hub
-/// and a session on it.
+impl Standin {
+    fn start(python: &Path, ros: u16, initial: &Joints, extra: &[&str]) -> Self {
+        let control = format!("standin-test-{ros}");
+        let q: Vec<String> = initial.iter().map(|v| format!("{v:.6}")).collect();
+        let mut child = Command::new(python)
+            .arg("-u")
+            .arg(tests::ros2_standin_script())
+            .args(["--listen", &format!("tcp/127.0.0.1:{ros}")])
+            // One argument: a value starting with '-' would read as an option.
+            .arg(format!("--initial-joints={}", q.join(",")))
+            .args(["--control", &control])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("stand-in starts");
+        let stdout = child.stdout.take().expect("stdout");
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                if line.contains("standin ready") {
+                    let _ = tx.send(());
+                }
+            }
+        });
+        rx.recv_timeout(Duration::from_secs(20))
+            .expect("the stand-in says `standin ready` within 20 s");
+        Self { child, control }
+    }
+
+    fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Standin {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// The left arm of the gen3 pair alone on the `ros2` backend: its bus hub, a
+/// session on it, a session on the ROS side, the stand-in and the bridge.
 struct Rig {
     dir: tempfile::TempDir,
+    arm: &'static str,
+    arm_id: u16,
     ros: u16,
+    hub: String,
     prefix: String,
     rt: tokio::runtime::Runtime,
     session: zenoh::Session,
+    ros_session: zenoh::Session,
+    home: Joints,
+    standin: Option<Standin>,
     bridge: Option<Child>,
+    world: Option<Child>,
     seq: u64,
 }
 
 impl Rig {
-    fn new() -> Self {
-        let dir = tempfile::tempdir().expect("tempdir");
+    /// The left arm of the gen3 pair.
+    fn new(python: PathBuf, standin_args: &[&str], bridge_args: &[&str]) -> Self {
         // The right arm keeps no mount here, so no unheard-of peer holds the
         // left one (it would: a mounted peer never heard from cannot be
         // judged).
@@ -71,49 +122,103 @@ impl Rig {
         let right_mount =
             "[arm.mount]\nmodel = \"gen3-robotiq-2f85\"\nbase = [0.75, 0.0, 0.3, 180.0]\n";
         assert!(pair.contains(right_mount));
-        let scenario = dir.path().join("left-only.toml");
-        std::fs::write(&scenario, pair.replace(right_mount, "")).expect("write");
-        let (ros, hub) = (free_port(), free_port());
+        Self::with(
+            python,
+            &pair.replace(right_mount, ""),
+            ("left", 0),
+            standin_args,
+            bridge_args,
+        )
+    }
+
+    /// `arm` (name, id) of the scenario `text` alone on the `ros2` backend.
+    fn with(
+        python: PathBuf,
+        text: &str,
+        (arm, arm_id): (&'static str, u16),
+        standin_args: &[&str],
+        bridge_args: &[&str],
+    ) -> Self {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let scenario = dir.path().join("one-arm.toml");
+        std::fs::write(&scenario, text).expect("write");
+        let (_, left) =
+            world_state::Scenario::load_for_arm(&scenario, arm).expect("one-arm scenario");
+        let home = kinova_bridge::service::gen3_for(&left, left.mount.as_ref().expect("mount"))
+            .expect("home")
+            .joints()
+            .q;
+        let (ros, hub_port) = (free_port(), free_port());
+        let hub = format!("tcp/127.0.0.1:{hub_port}");
         let rt = tokio::runtime::Runtime::new().expect("runtime");
-        let prefix = format!("ros2test-{hub}");
+        let prefix = format!("ros2test-{hub_port}");
         let session = rt
             .block_on(async {
-                let config = BusConfig::hub(&format!("tcp/127.0.0.1:{hub}")).to_zenoh()?;
+                let config = BusConfig::hub(&hub).to_zenoh()?;
                 zenoh::open(config).await.map_err(|e| e.to_string())
             })
             .expect("hub session");
+        let standin = Standin::start(&python, ros, &home, standin_args);
+        let ros_session = rt
+            .block_on(async {
+                let config = BusConfig::member(&format!("tcp/127.0.0.1:{ros}")).to_zenoh()?;
+                zenoh::open(config).await.map_err(|e| e.to_string())
+            })
+            .expect("ROS-side session");
+        let mut rig = Self {
+            dir,
+            arm,
+            arm_id,
+            ros,
+            hub,
+            prefix,
+            rt,
+            session,
+            ros_session,
+            home,
+            standin: Some(standin),
+            bridge: None,
+            world: None,
+            seq: 0,
+        };
+        rig.start_bridge(bridge_args);
+        rig
+    }
+
+    fn scenario(&self) -> PathBuf {
+        self.dir.path().join("one-arm.toml")
+    }
+
+    fn start_bridge(&mut self, extra: &[&str]) {
         let bridge = Command::new(program("kinova-bridge"))
-            .args(["--arm", "left", "--scenario"])
-            .arg(&scenario)
+            .args(["--arm", self.arm, "--scenario"])
+            .arg(self.scenario())
             .args([
                 "--backend",
                 "ros2",
                 "--ros-router",
-                &format!("tcp/127.0.0.1:{ros}"),
+                &format!("tcp/127.0.0.1:{}", self.ros),
             ])
-            .args([
-                "--hub",
-                &format!("tcp/127.0.0.1:{hub}"),
-                "--prefix",
-                &prefix,
-            ])
+            .args(["--hub", &self.hub, "--prefix", &self.prefix])
+            .args(extra)
             .stdin(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()
             .expect("bridge starts");
-        Self {
-            dir,
-            ros,
-            prefix,
-            rt,
-            session,
-            bridge: Some(bridge),
-            seq: 0,
-        }
+        self.bridge = Some(bridge);
     }
 
-    fn path(&self, name: &str) -> PathBuf {
-        self.dir.path().join(name)
+    /// world-state, so the e-stop latch outlives a bridge.
+    fn start_world_state(&mut self) {
+        let world = Command::new(program("world-state"))
+            .arg("--scenario")
+            .arg(self.scenario())
+            .args(["--hub", &self.hub, "--prefix", &self.prefix])
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("world-state starts");
+        self.world = Some(world);
     }
 
     fn states(
@@ -122,7 +227,7 @@ impl Rig {
         self.rt
             .block_on(async {
                 self.session
-                    .declare_subscriber(format!("{}/arm/left/state", self.prefix))
+                    .declare_subscriber(format!("{}/arm/{}/state", self.prefix, self.arm))
                     .with(zenoh::handlers::RingChannel::new(1))
                     .await
             })
@@ -132,7 +237,7 @@ impl Rig {
     fn target(&mut self, target: &nalgebra::Isometry3<f64>, gripper: Gripper) {
         self.seq += 1;
         let msg = HandTarget {
-            arm: 0,
+            arm: self.arm_id,
             seq: self.seq,
             stamp_us: bus::now_us(),
             pose: WirePose::from_isometry(target),
@@ -142,18 +247,18 @@ impl Rig {
         self.rt
             .block_on(async {
                 self.session
-                    .put(format!("{}/arm/left/target", self.prefix), bytes)
+                    .put(format!("{}/arm/{}/target", self.prefix, self.arm), bytes)
                     .encoding(bus::encoding_of::<HandTarget>())
                     .await
             })
             .expect("put");
     }
 
-    fn status(&self) -> Option<serde_json::Value> {
+    fn get_json(&self, session: &zenoh::Session, key: &str) -> Option<Value> {
         self.rt.block_on(async {
-            let replies = self
-                .session
-                .get(format!("{}/status/bridge/left", self.prefix))
+            let replies = session
+                .get(key)
+                .timeout(Duration::from_secs(2))
                 .await
                 .ok()?;
             let reply = replies.recv_async().await.ok()?;
@@ -162,22 +267,133 @@ impl Rig {
         })
     }
 
-    /// Send the hand to `target` with the gripper open until the bridge
-    /// says its first gripper goal ended; how long that took, in seconds.
-    fn gripper_ready(&mut self, target: &nalgebra::Isometry3<f64>, within: Duration) -> f64 {
+    /// The bridge's JSON status.
+    fn status(&self) -> Option<Value> {
+        self.get_json(
+            &self.session,
+            &format!("{}/status/bridge/{}", self.prefix, self.arm),
+        )
+    }
+
+    /// The stand-in's JSON status.
+    fn standin_status(&self) -> Value {
+        let control = &self.standin.as_ref().expect("stand-in").control;
+        self.get_json(&self.ros_session, &format!("{control}/status"))
+            .expect("the stand-in's status")
+    }
+
+    /// A command to the stand-in (a fault, an object in the gripper, ...).
+    fn standin_command(&self, command: &Value) {
+        let control = &self.standin.as_ref().expect("stand-in").control;
+        self.rt
+            .block_on(async {
+                self.ros_session
+                    .put(format!("{control}/command"), command.to_string())
+                    .await
+            })
+            .expect("put");
+    }
+
+    /// Whether the bridge's ready token is up.
+    fn ready_token(&self) -> bool {
+        self.rt.block_on(async {
+            let Ok(replies) = self
+                .session
+                .liveliness()
+                .get(format!("{}/alive/ready/{}", self.prefix, self.arm))
+                .timeout(Duration::from_millis(500))
+                .await
+            else {
+                return false;
+            };
+            replies.recv_async().await.is_ok()
+        })
+    }
+
+    /// Every liveliness token of the ROS graph, as the ROS side sees it.
+    fn ros_graph(&self) -> Vec<String> {
+        self.rt.block_on(async {
+            let mut out = Vec::new();
+            if let Ok(replies) = self
+                .ros_session
+                .liveliness()
+                .get("@ros2_lv/**")
+                .timeout(Duration::from_secs(1))
+                .await
+            {
+                while let Ok(reply) = replies.recv_async().await {
+                    if let Ok(s) = reply.result() {
+                        out.push(s.key_expr().as_str().to_owned());
+                    }
+                }
+            }
+            out
+        })
+    }
+
+    /// Publish a trajectory on the controller's topic from the test itself
+    /// (with rmw_zenoh's attachment), as another ROS node would.
+    fn publish_trajectory(&self, msg: &JointTrajectory) {
+        let key = topic_key(
+            0,
+            "joint_trajectory_controller/joint_trajectory",
+            &JOINT_TRAJECTORY,
+            Distro::Jazzy,
+        );
+        let attachment = Attachment::now(1, [7; 16]);
+        self.rt
+            .block_on(async {
+                self.ros_session
+                    .put(key, encode(msg).expect("encode"))
+                    .attachment(attachment.to_bytes().to_vec())
+                    .await
+            })
+            .expect("put");
+    }
+
+    /// Wait until the bridge's status satisfies `ok`, sending `target`
+    /// meanwhile; the last status.
+    fn until(
+        &mut self,
+        within: Duration,
+        target: &nalgebra::Isometry3<f64>,
+        gripper: Gripper,
+        ok: impl Fn(&Value) -> bool,
+    ) -> Value {
         let start = Instant::now();
+        let mut last = None;
         while start.elapsed() < within {
-            self.target(target, Gripper::Open);
-            let done = self
-                .status()
-                .and_then(|s| s["ros2"]["gripper"]["done"].as_u64());
-            if done.is_some_and(|n| n >= 1) {
-                return start.elapsed().as_secs_f64();
+            self.target(target, gripper);
+            if let Some(s) = self.status() {
+                if ok(&s) {
+                    return s;
+                }
+                last = Some(s);
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        let log = self.finish();
-        panic!("no gripper goal ended within {within:?}; bridge log:\n{log}");
+        panic!(
+            "not within {within:?}; last status {last:?}\nbridge log:\n{}",
+            self.finish()
+        );
+    }
+
+    /// Run a `bgbg` tool command against the rig's bus.
+    fn bgbg(&self, args: &[&str]) -> (bool, String) {
+        let out = Command::new(program("bgbg"))
+            .args(args)
+            .args(["--hub", &self.hub, "--prefix", &self.prefix])
+            .stdin(Stdio::null())
+            .output()
+            .expect("bgbg runs");
+        (
+            out.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ),
+        )
     }
 
     /// Stop the bridge; its log.
@@ -194,6 +410,10 @@ impl Rig {
 impl Drop for Rig {
     fn drop(&mut self) {
         self.finish();
+        if let Some(mut w) = self.world.take() {
+            let _ = w.kill();
+            let _ = w.wait();
+        }
     }
 }
 
@@ -204,28 +424,35 @@ fn latest(
     bus::decode::<HandStateMsg>(&sample.payload().to_bytes()).ok()
 }
 
+fn count(v: &Value) -> u64 {
+    v.as_u64().unwrap_or(0)
+}
+
+fn joints_of(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default()
+}
+
 #[test]
-fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_holds_when_joint_states_stop(
-) {
-    let mut rig = Rig::new();
-    let report = rig.path("report.json");
-    let mut standin = standin(
-        rig.ros,
-        &["--joint-states-for-s", "7", "--duration-s", "12"],
-        &report,
-    );
+fn the_bridge_streams_what_the_controller_accepts_the_arm_follows_and_the_gripper_reports() {
+    let Some(python) = tests::python_with(&["zenoh", "rosbags"]) else {
+        return;
+    };
+    let _serial = one_rig_at_a_time();
+    let mut rig = Rig::new(python, &[], &[]);
     let target = world_state::table_pose(-0.3, 0.1, 0.2, 0.0);
     let states = rig.states();
-    // The timeline starts once the start-open goal has ended: a bridge that
-    // came up before the driver's action server finds nobody to answer its
-    // first goal and sends it again a second later (counted as failed).
-    let ready = rig.gripper_ready(&target, Duration::from_secs(3));
+    // Wait for the driver: joints fresh and the start-open goal ended.
+    rig.until(Duration::from_secs(10), &target, Gripper::Open, |s| {
+        count(&s["ros2"]["gripper"]["done"]) >= 1 && s["ready"] == true
+    });
     let start = Instant::now();
-    let (mut last_pose, mut stale_seen) = (None, false);
-    // The gripper is commanded closed from 1 s to 3 s.
-    let (close_at, open_at) = (1.0, 3.0);
+    let (close_at, open_at) = (1.5, 3.5);
     let (mut closed_seen_at, mut open_again_at) = (None::<f64>, None::<f64>);
-    while start.elapsed() < Duration::from_secs(8) {
+    let mut worst_tracking = 0.0f64;
+    let mut last_pose = None;
+    while start.elapsed() < Duration::from_secs(6) {
         let t = start.elapsed().as_secs_f64();
         let gripper = if (close_at..open_at).contains(&t) {
             Gripper::Closed
@@ -234,12 +461,7 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
         };
         rig.target(&target, gripper);
         if let Some(s) = latest(&states) {
-            // Joint states flow until 7 s: the hand has until 6.5 s to get
-            // there (how fast it gets there depends on the machine's load,
-            // and is no property of the bridge this test checks).
-            if t < 6.5 {
-                last_pose = Some(s.pose);
-            }
+            last_pose = Some(s.pose);
             if s.gripper_closed && closed_seen_at.is_none() {
                 closed_seen_at = Some(t);
             }
@@ -251,18 +473,26 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
                 open_again_at = Some(t);
             }
         }
-        if t > 7.2 && !stale_seen {
-            stale_seen = rig.status().is_some_and(|s| s["joints_stale"] == true);
+        if let Some(s) = rig.status() {
+            if let Some(e) = s["ros2"]["tracking_error"]["rad"].as_f64() {
+                worst_tracking = worst_tracking.max(e);
+            }
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    let standin_ok = standin.wait().expect("stand-in ends").success();
+    let r = rig.standin_status();
+    let status = rig.status().expect("bridge status");
+    let graph = rig.ros_graph();
     let log = rig.finish();
-    assert!(standin_ok, "stand-in failed; bridge log:\n{log}");
-    let r = read_report(&report);
-    // Every trajectory was what an rmw_zenoh subscriber of ros2_kortex takes.
-    assert_eq!(r["bad"], 0, "{r}");
-    assert!(r["ok"].as_u64().is_some_and(|n| n > 50), "{r}\n{log}");
+    // Every trajectory was one the controller accepts.
+    let tr = &r["trajectories"];
+    assert_eq!(count(&tr["refused"]), 0, "{r}\n{log}");
+    assert!(count(&tr["accepted"]) > 100, "{r}\n{log}");
+    assert_eq!(count(&r["bad_attachment"]), 0, "{r}");
+    assert_eq!(count(&r["bad_cdr"]), 0, "{r}");
+    assert_eq!(count(&status["ros2"]["not_sent"]), 0, "{status}");
+    // The stand-in publishes at 1 kHz; the bridge used the latest of them.
+    assert!(count(&r["joint_states"]["published"]) > 3000, "{r}");
     // The hand followed the mock arm to the target.
     let pose = last_pose
         .expect("hand states")
@@ -270,19 +500,13 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
         .expect("pose");
     let err = (pose.translation.vector - target.translation.vector).norm();
     assert!(err < 0.01, "hand {err} m from the target\n{log}");
-    // The gripper: an open goal at start, a close goal, an open goal; every
-    // one well formed; the hand reports closed only once the controller
-    // said the knuckle got there (its stroke is 0.5 s), and open again.
+    println!("worst tracking error while driving: {worst_tracking:.4} rad");
+    assert!(worst_tracking < 0.1, "{worst_tracking}");
+    // The gripper: open at start, closed, open; the hand reports closed only
+    // once the controller said the knuckle got there (its stroke is 0.5 s).
     let g = &r["gripper"];
-    assert_eq!(g["bad"], 0, "{r}");
-    assert_eq!(g["refused"], 0, "{r}");
-    let asked: Vec<f64> = g["asked"]
-        .as_array()
-        .expect("asked")
-        .iter()
-        .filter_map(serde_json::Value::as_f64)
-        .collect();
-    assert_eq!(asked, [0.0, 0.8, 0.0], "{r}\n{log}");
+    assert_eq!(count(&g["refused"]), 0, "{r}");
+    assert!(count(&g["succeeded"]) >= 3, "{r}");
     let closed = closed_seen_at.expect("the hand never reported its gripper closed");
     println!(
         "gripper: closed reported {:.2} s after the close command, open again {:.2} s after the open",
@@ -291,137 +515,328 @@ fn the_ros2_backend_streams_valid_trajectories_drives_the_gripper_follows_and_ho
     );
     assert!(
         closed - close_at >= 0.45,
-        "closed reported {closed:.2} s: before the knuckle could have closed"
+        "closed reported at {closed:.2} s"
     );
     assert!(closed < open_at, "closed reported only at {closed:.2} s");
     assert!(
         open_again_at.is_some_and(|t| t < open_at + 1.5),
         "{open_again_at:?}"
     );
-    println!("start-open goal ended {ready:.2} s after the stand-in started");
-    // Joint states stopped at 7 s (stand-in time): within the staleness limit (50 ms) and a
-    // control cycle or two the bridge stopped streaming, and said so.
-    let late: Vec<f64> = r["after_stop_s"]
-        .as_array()
-        .expect("after_stop_s")
-        .iter()
-        .filter_map(serde_json::Value::as_f64)
-        .collect();
-    // The hold latency: from the last joint state to the last trajectory.
-    let hold = late.iter().copied().fold(0.0f64, f64::max);
-    println!(
-        "hold latency after losing joint states: {hold:.3} s ({} trajectories after)",
-        late.len()
+    // The graph: the bridge found the controller, and the ROS side sees the
+    // bridge's node, publisher, subscription and clients.
+    assert_eq!(
+        status["ros2"]["graph"]["trajectory_controller"], true,
+        "{status}"
     );
-    assert!(
-        late.iter().all(|t| *t < 0.2),
-        "streamed {late:?} s after the joint states stopped"
+    assert_eq!(status["ros2"]["graph"]["gripper"], true, "{status}");
+    assert_eq!(
+        status["ros2"]["graph"]["fault_controller"], true,
+        "{status}"
     );
-    assert!(stale_seen, "the bridge never reported stale joints\n{log}");
-    // The bridge's node, its publisher and its action clients are in the
-    // ROS graph.
-    let tokens: Vec<&str> = r["tokens"]
-        .as_array()
-        .expect("tokens")
-        .iter()
-        .filter_map(serde_json::Value::as_str)
-        .collect();
     for wanted in [
-        "/NN/%/%left/bgbg_bridge_left",
-        "/MP/%/%left/bgbg_bridge_left/%left%joint_trajectory_controller%joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_",
-        "/SC/%/%left/bgbg_bridge_left/%left%robotiq_gripper_controller%gripper_cmd%_action%send_goal/control_msgs::action::dds_::ParallelGripperCommand_SendGoal_/RIHS01_",
-        "/SC/%/%left/bgbg_bridge_left/%left%robotiq_gripper_controller%gripper_cmd%_action%get_result/control_msgs::action::dds_::ParallelGripperCommand_GetResult_/RIHS01_",
+        "/NN/%/%/bgbg_bridge_left",
+        "/MP/%/%/bgbg_bridge_left/%joint_trajectory_controller%joint_trajectory/trajectory_msgs::msg::dds_::JointTrajectory_/RIHS01_",
+        "/MS/%/%/bgbg_bridge_left/%joint_states/sensor_msgs::msg::dds_::JointState_/RIHS01_",
+        "/SC/%/%/bgbg_bridge_left/%robotiq_gripper_controller%gripper_cmd%_action%send_goal/control_msgs::action::dds_::ParallelGripperCommand_SendGoal_/RIHS01_",
+        "/SC/%/%/bgbg_bridge_left/%fault_controller%reset_fault/example_interfaces::srv::dds_::Trigger_/RIHS01_",
     ] {
-        assert!(tokens.iter().any(|t| t.contains(wanted)), "{wanted} not in {tokens:?}");
+        assert!(graph.iter().any(|t| t.contains(wanted)), "{wanted} not in {graph:#?}");
     }
 }
 
 #[test]
-fn a_refused_gripper_goal_and_a_vanished_driver_hold_the_arm_until_the_driver_is_back() {
-    let mut rig = Rig::new();
-    let (first, second) = (rig.path("first.json"), rig.path("second.json"));
-    // A driver whose gripper controller refuses every goal, gone after 3 s.
-    let mut refusing = standin(
-        rig.ros,
-        &["--refuse-gripper-goals", "--duration-s", "3"],
-        &first,
+fn the_stand_in_refuses_a_moving_last_point_as_the_controller_does() {
+    let Some(python) = tests::python_with(&["zenoh", "rosbags"]) else {
+        return;
+    };
+    let _serial = one_rig_at_a_time();
+    // No bridge's stream to mix with: the bridge holds on the e-stop.
+    let mut rig = Rig::new(python, &[], &[]);
+    rig.finish();
+    let model = ArmModel::gen3().expect("model");
+    let names = model.joint_names("");
+    let moving = JointState {
+        q: rig.home + Joints::from([0.05; 7]),
+        dq: Joints::from([0.1; 7]),
+    };
+    // Yesterday's bridge: one point, with its velocities.
+    let mut one_point =
+        kinova_bridge::ros2::stream::window(&model, &names, &moving, 0.02).expect("window");
+    one_point.points.truncate(1);
+    let before = rig.standin_status();
+    rig.publish_trajectory(&one_point);
+    std::thread::sleep(Duration::from_millis(300));
+    let after = rig.standin_status();
+    let refused = |r: &Value| count(&r["trajectories"]["refusals"]["nonzero_last_velocity"]);
+    assert_eq!(refused(&after), refused(&before) + 1, "{after}");
+    assert!(
+        after["trajectories"]["last_refusal"]
+            .as_str()
+            .is_some_and(|s| s.contains("not zero")),
+        "{after}"
     );
-    let target = world_state::table_pose(-0.3, 0.1, 0.2, 0.0);
-    let states = rig.states();
-    let start = Instant::now();
-    let mut back: Option<Child> = None;
-    let (mut refused_seen, mut stale_seen, mut closed_early) = (false, false, false);
-    let mut sent_while_gone: Option<(u64, u64)> = None;
-    let mut closed_again_at = None::<f64>;
-    let mut fresh_again = false;
-    while start.elapsed() < Duration::from_secs(20) {
-        let t = start.elapsed().as_secs_f64();
-        rig.target(&target, Gripper::Closed);
-        let state = latest(&states);
-        if t < 6.0 && state.as_ref().is_some_and(|s| s.gripper_closed) {
-            closed_early = true;
-        }
-        let status = rig.status();
-        if t < 3.0 {
-            refused_seen |= status.as_ref().is_some_and(|s| {
-                s["ros2"]["gripper"]["refused"].as_u64().unwrap_or(0) >= 1
-                    && s["ros2"]["gripper_error"]
-                        .as_str()
-                        .is_some_and(|e| e.contains("refused"))
-            });
-        }
-        if (4.0..6.0).contains(&t) {
-            if let Some(s) = &status {
-                stale_seen |= s["joints_stale"] == true;
-                let sent = s["ros2"]["sent"].as_u64().unwrap_or(0);
-                sent_while_gone = Some(sent_while_gone.map_or((sent, sent), |(a, _)| (a, sent)));
-            }
-        }
-        if t >= 6.0 && back.is_none() {
-            // The driver is back, its gripper controller well.
-            back = Some(standin(rig.ros, &["--duration-s", "12"], &second));
-        }
-        if t > 6.0 {
-            if state.as_ref().is_some_and(|s| s.gripper_closed) && closed_again_at.is_none() {
-                closed_again_at = Some(t);
-            }
-            fresh_again |= status.is_some_and(|s| s["joints_stale"] == false);
-            if closed_again_at.is_some() && fresh_again {
-                break;
-            }
-        }
-        std::thread::sleep(Duration::from_millis(100));
+    // It did not move the arm.
+    let (q0, q1) = (joints_of(&before["joints"]), joints_of(&after["joints"]));
+    assert!(
+        q0.iter().zip(&q1).all(|(a, b)| (a - b).abs() < 1e-6),
+        "{q0:?} -> {q1:?}"
+    );
+    // Today's window ending at rest is taken, and the arm moves over its
+    // time_from_start rather than jumping.
+    let mut window =
+        kinova_bridge::ros2::stream::window(&model, &names, &moving, 0.5).expect("window");
+    window.points[0].time_from_start = RosDuration::from_secs(0.5).expect("duration");
+    rig.publish_trajectory(&window);
+    std::thread::sleep(Duration::from_millis(150));
+    let mid = rig.standin_status();
+    assert_eq!(
+        count(&mid["trajectories"]["accepted"]),
+        count(&after["trajectories"]["accepted"]) + 1,
+        "{mid}"
+    );
+    let q = joints_of(&mid["joints"]);
+    let moved = (q[0] - q0[0]).abs();
+    assert!(
+        moved > 0.002 && moved < 0.045,
+        "joint 1 moved {moved} rad in 0.15 s of 0.5"
+    );
+}
+
+#[test]
+fn a_joint_read_wrapped_near_pi_does_not_make_the_arm_turn() {
+    let Some(python) = tests::python_with(&["zenoh", "rosbags"]) else {
+        return;
+    };
+    let _serial = one_rig_at_a_time();
+    // The torso's right arm at its home has joint 3 (continuous) at 3.1429
+    // rad, just past π: the stand-in, like the Gen3's driver, reports it
+    // wrapped, as −3.1403. The left arm keeps no mount (no unheard peer).
+    let torso = std::fs::read_to_string(tests::scenario_path("torso")).expect("torso");
+    let left_mount =
+        "[arm.mount]\nmodel = \"gen3-robotiq-2f85\"\nbase = [-0.15, -0.2, 0.6, 0.0, -120.0, 0.0]\n";
+    assert!(torso.contains(left_mount));
+    let mut rig = Rig::with(
+        python,
+        &torso.replace(left_mount, ""),
+        ("right", 1),
+        &[],
+        &[],
+    );
+    assert!(rig.home[2] > std::f64::consts::PI, "{:?}", rig.home);
+    let first = rig.standin_status();
+    assert!(joints_of(&first["joints"])[2] < -3.0, "{first}");
+    // The arm holds at its home with no target, then is sent 3 cm along
+    // x and back: joint 3 must never make a full turn, nor head for one.
+    let home = world_state::table_pose(0.35, 0.2, 0.2, 0.0);
+    let near = world_state::table_pose(0.38, 0.2, 0.2, 0.0);
+    rig.until(Duration::from_secs(10), &home, Gripper::Open, |s| {
+        s["ready"] == true
+    });
+    let t0 = Instant::now();
+    let mut worst_v = 0.0f64;
+    let mut last3 = joints_of(&first["joints"])[2];
+    let mut travelled = 0.0f64;
+    while t0.elapsed() < Duration::from_secs(4) {
+        let to = if t0.elapsed() < Duration::from_secs(2) {
+            &near
+        } else {
+            &home
+        };
+        rig.target(to, Gripper::Open);
+        let r = rig.standin_status();
+        let q3 = joints_of(&r["joints"])[2];
+        travelled += world_state::wrap_angle(q3 - last3).abs();
+        last3 = q3;
+        worst_v = worst_v.max(joints_of(&r["velocities"])[2].abs());
+        std::thread::sleep(Duration::from_millis(50));
     }
+    let status = rig.status().expect("status");
+    println!("joint 3 near ±π: travelled {travelled:.4} rad, fastest {worst_v:.4} rad/s");
+    assert!(
+        travelled < 0.3,
+        "joint 3 travelled {travelled} rad\n{status}"
+    );
+    assert!(worst_v < 0.3, "joint 3 at {worst_v} rad/s\n{status}");
+    assert!(status["hold_reason"].is_null(), "{status}");
+    assert_eq!(count(&rig.standin_status()["trajectories"]["refused"]), 0);
+}
+
+#[test]
+fn tracking_fault_and_estop_hold_the_arm_say_why_and_release_only_as_they_should() {
+    let Some(python) = tests::python_with(&["zenoh", "rosbags"]) else {
+        return;
+    };
+    let _serial = one_rig_at_a_time();
+    let mut rig = Rig::new(python, &["--fault-semantics", "upstream"], &[]);
+    rig.start_world_state();
+    let here = world_state::table_pose(-0.3, 0.1, 0.2, 0.0);
+    let there = world_state::table_pose(-0.45, 0.2, 0.15, 0.0);
+    rig.until(Duration::from_secs(10), &here, Gripper::Open, |s| {
+        s["ready"] == true && s["hold_reason"].is_null()
+    });
+
+    // Tracking: the controller goes inactive (its subscription ignores
+    // commands) while the hand is sent away.
+    rig.standin_command(&json!({"controller_active": false}));
+    let held = rig.until(Duration::from_secs(5), &there, Gripper::Open, |s| {
+        s["hold"]["kind"] == "tracking"
+    });
+    println!("tracking hold: {}", held["hold_reason"]);
+    assert!(!rig.ready_token(), "the ready token stayed while held");
+    rig.standin_command(&json!({"controller_active": true}));
+    let back = rig.until(Duration::from_secs(8), &there, Gripper::Open, |s| {
+        s["hold_reason"].is_null() && s["ready"] == true
+    });
+    assert!(count(&back["ros2"]["tracking_holds"]) >= 1, "{back}");
+    assert!(rig.ready_token());
+
+    // Fault, as ros2_kortex has it (`--fault-semantics upstream`): the
+    // controller still takes trajectories and its command runs on while the
+    // arm stands, and a reset sends the arm to that command. The bridge
+    // holds, keeps the command where the arm is, and waits for the
+    // operator's reset: no jump after it.
+    rig.until(Duration::from_secs(5), &here, Gripper::Open, |s| {
+        s["hold_reason"].is_null()
+    });
+    rig.standin_command(&json!({"fault": true}));
+    rig.until(Duration::from_secs(5), &there, Gripper::Open, |s| {
+        s["hold"]["kind"] == "fault"
+    });
+    for _ in 0..40 {
+        rig.target(&there, Gripper::Open);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let still = rig.status().expect("status");
+    assert_eq!(
+        still["hold"]["kind"], "fault",
+        "no automatic reset: {still}"
+    );
+    let before = joints_of(&rig.standin_status()["joints"]);
+    let (ok, out) = rig.bgbg(&["fault-reset", "left"]);
+    assert!(ok, "bgbg fault-reset: {out}");
+    std::thread::sleep(Duration::from_millis(200));
+    let after = joints_of(&rig.standin_status()["joints"]);
+    let jump = before
+        .iter()
+        .zip(&after)
+        .map(|(a, b)| world_state::wrap_angle(a - b).abs())
+        .fold(0.0, f64::max);
+    println!("fault reset: largest joint jump {jump:.4} rad");
+    assert!(jump < 0.02, "the arm jumped {jump} rad on reset");
+    rig.until(Duration::from_secs(5), &here, Gripper::Open, |s| {
+        s["hold_reason"].is_null()
+    });
+    let r = rig.standin_status();
+    assert_eq!(count(&r["fault"]["resets"]), 1, "{r}");
+
+    // E-stop: every command after it is a stop; a bridge started while it
+    // is engaged stays stopped; only the explicit reset releases it.
+    let (ok, out) = rig.bgbg(&["estop"]);
+    assert!(ok, "bgbg estop: {out}");
+    let s = rig.until(Duration::from_secs(2), &there, Gripper::Open, |s| {
+        s["hold"]["kind"] == "estop"
+    });
+    assert_eq!(s["estop"]["engaged"], true, "{s}");
+    std::thread::sleep(Duration::from_millis(300));
+    let a = rig.standin_status();
+    for _ in 0..20 {
+        rig.target(&there, Gripper::Closed);
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let b = rig.standin_status();
+    let (ea, eb) = (
+        joints_of(&a["commanded_end"]),
+        joints_of(&b["commanded_end"]),
+    );
+    assert!(
+        ea.iter().zip(&eb).all(|(x, y)| (x - y).abs() < 1e-3),
+        "moved under e-stop: {ea:?} -> {eb:?}"
+    );
+    assert!(
+        joints_of(&b["velocities"]).iter().all(|v| v.abs() < 1e-3),
+        "{b}"
+    );
+    assert_eq!(
+        count(&b["gripper"]["goals"]),
+        count(&a["gripper"]["goals"]),
+        "gripper moved under e-stop"
+    );
     let log = rig.finish();
-    assert!(refusing.wait().expect("ends").success(), "{log}");
-    if let Some(mut b) = back {
-        let _ = b.wait();
+    rig.start_bridge(&[]);
+    let restarted = rig.until(Duration::from_secs(10), &there, Gripper::Open, |s| {
+        s["hold"]["kind"] == "estop" && s["joints_stale"] == false
+    });
+    assert!(!rig.ready_token(), "{restarted}\n{log}");
+    let (ok, out) = rig.bgbg(&["estop", "--reset"]);
+    assert!(ok, "bgbg estop --reset: {out}");
+    rig.until(Duration::from_secs(5), &there, Gripper::Open, |s| {
+        s["hold_reason"].is_null() && s["ready"] == true
+    });
+    let end = rig.standin_status();
+    assert_eq!(count(&end["trajectories"]["refused"]), 0, "{end}");
+}
+
+#[test]
+fn a_vanished_driver_holds_the_arm_and_a_driver_back_is_rejoined_from_where_the_arm_is() {
+    let Some(python) = tests::python_with(&["zenoh", "rosbags"]) else {
+        return;
+    };
+    let _serial = one_rig_at_a_time();
+    let mut rig = Rig::new(python.clone(), &[], &[]);
+    let target = world_state::table_pose(-0.35, 0.15, 0.2, 0.0);
+    rig.until(Duration::from_secs(10), &target, Gripper::Open, |s| {
+        s["ready"] == true && s["hold_reason"].is_null()
+    });
+    let sent_before = count(&rig.status().expect("status")["ros2"]["sent"]);
+    if let Some(mut s) = rig.standin.take() {
+        s.kill();
     }
-    let r1 = read_report(&first);
+    let gone = rig.until(Duration::from_secs(3), &target, Gripper::Open, |s| {
+        s["hold"]["kind"] == "stale_joints"
+    });
+    assert!(!rig.ready_token());
+    std::thread::sleep(Duration::from_secs(1));
+    let later = rig.status().expect("status");
+    // At most the cycles until staleness was declared streamed after.
     assert!(
-        r1["gripper"]["refused"].as_u64().is_some_and(|n| n >= 1),
-        "{r1}"
+        count(&later["ros2"]["sent"]) <= count(&gone["ros2"]["sent"]) + 1,
+        "{later}"
     );
-    assert_eq!(r1["gripper"]["bad"], 0, "{r1}");
-    assert!(
-        refused_seen,
-        "no refused goal in the bridge's status\n{log}"
+    assert!(count(&gone["ros2"]["sent"]) >= sent_before);
+    // The driver is back (the arm where it was, at home here).
+    rig.standin = Some(Standin::start(&python, rig.ros, &rig.home, &[]));
+    rig.until(Duration::from_secs(15), &target, Gripper::Open, |s| {
+        s["hold_reason"].is_null() && s["ready"] == true && s["joints_stale"] == false
+    });
+    let r = rig.standin_status();
+    assert_eq!(count(&r["trajectories"]["refused"]), 0, "{r}");
+}
+
+#[test]
+fn the_stand_in_passes_its_own_checks_as_an_independent_ros2_client_sees_it() {
+    let Some(python) = tests::python_with(&["zenoh", "rosbags"]) else {
+        return;
+    };
+    let _serial = one_rig_at_a_time();
+    // tests/standins/check_standin.py: a client of its own (eclipse-zenoh and
+    // rosbags) checks the stand-in's tokens, keys, hashes and controller
+    // rules against values written out from the upstream sources.
+    let script = tests::ros2_standin_script().with_file_name("check_standin.py");
+    let out = Command::new(python)
+        .arg(&script)
+        .stdin(Stdio::null())
+        .output()
+        .expect("check_standin.py runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
     );
-    assert!(
-        !closed_early,
-        "the hand reported closed with the goal refused"
-    );
-    assert!(
-        stale_seen,
-        "the driver went, the joints were not called stale\n{log}"
-    );
-    let (a, b) = sent_while_gone.expect("statuses while the driver was gone");
-    assert_eq!(a, b, "trajectories streamed with no driver");
-    let closed =
-        closed_again_at.unwrap_or_else(|| panic!("never closed after the driver came back\n{log}"));
-    assert!(fresh_again, "joints never fresh again\n{log}");
-    println!("driver back at 6.0 s: gripper closed at {closed:.1} s");
-    let r2 = read_report(&second);
-    assert_eq!(r2["bad"], 0, "{r2}");
-    assert_eq!(r2["gripper"]["bad"], 0, "{r2}");
+    assert!(out.status.success(), "{text}");
+    let last = text
+        .lines()
+        .rev()
+        .find(|l| l.contains("passed"))
+        .unwrap_or_default();
+    println!("check_standin.py: {last}");
 }
