@@ -149,6 +149,9 @@ pub enum BenchCommand {
     /// Assembly over a family of scenario variants (a directory of scenario
     /// files), one summary line each.
     Variants(VariantsArgs),
+    /// How fast the e-stop stops a running cell: from `bgbg estop` to each
+    /// bridge's last moving command (`docs/kinova.md`).
+    Estop(crate::estop_bench::EstopBenchArgs),
     /// Replanning latency across processes beside the bus's own latency.
     Bus(crate::busbench::BusBenchArgs),
     /// The echo process of `bench bus`'s baseline (started by it).
@@ -244,6 +247,10 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
             rt.block_on(crate::busbench::bench_bus(&args))?;
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Bench(BenchCommand::Estop(args)) => {
+            let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
+            rt.block_on(crate::estop_bench::estop_bench(&args))
         }
         Command::Bench(BenchCommand::Pong(args)) => {
             let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;

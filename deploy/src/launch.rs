@@ -32,7 +32,8 @@ pub struct LaunchArgs {
     pub seed: u64,
     /// Run the simulation this many times faster than real time (default:
     /// 10, or 1 with `--camera synthetic`: rendering and detecting frames
-    /// take real time, docs/perception.md).
+    /// take real time, docs/perception.md; always 1 with `--arm-backend
+    /// ros2`: real arms move in real time).
     #[arg(long)]
     pub speed: Option<f64>,
     /// Give up after this many seconds (wall clock).
@@ -191,9 +192,10 @@ impl LaunchArgs {
     /// `--speed`, or its default for the camera mode.
     #[must_use]
     pub fn speed(&self) -> f64 {
-        self.speed.unwrap_or(match self.camera {
-            sim::world::CameraMode::Synthetic => 1.0,
-            sim::world::CameraMode::Detections => 10.0,
+        self.speed.unwrap_or(match (self.camera, self.arm_backend) {
+            // Real (or mock) arms move in real time.
+            (_, ArmBackendChoice::Ros2) | (sim::world::CameraMode::Synthetic, _) => 1.0,
+            (sim::world::CameraMode::Detections, ArmBackendChoice::Sim) => 10.0,
         })
     }
 
@@ -374,6 +376,13 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
         let bridge = match args.arm_backend {
             ArmBackendChoice::Sim => common(&["--arm", &arm.name, "--backend", "sim"]),
             ArmBackendChoice::Ros2 => {
+                if (args.speed() - 1.0).abs() > 1e-9 {
+                    bail!(
+                        "--arm-backend ros2 drives arms that move in real time: run it at \
+                         --speed 1 (its default), not {}",
+                        args.speed()
+                    );
+                }
                 if arm.mount.is_none() {
                     bail!(
                         "--arm-backend ros2: arm `{}` has no [arm.mount] in {}",

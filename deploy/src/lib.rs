@@ -18,6 +18,7 @@ pub mod busbench;
 pub mod cli;
 pub mod episode;
 pub mod estop;
+pub mod estop_bench;
 pub mod evaluation;
 pub mod fault_reset;
 pub mod goals;

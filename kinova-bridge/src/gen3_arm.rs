@@ -268,8 +268,16 @@ impl ArmBackend for Gen3Arm {
             }
             if let Some(measured) = m.state {
                 if m.restart {
-                    // Start (again) where the arm is, at rest.
-                    self.state = JointState::at_rest(self.model.clamp(&measured.q));
+                    // Start (again) where the arm is, at the speed it has
+                    // (within the planning speeds): a plan restarted at rest
+                    // under a moving arm would ask the controller to stop it
+                    // within one stream lead.
+                    let mut start = measured;
+                    start.q = self.model.clamp(&measured.q);
+                    for (v, j) in start.dq.iter_mut().zip(&self.model.joints) {
+                        *v = v.clamp(-j.planning_speed, j.planning_speed);
+                    }
+                    self.state = start;
                     m.restart = false;
                 }
                 // The arm should be where the last command put it.

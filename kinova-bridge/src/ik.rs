@@ -311,6 +311,7 @@ mod tests {
     }
 
     #[test]
+    #[allow(clippy::approx_constant)] // Kinova's rounded Home value (3.14), read wrapped.
     fn a_continuous_joint_read_wrapped_goes_to_its_posture_the_short_way_round() {
         // Home with joint 3 read as -3.14 instead of 3.14, as ros2_kortex
         // reports it: the same arm. Repeated solves on the same target must

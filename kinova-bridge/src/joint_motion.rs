@@ -78,26 +78,68 @@ pub fn step(model: &ArmModel, state: &JointState, desired: &Joints, dt: f64) -> 
     next
 }
 
-/// One cycle of braking: every joint slows toward rest at its planning
-/// acceleration (never reversing), within its range.
+/// How braking from `state` goes: every joint slows in proportion, so all
+/// stop together in `time` seconds, each at the constant deceleration
+/// `|v| / time` and along a straight line to `rest = q + v·time/2`. `time` is
+/// the slowest joint's time at its planning deceleration (`max |v|/a`), so
+/// no joint brakes harder than its planning deceleration, unless a limited
+/// joint would then pass its range end: then `time` shortens until it stops
+/// at the end, and the others brake harder in proportion. Synchronised, one
+/// still point at `rest` after `time` is exactly this motion for a
+/// controller that interpolates a cubic (ros2_controllers' joint trajectory
+/// controller): the cubic from `(q, v)` to `(q + v·time/2, 0)` is the
+/// constant deceleration, with no overshoot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Braking {
+    /// Where the arm comes to rest.
+    pub rest: Joints,
+    /// How long braking takes, s.
+    pub time: f64,
+}
+
+/// The synchronised stop from `state` ([`Braking`]).
+#[must_use]
+pub fn braking(model: &ArmModel, state: &JointState) -> Braking {
+    let mut time: f64 = (0..DOF)
+        .map(|i| state.dq[i].abs() / model.joints[i].planning_accel)
+        .fold(0.0, f64::max);
+    for i in 0..DOF {
+        let (q, v) = (state.q[i], state.dq[i]);
+        if let Some((lo, hi)) = model.joints[i].range {
+            if v != 0.0 {
+                let room = if v > 0.0 { hi - q } else { q - lo }.max(0.0);
+                time = time.min(2.0 * room / v.abs());
+            }
+        }
+    }
+    let mut rest = state.q;
+    for i in 0..DOF {
+        rest[i] += state.dq[i] * time / 2.0;
+        if let Some((lo, hi)) = model.joints[i].range {
+            rest[i] = rest[i].clamp(lo, hi);
+        }
+    }
+    Braking { rest, time }
+}
+
+/// One cycle of braking ([`Braking`]): every joint slows in proportion so
+/// that all stop together (never reversing), within range.
 #[must_use]
 pub fn brake(model: &ArmModel, state: &JointState, dt: f64) -> JointState {
     if !(dt.is_finite() && dt > 0.0) {
         return *state;
     }
+    let b = braking(model, state);
+    if b.time <= dt {
+        return JointState::at_rest(b.rest);
+    }
+    let keep = 1.0 - dt / b.time;
     let mut next = *state;
     for i in 0..DOF {
-        let joint = &model.joints[i];
-        let v = state.dq[i];
-        let dv = joint.planning_accel * dt;
-        let v_new = if v.abs() <= dv {
-            0.0
-        } else {
-            v - dv * v.signum()
-        };
+        let (v, v_new) = (state.dq[i], state.dq[i] * keep);
         next.dq[i] = v_new;
         next.q[i] = state.q[i] + 0.5 * (v + v_new) * dt;
-        if let Some((lo, hi)) = joint.range {
+        if let Some((lo, hi)) = model.joints[i].range {
             next.q[i] = next.q[i].clamp(lo, hi);
         }
     }
@@ -105,20 +147,11 @@ pub fn brake(model: &ArmModel, state: &JointState, dt: f64) -> JointState {
 }
 
 /// Where the arm comes to rest if it brakes from `state` now
-/// (`q + v |v| / (2 a)` per joint, within range): the configuration the
-/// bridge checks for clearance before it commands a motion.
+/// ([`braking`]): the configuration the bridge checks for clearance before
+/// it commands a motion, and where a streamed stop ends.
 #[must_use]
 pub fn stopping_configuration(model: &ArmModel, state: &JointState) -> Joints {
-    let mut q = state.q;
-    for i in 0..DOF {
-        let joint = &model.joints[i];
-        let v = state.dq[i];
-        q[i] += v * v.abs() / (2.0 * joint.planning_accel);
-        if let Some((lo, hi)) = joint.range {
-            q[i] = q[i].clamp(lo, hi);
-        }
-    }
-    q
+    braking(model, state).rest
 }
 
 #[cfg(test)]
@@ -206,11 +239,39 @@ mod tests {
                 assert!((n.dq[i] - s.dq[i]).abs() <= j.planning_accel * dt * (1.0 + 1e-9));
                 assert!(n.dq[i] * s.dq[i] >= 0.0, "never reverses");
             }
+            // In sync: every moving joint keeps the same share of its speed.
+            if let Some(k) = (0..DOF).find(|&k| s.dq[k].abs() > 1e-6) {
+                let share = n.dq[k] / s.dq[k];
+                for i in 0..DOF {
+                    assert!((n.dq[i] - share * s.dq[i]).abs() < 1e-9);
+                }
+            }
             s = n;
         }
         assert_eq!(s.dq.amax(), 0.0);
         // The discrete brake stops within one cycle's travel of the prediction.
         assert!((s.q - predicted).amax() < 0.01, "{:?}", s.q - predicted);
+    }
+
+    #[test]
+    fn near_a_range_end_braking_shortens_to_stop_at_the_end_not_past_it() {
+        let m = model();
+        // Joint 2 at 2.2 of 2.24 at 0.5 rad/s, joint 1 faster: braking at
+        // the planning deceleration would take 0.8 s and pass the end.
+        let mut s = JointState::at_rest(Joints::zeros());
+        s.q[1] = 2.2;
+        s.dq[1] = 0.5;
+        s.dq[0] = 0.8;
+        let b = braking(&m, &s);
+        assert!((b.time - 0.16).abs() < 1e-9, "{}", b.time);
+        assert!((b.rest[1] - 2.24).abs() < 1e-9);
+        let mut peak = s.q[1];
+        for _ in 0..100 {
+            s = brake(&m, &s, 0.01);
+            peak = peak.max(s.q[1]);
+        }
+        assert!(peak <= 2.24 + 1e-12, "{peak}");
+        assert_eq!(s.dq.amax(), 0.0);
     }
 
     #[test]

@@ -17,7 +17,7 @@ use crate::bridge::{ArmBackend, Bridge, SimArm};
 use crate::clearance::ClearanceLimits;
 use crate::gen3::{ArmModel, Joints, DOF, HOME};
 use crate::gen3_arm::{unreachable_points, Gen3Arm, PeerArm};
-use crate::holds::{HoldInputs, Holds, TrackingBounds, Transition};
+use crate::holds::{HoldInputs, HoldReason, Holds, TrackingBounds, Transition};
 use crate::ik::{hand_target_in_base, solve, IkParams};
 use crate::joint_motion::JointState;
 use crate::ros2::gripper::GripperAction;
@@ -195,6 +195,12 @@ pub async fn run(args: Args) -> Result<()> {
             arm.name
         ),
         (Backend::Ros2, Some(mount)) => {
+            if (k - 1.0).abs() > 1e-9 {
+                anyhow::bail!(
+                    "--backend ros2 drives a real (or mock) arm, which moves in real time: \
+                     run it at --speed 1, not {k}"
+                );
+            }
             if !(args.stream_lead_periods.is_finite() && args.stream_lead_periods > 0.0) {
                 anyhow::bail!("--stream-lead-periods must be a positive number");
             }
@@ -267,6 +273,7 @@ pub async fn run(args: Args) -> Result<()> {
         retry: args.tracking_retry_ms as f64 / 1000.0,
     });
     let mut estop_times = EstopTimes::default();
+    let (mut fault_latched, mut fault_reset_asked) = (false, false);
 
     let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
     let min_segment_s = 1.0 / rt.tick_hz;
@@ -406,17 +413,29 @@ pub async fn run(args: Args) -> Result<()> {
             ..HoldInputs::default()
         };
         if stop.changed && stop.engaged {
+            // The last moving command so far stays: it is what the figure
+            // measures, unless one still goes out after this.
             estop_times = EstopTimes {
                 engaged_us: stop.since_us,
                 seen_us: Some(bus::now_us()),
-                ..EstopTimes::default()
+                stop_sent_us: None,
+                last_moving_us: estop_times.last_moving_us,
             };
         }
         if let SimBackend::Ros2(gen3, link) = &mut backend {
             if let Some((measured, at)) = link.poll(&model, &gen3.joints().q) {
                 gen3.set_measured(measured, at.elapsed().as_secs_f64() * k);
             }
-            inputs.fault = link.fault() == Some(true);
+            // A fault holds until the controller clears it *and* the
+            // operator has asked for the reset since it was seen (the fault
+            // may also clear by other hands, e.g. Kinova's Web App).
+            if link.fault() == Some(true) {
+                fault_latched = true;
+                fault_reset_asked = false;
+            } else if fault_reset_asked {
+                fault_latched = false;
+            }
+            inputs.fault = fault_latched;
             inputs.missing = if args.no_graph_hold {
                 None
             } else {
@@ -454,7 +473,8 @@ pub async fn run(args: Args) -> Result<()> {
             );
         }
         while let Ok(Some(query)) = fault_resets.try_recv() {
-            answer_fault_reset(&mut backend, query, &arm.name);
+            let asked = answer_fault_reset(&mut backend, query, &arm.name, holds.reason());
+            fault_reset_asked |= asked;
         }
 
         let dt = (now - last).max(nominal_dt);
@@ -468,7 +488,7 @@ pub async fn run(args: Args) -> Result<()> {
             {
                 node.set_error(format!("backend: {e}"));
             }
-            if !matches!(backend, SimBackend::Ros2(..)) && estop_times.engaged_us.is_none() {
+            if !matches!(backend, SimBackend::Ros2(..)) {
                 estop_times.last_moving_us = Some(bus::now_us());
             }
         }
@@ -479,9 +499,8 @@ pub async fn run(args: Args) -> Result<()> {
             link.gripper
                 .update(bridge.close_gripper(), !gen3.measurement_stale() && !held);
             gen3.set_gripper_measured(link.gripper.reported_closed().unwrap_or(false));
-            // Stream the joints only when planned from fresh measurements.
-            // At most `runtime.control_hz` of wall time: a real arm moves in
-            // real time whatever `--speed` the simulation runs at.
+            // Stream the joints only when planned from fresh measurements,
+            // at most `runtime.control_hz` (the ros2 backend runs at --speed 1).
             let send_period = 1.0 / rt.control_hz;
             if held {
                 // Stop once on entering the hold, then again each second
@@ -505,9 +524,12 @@ pub async fn run(args: Args) -> Result<()> {
                 }
             } else {
                 match gen3.take_command() {
+                    // Half a period: the tick and this gate share the period,
+                    // and a gate of a whole one would skip every other tick.
                     Some(cmd)
-                        if last_sent
-                            .is_none_or(|t: Instant| t.elapsed().as_secs_f64() >= send_period) =>
+                        if last_sent.is_none_or(|t: Instant| {
+                            t.elapsed().as_secs_f64() >= 0.5 * send_period
+                        }) =>
                     {
                         last_sent = Some(Instant::now());
                         let lead = args.stream_lead_periods * send_period;
@@ -599,38 +621,85 @@ struct EstopTimes {
     last_moving_us: Option<u64>,
 }
 
-/// Answer a `bgbg fault-reset` query: on `ros2`, call the fault controller's
-/// `reset_fault` and reply what it said; elsewhere, say there is none.
-fn answer_fault_reset(backend: &mut SimBackend, query: zenoh::query::Query, arm: &str) {
-    let key = query.key_expr().clone();
-    let rx = match backend {
-        SimBackend::Ros2(_, link) => {
-            tracing::warn!(arm, "operator: reset_fault");
-            Some(link.reset_fault(std::time::Duration::from_secs(4)))
-        }
-        _ => None,
+/// Answer a `bgbg fault-reset` query. On `ros2`, with the arm held for a
+/// fault and at rest, call the fault controller's `reset_fault` and reply
+/// what it said; with the fault already gone (cleared by other hands), only
+/// release the hold. Anything else is refused: on the real driver a reset
+/// applies an emergency stop before clearing faults (ros2_kortex
+/// `hardware_interface.cpp`), never to be sprung on a moving arm. Returns
+/// whether the operator's reset counts (the fault hold may release).
+fn answer_fault_reset(
+    backend: &mut SimBackend,
+    query: zenoh::query::Query,
+    arm: &str,
+    hold: Option<&HoldReason>,
+) -> bool {
+    let failed = |message: &str| bus::FaultResetReply {
+        success: false,
+        message: message.to_owned(),
     };
-    tokio::spawn(async move {
-        let failed = |message: String| bus::FaultResetReply {
-            success: false,
-            message,
-        };
-        let answer = match rx {
-            None => {
-                failed("this bridge's backend has no fault controller (only `ros2` has one)".into())
+    // Either an answer now, or the controller's to wait for.
+    let (now, call): (Option<bus::FaultResetReply>, _) = match backend {
+        SimBackend::Ros2(gen3, link) => {
+            let moving = gen3
+                .measured_state()
+                .is_none_or(|m| m.dq.amax() > AT_REST_RAD_S);
+            if hold != Some(&HoldReason::Fault) {
+                (
+                    Some(failed("the arm is not held for a fault: nothing to reset")),
+                    None,
+                )
+            } else if moving || gen3.measurement_stale() {
+                (
+                    Some(failed(
+                        "the arm is not known to be at rest (fresh joint states, every joint \
+                         under 0.01 rad/s): not resetting",
+                    )),
+                    None,
+                )
+            } else if link.fault() != Some(true) {
+                let released = bus::FaultResetReply {
+                    success: true,
+                    message: "the controller reports no fault any more: released".into(),
+                };
+                (Some(released), None)
+            } else {
+                tracing::warn!(arm, "operator: reset_fault");
+                (
+                    None,
+                    Some(link.reset_fault(std::time::Duration::from_secs(4))),
+                )
             }
-            Some(rx) => match rx.await {
+        }
+        _ => (
+            Some(failed(
+                "this bridge's backend has no fault controller (only `ros2` has one)",
+            )),
+            None,
+        ),
+    };
+    let counts = now.as_ref().is_some_and(|a| a.success) || call.is_some();
+    let key = query.key_expr().clone();
+    tokio::spawn(async move {
+        let answer = match (now, call) {
+            (Some(answer), _) => answer,
+            (None, Some(rx)) => match rx.await {
                 Ok(Ok(r)) => bus::FaultResetReply {
                     success: r.success,
                     message: r.message,
                 },
-                Ok(Err(e)) => failed(e.to_string()),
-                Err(_) => failed("the call was dropped".into()),
+                Ok(Err(e)) => failed(&e.to_string()),
+                Err(_) => failed("the call was dropped"),
             },
+            (None, None) => failed("no answer"),
         };
         let json = serde_json::to_string(&answer).unwrap_or_default();
         if let Err(e) = query.reply(key, json).await {
             tracing::warn!("fault-reset reply: {e}");
         }
     });
+    counts
 }
+
+/// Joints slower than this, rad/s, are at rest (for a fault reset).
+const AT_REST_RAD_S: f64 = 0.01;

@@ -60,11 +60,13 @@ impl Cell {
     }
 
     fn start_for(scenario: &str, seed: u64, timeout_s: u32, extra: &[&str]) -> Self {
+        // Arms on the ros2 backend move in real time.
+        let speed = if extra.contains(&"ros2") { 1.0 } else { 10.0 };
         Self::launch(
             &tests::scenario_path(scenario),
             seed,
             timeout_s,
-            10.0,
+            speed,
             extra,
         )
     }
@@ -1342,4 +1344,121 @@ fn with_a_synthetic_camera_the_square_converges_from_rendered_frames() {
         "{result}"
     );
     assert!(frames > 0);
+}
+
+/// `bgbg estop` or `bgbg estop --reset` against a cell; its output.
+fn estop(cell: &Cell, reset: bool) -> String {
+    let mut cmd = Command::new(bgbg());
+    cmd.arg("estop");
+    if reset {
+        cmd.arg("--reset");
+    }
+    let out = cmd
+        .args(["--hub", &cell.hub, "--prefix", &cell.prefix])
+        .stdin(Stdio::null())
+        .output()
+        .expect("bgbg estop runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "bgbg estop (reset: {reset}) failed:\n{text}"
+    );
+    text
+}
+
+#[test]
+fn the_estop_stops_the_default_cell_a_restarted_bridge_stays_stopped_and_only_the_reset_releases_it(
+) {
+    let _serial = one_cell_at_a_time();
+    let cell = Cell::start("square", 3, &["--restart"]);
+    let rt = runtime();
+    let s = rt.block_on(client(&cell.hub));
+    let keys = Keys::new(&cell.prefix).expect("keys");
+    std::thread::sleep(Duration::from_secs(2));
+    let said = estop(&cell, false);
+    println!("{said}");
+    let bridge = |arm: &str| rt.block_on(status(&s, &keys.status(bus::Role::Bridge, arm)));
+    let agent = |arm: &str| rt.block_on(status(&s, &keys.status(bus::Role::Arm, arm)));
+    for arm in ["left", "right"] {
+        let b = bridge(arm).expect("bridge status");
+        assert_eq!(b["hold"]["kind"], "estop", "{b}");
+        assert_eq!(b["ready"], false, "{b}");
+        let a = agent(arm).expect("agent status");
+        assert!(
+            a["hold_reason"]
+                .as_str()
+                .is_some_and(|r| r.contains("e-stop")),
+            "{a}"
+        );
+    }
+    // The hands stand still (braked to rest within 1 s at 10x speed).
+    let hands = |rt: &tokio::runtime::Runtime| {
+        rt.block_on(async {
+            let sub = s
+                .declare_subscriber(format!("{}/arm/*/state", cell.prefix))
+                .with(zenoh::handlers::FifoChannel::new(256))
+                .await
+                .expect("subscribe");
+            let mut last: std::collections::BTreeMap<u16, [f64; 3]> = Default::default();
+            let mut moved = 0.0f64;
+            let until = Instant::now() + Duration::from_millis(800);
+            std::thread::sleep(Duration::from_millis(300));
+            while Instant::now() < until {
+                if let Ok(Ok(sample)) =
+                    tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await
+                {
+                    if let Ok(h) = bus::decode::<bus::HandStateMsg>(&sample.payload().to_bytes()) {
+                        let p = [h.pose.x, h.pose.y, h.pose.z];
+                        if let Some(q) = last.insert(h.arm, p) {
+                            let d = ((p[0] - q[0]).powi(2)
+                                + (p[1] - q[1]).powi(2)
+                                + (p[2] - q[2]).powi(2))
+                            .sqrt();
+                            moved = moved.max(d);
+                        }
+                    }
+                }
+            }
+            moved
+        })
+    };
+    std::thread::sleep(Duration::from_secs(1));
+    let moved = hands(&rt);
+    assert!(
+        moved < 1e-4,
+        "a hand moved {moved} m in one state period under the e-stop"
+    );
+    // A bridge that starts while the e-stop is engaged starts stopped.
+    let old = bridge("left").expect("status")["uptime_s"]
+        .as_f64()
+        .unwrap_or(0.0);
+    cell.signal("kinova-bridge-left", "KILL");
+    let again = wait_for_sync(Duration::from_secs(15), || {
+        bridge("left").filter(|b| b["uptime_s"].as_f64().is_some_and(|u| u < old))
+    });
+    assert_eq!(
+        again["hold"]["kind"], "estop",
+        "a restarted bridge moved: {again}"
+    );
+    assert_eq!(again["estop"]["engaged"], true, "{again}");
+    // Only the operator's reset releases it; then the cell assembles.
+    estop(&cell, true);
+    let (ok, result, _dir) = cell.finish();
+    assert!(ok, "{result}");
+    assert_eq!(result["placed"], result["components"], "{result}");
+}
+
+fn wait_for_sync<T>(limit: Duration, mut probe: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(v) = probe() {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "not within {limit:?}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
 }

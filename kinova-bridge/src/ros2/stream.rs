@@ -18,8 +18,10 @@
 //! 1. where the bridge's joint plan puts the arm `lead` seconds from now, with
 //!    its velocities: the controller splices it onto the arm's current state
 //!    (a cubic in each joint) and reaches it on time if no newer window comes;
-//! 2. where the arm comes to rest from there braking at the planning
-//!    deceleration, with zero velocities, at the time braking takes.
+//! 2. where the arm comes to rest from there braking every joint in sync
+//!    ([`crate::joint_motion::braking`]), zero velocities, at the time that
+//!    takes: the controller's cubic between the two is then exactly a
+//!    constant deceleration, with no overshoot.
 //!
 //! The next window replaces this one long before point 1 is reached, so the
 //! arm follows point 1's sequence; if the stream stops (bridge killed,
@@ -28,7 +30,7 @@
 //! requires.
 
 use crate::gen3::{ArmModel, Joints, DOF};
-use crate::joint_motion::{stopping_configuration, JointState};
+use crate::joint_motion::{braking, JointState};
 use crate::ros2::msgs::{Duration, JointTrajectory, JointTrajectoryPoint};
 
 /// Why the controller would refuse a trajectory (its log line's meaning).
@@ -157,14 +159,6 @@ pub fn check(msg: &JointTrajectory, names: &[String]) -> Result<(), Rejected> {
     Ok(())
 }
 
-/// How long braking from `state` at the planning deceleration takes, s.
-#[must_use]
-pub fn braking_time(model: &ArmModel, state: &JointState) -> f64 {
-    (0..DOF)
-        .map(|i| state.dq[i].abs() / model.joints[i].planning_accel)
-        .fold(0.0, f64::max)
-}
-
 fn point(q: &Joints, dq: &Joints, at: f64) -> Option<JointTrajectoryPoint> {
     Some(JointTrajectoryPoint {
         positions: q.iter().copied().collect(),
@@ -191,13 +185,12 @@ pub fn window(
     if !(lead.is_finite() && lead > 0.0) {
         return None;
     }
-    let rest = stopping_configuration(model, next);
-    let brake = braking_time(model, next).max(MIN_REST_GAP_S);
+    let b = braking(model, next);
     Some(JointTrajectory {
         joint_names: names.to_vec(),
         points: vec![
             point(&next.q, &next.dq, lead)?,
-            point(&rest, &Joints::zeros(), lead + brake)?,
+            point(&b.rest, &Joints::zeros(), lead + b.time.max(MIN_REST_GAP_S))?,
         ],
         ..JointTrajectory::default()
     })
@@ -213,11 +206,11 @@ pub fn stop(
     measured: &JointState,
     min_s: f64,
 ) -> Option<JointTrajectory> {
-    let rest = stopping_configuration(model, measured);
-    let at = braking_time(model, measured).max(min_s).max(MIN_REST_GAP_S);
+    let b = braking(model, measured);
+    let at = b.time.max(min_s).max(MIN_REST_GAP_S);
     Some(JointTrajectory {
         joint_names: names.to_vec(),
-        points: vec![point(&rest, &Joints::zeros(), at)?],
+        points: vec![point(&b.rest, &Joints::zeros(), at)?],
         ..JointTrajectory::default()
     })
 }
@@ -264,8 +257,10 @@ mod tests {
             (f64::from(end.nanosec) * 1e-9 - 0.52).abs() < 1e-6,
             "{end:?}"
         );
-        // Rest is where braking ends: joint 3 goes 0.5²/2 = 0.125 rad further.
+        // Rest is where braking in sync ends (joint 3, the slowest, 0.5 s):
+        // joint 3 goes 0.5·0.5/2 = 0.125 rad further, joint 5 −0.8·0.5/2.
         assert!((w.points[1].positions[2] - (HOME[2] + 0.125)).abs() < 1e-9);
+        assert!((w.points[1].positions[4] - (HOME[4] - 0.2)).abs() < 1e-9);
     }
 
     #[test]
