@@ -222,7 +222,10 @@ impl Ros2Link {
         })
     }
 
-    async fn put(&mut self, msg: &JointTrajectory) -> Result<()> {
+    /// Send `msg`; a `stop` waits out a congested link rather than being
+    /// dropped (a window that is dropped is replaced 10 ms later; a stop is
+    /// sent once a second).
+    async fn put(&mut self, msg: &JointTrajectory, stop: bool) -> Result<()> {
         if let Err(why) = stream::check(msg, &self.names) {
             self.counters.not_sent += 1;
             self.last_not_sent = Some(why.to_string());
@@ -231,9 +234,15 @@ impl Ros2Link {
         let payload = encode(msg)?;
         self.seq += 1;
         let attachment = Attachment::now(self.seq, self.gid);
+        let congestion = if stop {
+            zenoh::qos::CongestionControl::Block
+        } else {
+            zenoh::qos::CongestionControl::Drop
+        };
         self.session
             .put(&self.trajectory_key, payload)
             .attachment(attachment.to_bytes().to_vec())
+            .congestion_control(congestion)
             .await
             .map_err(|e| anyhow::anyhow!("publish trajectory: {e}"))?;
         self.counters.sent += 1;
@@ -250,7 +259,7 @@ impl Ros2Link {
         let msg = stream::window(model, &self.names, next, lead)
             .ok_or(Rejected::NonFinite(0))
             .context("window")?;
-        self.put(&msg).await
+        self.put(&msg, false).await
     }
 
     /// Stop the arm: to rest where braking from its measured state ends, in
@@ -267,7 +276,7 @@ impl Ros2Link {
         let msg = stream::stop(model, &self.names, measured, min_s)
             .ok_or(Rejected::NonFinite(0))
             .context("stop")?;
-        self.put(&msg).await?;
+        self.put(&msg, true).await?;
         self.counters.stops += 1;
         Ok(())
     }
