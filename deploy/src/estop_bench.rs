@@ -166,8 +166,21 @@ pub async fn estop_bench(args: &EstopBenchArgs) -> Result<ExitCode> {
                 None => bail!("seed {seed}: bridge {name} never saw the e-stop: {b}"),
             }
         }
-        let _ = child.start_kill();
-        let _ = child.wait().await;
+        // SIGTERM: the launcher stops its cell (a SIGKILL would leave the
+        // stand-ins behind it running).
+        if let Some(pid) = child.id() {
+            let _ = std::process::Command::new("kill")
+                .arg("-TERM")
+                .arg(pid.to_string())
+                .status();
+        }
+        if tokio::time::timeout(Duration::from_secs(10), child.wait())
+            .await
+            .is_err()
+        {
+            let _ = child.start_kill();
+            let _ = child.wait().await;
+        }
         session.close().await.ok();
         let _ = std::fs::remove_dir_all(&dir);
     }

@@ -1447,6 +1447,16 @@ def main(argv=None):
         stop.set()
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    # A driver whose launcher died (killed, not stopped) ends too, as the
+    # bgbg processes do with --exit-with-launcher: no orphan at 1 kHz.
+    parent = os.getppid()
+
+    def watch_parent():
+        while not stop.wait(0.5):
+            if os.getppid() != parent:
+                log('parent process gone: ending')
+                stop.set()
+    threading.Thread(target=watch_parent, daemon=True).start()
     standin = StandIn(args)
     standin.stop = stop
     standin.open()
