@@ -273,7 +273,7 @@ pub async fn run(args: Args) -> Result<()> {
         retry: args.tracking_retry_ms as f64 / 1000.0,
     });
     let mut estop_times = EstopTimes::default();
-    let (mut fault_latched, mut fault_reset_asked) = (false, false);
+    let (mut fault_latched, mut fault_reset_asked, mut fault_before) = (false, false, false);
 
     let watchdog_s = rt.watchdog_ms as f64 / 1000.0 * k;
     let min_segment_s = 1.0 / rt.tick_hz;
@@ -429,12 +429,18 @@ pub async fn run(args: Args) -> Result<()> {
             // A fault holds until the controller clears it *and* the
             // operator has asked for the reset since it was seen (the fault
             // may also clear by other hands, e.g. Kinova's Web App).
-            if link.fault() == Some(true) {
-                fault_latched = true;
+            let fault_now = link.fault() == Some(true);
+            if fault_now && !fault_before {
+                // A new fault: an earlier request does not count for it.
                 fault_reset_asked = false;
+            }
+            if fault_now {
+                fault_latched = true;
             } else if fault_reset_asked {
                 fault_latched = false;
+                fault_reset_asked = false;
             }
+            fault_before = fault_now;
             inputs.fault = fault_latched;
             inputs.missing = if args.no_graph_hold {
                 None
