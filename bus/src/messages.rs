@@ -3,7 +3,6 @@
 //! host can compare ages. Each type validates itself after decoding:
 //! non-finite or out-of-range numbers are rejected, never acted on.
 
-use crate::session::Stream;
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
 use serde::{Deserialize, Serialize};
 
@@ -97,6 +96,31 @@ fn finite(what: &'static str, v: f64) -> Result<(), Invalid> {
     } else {
         Err(Invalid::NotFinite(what))
     }
+}
+
+/// What a key carries: each message type names its stream
+/// ([`Message::STREAM`]), and the session picks the stream's quality of
+/// service (`session::qos_for`, `docs/bus.md`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stream {
+    /// Hand targets: real-time priority, express, latest value wins.
+    HandTarget,
+    /// Measured hand state: interactive priority, express, latest value.
+    HandState,
+    /// Sub-goals: interactive priority, express, latest value.
+    SubGoal,
+    /// World snapshots and filtered poses: data priority, express, latest
+    /// value.
+    WorldState,
+    /// Raw detections: data priority, latest value.
+    Detections,
+    /// Camera frames: low data priority (large; a late frame is dropped,
+    /// never queued ahead of control traffic).
+    Frames,
+    /// Progress: background priority, every sample kept.
+    Progress,
+    /// The e-stop: real-time priority, express, every sample kept.
+    Safety,
 }
 
 /// A message type of the bus.

@@ -9,8 +9,9 @@ use std::time::{Duration, Instant};
 
 use serde::Serialize;
 use zenoh::bytes::Encoding;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
 use zenoh::liveliness::LivelinessToken;
-use zenoh::pubsub::Publisher;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::sample::Sample;
 use zenoh::Session;
 
@@ -323,6 +324,40 @@ impl Node {
         })
     }
 
+    /// Declare a subscriber for `M` on `key` (a key expression, wildcards
+    /// allowed) that keeps samples as `queue` says. Its reads decode with the
+    /// bus codec and drop bad samples, counted in this node's status
+    /// ([`NodeStatus::decode_sample`]): a subscriber never returns bytes.
+    ///
+    /// # Errors
+    /// [`NodeError::Zenoh`].
+    pub async fn subscriber<M: Message>(
+        &self,
+        key: String,
+        queue: Queue,
+    ) -> Result<TypedSubscriber<M>, NodeError> {
+        let declare = self.session.declare_subscriber(key);
+        let inner = match queue {
+            Queue::Latest(n) => Inner::Ring(
+                declare
+                    .with(RingChannel::new(n.max(1)))
+                    .await
+                    .map_err(zerr)?,
+            ),
+            Queue::Fifo(n) => Inner::Fifo(
+                declare
+                    .with(FifoChannel::new(n.max(1)))
+                    .await
+                    .map_err(zerr)?,
+            ),
+        };
+        Ok(TypedSubscriber {
+            inner,
+            status: self.status.clone(),
+            _type: std::marker::PhantomData,
+        })
+    }
+
     /// The node's role.
     #[must_use]
     pub fn role(&self) -> Role {
@@ -355,5 +390,92 @@ impl<M: Message> TypedPublisher<M> {
         use zenoh::Wait;
         let bytes = encode(message).map_err(|e| e.to_string())?;
         self.publisher.put(bytes).wait().map_err(|e| e.to_string())
+    }
+}
+
+/// How a [`TypedSubscriber`] keeps the samples it has not been asked for yet.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Queue {
+    /// The newest `n`: a newer sample pushes out the oldest (latest-value
+    /// streams: snapshots, states, frames).
+    Latest(usize),
+    /// Up to `n` in arrival order; when full, the sender's side waits or
+    /// drops by the stream's QoS (streams where each sample counts).
+    Fifo(usize),
+}
+
+enum Inner {
+    Ring(Subscriber<RingChannelHandler<Sample>>),
+    Fifo(Subscriber<FifoChannelHandler<Sample>>),
+}
+
+/// A subscriber of one message type ([`Node::subscriber`]).
+pub struct TypedSubscriber<M> {
+    inner: Inner,
+    status: NodeStatus,
+    _type: std::marker::PhantomData<fn() -> M>,
+}
+
+impl<M> std::fmt::Debug for TypedSubscriber<M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TypedSubscriber")
+            .field("type", &std::any::type_name::<M>())
+            .finish_non_exhaustive()
+    }
+}
+
+impl<M: Message> TypedSubscriber<M> {
+    fn try_sample(&self) -> Option<Sample> {
+        match &self.inner {
+            Inner::Ring(s) => s.try_recv().ok().flatten(),
+            Inner::Fifo(s) => s.try_recv().ok().flatten(),
+        }
+    }
+
+    /// The next message already received, with the key it came on, if any
+    /// (bad samples are skipped and counted).
+    pub fn try_recv_keyed(&self) -> Option<(String, M)> {
+        while let Some(sample) = self.try_sample() {
+            if let Some(m) = self.status.decode_sample(&sample) {
+                return Some((sample.key_expr().as_str().to_owned(), m));
+            }
+        }
+        None
+    }
+
+    /// The next message already received, if any (bad samples are skipped
+    /// and counted).
+    pub fn try_recv(&self) -> Option<M> {
+        self.try_recv_keyed().map(|(_, m)| m)
+    }
+
+    /// Every message received and not read yet, oldest first.
+    pub fn drain(&self) -> impl Iterator<Item = M> + '_ {
+        std::iter::from_fn(|| self.try_recv())
+    }
+
+    /// The newest message received and not read yet (older ones are read
+    /// and dropped).
+    pub fn latest(&self) -> Option<M> {
+        self.drain().last()
+    }
+
+    /// Wait for the next message, with its key; `None` once the subscriber
+    /// is closed (the session ended).
+    pub async fn recv_keyed(&self) -> Option<(String, M)> {
+        loop {
+            let sample = match &self.inner {
+                Inner::Ring(s) => s.recv_async().await.ok()?,
+                Inner::Fifo(s) => s.recv_async().await.ok()?,
+            };
+            if let Some(m) = self.status.decode_sample(&sample) {
+                return Some((sample.key_expr().as_str().to_owned(), m));
+            }
+        }
+    }
+
+    /// Wait for the next message; `None` once the subscriber is closed.
+    pub async fn recv(&self) -> Option<M> {
+        self.recv_keyed().await.map(|(_, m)| m)
     }
 }

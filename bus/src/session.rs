@@ -12,7 +12,7 @@
 
 use zenoh::bytes::Encoding;
 
-use crate::messages::Message;
+use crate::messages::{Message, Stream};
 
 /// Default hub endpoint of a cell.
 pub const DEFAULT_HUB: &str = "tcp/127.0.0.1:7447";
@@ -139,29 +139,6 @@ pub struct Qos {
     pub congestion_control: zenoh::qos::CongestionControl,
     /// Send at once, without batching.
     pub express: bool,
-}
-
-/// What a key carries, for [`qos_for`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Stream {
-    /// Hand targets: real-time priority, express, latest value wins.
-    HandTarget,
-    /// Measured hand state: interactive priority, express, latest value.
-    HandState,
-    /// Sub-goals: interactive priority, express, latest value.
-    SubGoal,
-    /// World snapshots and filtered poses: data priority, express, latest
-    /// value.
-    WorldState,
-    /// Raw detections: data priority, latest value.
-    Detections,
-    /// Camera frames: low data priority (large; a late frame is dropped,
-    /// never queued ahead of control traffic).
-    Frames,
-    /// Progress: background priority, every sample kept.
-    Progress,
-    /// The e-stop: real-time priority, express, every sample kept.
-    Safety,
 }
 
 /// The QoS of each stream.

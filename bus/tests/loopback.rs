@@ -248,3 +248,76 @@ async fn garbage_on_the_estop_key_is_counted_and_changes_nothing() {
     assert!(!s.engaged && !s.changed, "{s:?}");
     assert_eq!(latch.held(), None);
 }
+
+/// `Node::subscriber`: typed reads decode with the bus codec, a bad sample
+/// is skipped and counted (never returned), and the key comes with each
+/// message.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_typed_subscriber_decodes_and_counts_bad_samples() {
+    let hub = format!("tcp/127.0.0.1:{}", free_port());
+    let keys = Keys::new("test-typed").expect("prefix");
+    let a = Node::open(&BusConfig::hub(&hub), keys.clone(), Role::Arm, "left")
+        .await
+        .expect("hub node");
+    let b = Node::open(&BusConfig::member(&hub), keys.clone(), Role::Arm, "right")
+        .await
+        .expect("member node");
+    let sub = b
+        .subscriber::<SubGoalMsg>(keys.all_subgoals(), bus::Queue::Fifo(64))
+        .await
+        .expect("subscriber");
+    let publisher = a
+        .publisher::<SubGoalMsg>(keys.arm_subgoal("left"))
+        .await
+        .expect("publisher");
+    let mut msg = SubGoalMsg {
+        arm: 0,
+        seq: 1,
+        stamp_us: bus::now_us(),
+        component: Some(2),
+        energy: 0.5,
+        holding: false,
+        phase: Phase::Approach,
+        snapshot_seq: 3,
+    };
+    // Discovery takes a moment: publish until the subscriber sees one.
+    tokio::time::timeout(Duration::from_secs(10), async {
+        loop {
+            publisher.put(&msg).await.expect("put");
+            if tokio::time::timeout(Duration::from_millis(100), sub.recv())
+                .await
+                .is_ok()
+            {
+                return;
+            }
+        }
+    })
+    .await
+    .expect("a sub-goal within 10 s");
+    while sub.try_recv().is_some() {}
+    // Garbage, then a good message: only the good one is read.
+    a.session()
+        .put(keys.arm_subgoal("left"), vec![0xff_u8; 7])
+        .await
+        .expect("put garbage");
+    msg.seq = 99;
+    publisher.put(&msg).await.expect("put");
+    let (key, got) = tokio::time::timeout(Duration::from_secs(5), sub.recv_keyed())
+        .await
+        .expect("within 5 s")
+        .expect("open");
+    assert_eq!(key, "test-typed/arm/left/subgoal");
+    assert_eq!(got, msg);
+    // The garbage went on another priority: it may arrive after the good
+    // message. Reading it yields nothing, and counts it.
+    let deadline = std::time::Instant::now() + Duration::from_secs(5);
+    while b.counter("dropped_bad_sample") == 0 && std::time::Instant::now() < deadline {
+        assert!(sub.try_recv().is_none(), "nothing but the garbage is left");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(
+        b.counter("dropped_bad_sample"),
+        1,
+        "the garbage was counted"
+    );
+}

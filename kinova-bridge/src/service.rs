@@ -254,7 +254,7 @@ pub async fn run(args: Args) -> Result<()> {
     let mut agent_lost_at: Option<Instant> = None;
     // The cell's latched e-stop: a bridge that starts while it is engaged
     // starts stopped.
-    let mut estop = bus::estop::EStopLatch::open(&node)
+    let mut estop = bus::EStopLatch::open(&node)
         .await
         .context("the e-stop latch")?;
     // `bgbg fault-reset ARM` asks here; only the operator resets a fault.
