@@ -1,29 +1,177 @@
 //! The bridge of one arm: hand targets in, smooth and safe set points out,
-//! through an [`ArmBackend`] (the simulated arm here; the Kortex backend later
-//! implements the same trait). Pure state machine: time is an argument.
+//! through an [`ArmBackend`] (the simulated point arm [`SimArm`] here, the
+//! simulated Gen3 [`crate::gen3_arm::Gen3Arm`], ros2_kortex over zenoh
+//! [`crate::ros2_arm::Ros2Arm`]; a Kortex backend implements the same
+//! trait). Pure state machine: time is an argument.
+
+use std::future::Future;
+use std::pin::Pin;
 
 use nalgebra::{Isometry3, Vector4};
 use world_state::pose_is_finite;
 
+use crate::gen3_arm::PeerArm;
+use crate::holds::Holds;
+use crate::joint_motion::JointState;
 use crate::tracking::{
     brake, cap_translation, clamp_to_workspace, plan, Limits, Quintic, SetPoint,
 };
 
-/// A robot arm as the bridge drives it.
+/// Why an arm backend did not do what it was asked.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BackendError {
+    /// The set point has a NaN or infinite coordinate.
+    #[error("non-finite set point")]
+    NonFiniteSetPoint,
+    /// A fault reset was asked of a backend without a fault controller.
+    #[error("this bridge's backend has no fault controller (only `ros2` has one)")]
+    NoFaultController,
+    /// The link to the arm's controllers failed, or the bridge did not send
+    /// a trajectory the controller would refuse.
+    #[error("ros2: {0}")]
+    Ros2(#[from] crate::ros2_link::LinkError),
+    /// A service call to the arm's controllers failed.
+    #[error(transparent)]
+    Call(#[from] crate::ros2_link::GoalError),
+    /// A service call ended without an answer (its task went away).
+    #[error("the call was dropped")]
+    CallDropped,
+}
+
+/// What a backend sees of its arm's controllers this cycle, for the holds
+/// ([`crate::holds::HoldInputs`]); all clear for a simulated arm.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Condition {
+    /// The controller's internal fault as last reported; `None` when the
+    /// backend has no fault controller or it has said nothing yet.
+    pub fault: Option<bool>,
+    /// What the backend drives that is missing (from the ROS graph), if it
+    /// should hold the arm.
+    pub missing: Option<String>,
+    /// The measured joints are missing or stale.
+    pub joints_stale: bool,
+    /// The joint furthest from its command (index from 0) and by how much,
+    /// rad (real arms, fresh measurements).
+    pub tracking: Option<(usize, f64)>,
+}
+
+/// One control cycle as [`ArmBackend::flush`] sees it, after the set point
+/// was commanded (or the arm braked).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Cycle {
+    /// The arm is held this cycle.
+    pub held: bool,
+    /// The gripper command in force.
+    pub close_gripper: bool,
+    /// Wall clock, s since the bridge started.
+    pub wall: f64,
+    /// Wall clock, µs since the Unix epoch.
+    pub now_us: u64,
+}
+
+/// What [`ArmBackend::flush`] sent to the arm.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Flushed {
+    /// When the last command that moves the arm went out, µs since the
+    /// epoch, if one did this cycle.
+    pub moving_sent_us: Option<u64>,
+    /// When a stop went out, µs since the epoch, if one did this cycle.
+    pub stop_sent_us: Option<u64>,
+    /// Not held, but no command: the measured joints are stale.
+    pub held_stale_joints: bool,
+    /// What went wrong sending, if anything.
+    pub error: Option<BackendError>,
+}
+
+/// What a successful fault-reset call answered.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ResetOutcome {
+    /// Whether the controller reset its fault.
+    pub success: bool,
+    /// What it said.
+    pub message: String,
+}
+
+/// A fault-reset call in flight ([`ArmBackend::reset_fault`]).
+pub type FaultResetCall = Pin<Box<dyn Future<Output = Result<ResetOutcome, BackendError>> + Send>>;
+
+/// A robot arm as the bridge drives it. The bridge's control cycle calls,
+/// in order: [`Self::sense`], [`Self::set_peers`], [`Self::condition`];
+/// [`Self::hold_entered`] or [`Self::rejoin`] on a hold's edges; then
+/// [`Self::command`] (driving) or [`Self::brake`] (held); then
+/// [`Self::flush`]; then [`Self::measured`], [`Self::joint_state`] and
+/// [`Self::status`]. Only these four and [`Self::name`] are required: the rest default
+/// to a simulated arm's behaviour (nothing measured, nothing to hold for,
+/// nothing to send, no fault controller).
 pub trait ArmBackend {
     /// Send one set point and the gripper command; `dt` is the time since the
     /// previous call, s.
     ///
     /// # Errors
-    /// A message when the arm refuses or is unreachable.
-    fn command(&mut self, set_point: &SetPoint, close_gripper: bool, dt: f64)
-        -> Result<(), String>;
+    /// [`BackendError`] when the arm refuses the set point.
+    fn command(
+        &mut self,
+        set_point: &SetPoint,
+        close_gripper: bool,
+        dt: f64,
+    ) -> Result<(), BackendError>;
     /// Measured hand pose and gripper state.
     fn measured(&self) -> (Isometry3<f64>, bool);
     /// Brake to rest at the arm's deceleration limit this cycle of `dt`
     /// seconds instead of following a set point (a hold), the gripper as it
     /// is.
     fn brake(&mut self, dt: f64);
+
+    /// What the bridge's status field `backend` calls it (`sim-point`,
+    /// `sim-gen3`, `ros2`).
+    fn name(&self) -> &'static str;
+    /// Take in what was measured since the last cycle (a real arm's joint
+    /// states, its controller's fault).
+    fn sense(&mut self) {}
+    /// The other mounted arms as last heard of (a joint-space arm keeps
+    /// clear of them).
+    fn set_peers(&mut self, _peers: &[PeerArm]) {}
+    /// Its controllers' state, for the holds.
+    fn condition(&self) -> Condition {
+        Condition::default()
+    }
+    /// The bridge started holding the arm.
+    fn hold_entered(&mut self) {}
+    /// The bridge released its hold: plan again from where the arm is.
+    fn rejoin(&mut self) {}
+    /// Send what this cycle's [`Self::command`] or [`Self::brake`] made to
+    /// the arm's controllers. A simulated arm moved when it was commanded.
+    fn flush(&mut self, cycle: &Cycle) -> Flushed {
+        Flushed {
+            moving_sent_us: (!cycle.held).then_some(cycle.now_us),
+            ..Flushed::default()
+        }
+    }
+    /// The joints the bridge publishes for the other arms' clearance
+    /// checks; `None` for an arm without joints.
+    fn joint_state(&self) -> Option<JointState> {
+        None
+    }
+    /// Status fields of its own (the bridge's `status`).
+    fn status(&self, _holds: &Holds) -> Vec<(&'static str, serde_json::Value)> {
+        Vec::new()
+    }
+    /// Whether it has a fault controller to reset.
+    fn has_fault_controller(&self) -> bool {
+        false
+    }
+    /// Whether the arm is known to be at rest (fresh joint states, every
+    /// joint still): the only state in which a fault may be reset.
+    fn at_rest(&self) -> bool {
+        false
+    }
+    /// Ask the fault controller to reset its fault (an operator's act).
+    ///
+    /// # Errors
+    /// [`BackendError::NoFaultController`] by default.
+    fn reset_fault(&mut self) -> Result<FaultResetCall, BackendError> {
+        Err(BackendError::NoFaultController)
+    }
 }
 
 /// First-order tracking of the set point with speed and acceleration limits:
@@ -53,7 +201,7 @@ impl SimArm {
 }
 
 impl ArmBackend for SimArm {
-    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), String> {
+    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), BackendError> {
         if dt <= 0.0 {
             return Ok(());
         }
@@ -95,6 +243,10 @@ impl ArmBackend for SimArm {
         let yaw = self.v[3];
         self.v[3] = yaw.signum() * (yaw.abs() - self.limits.max_yaw_rate * dt).max(0.0);
         self.q += self.v * dt;
+    }
+
+    fn name(&self) -> &'static str {
+        "sim-point"
     }
 }
 

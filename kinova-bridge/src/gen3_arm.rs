@@ -9,9 +9,10 @@
 use nalgebra::{Isometry3, Vector3};
 use world_state::{table_pose, Workspace};
 
-use crate::bridge::ArmBackend;
+use crate::bridge::{ArmBackend, BackendError, Condition};
 use crate::clearance::{capsules, check_motion, ClearanceLimits, Violation, GEN3_RADII, LINKS};
 use crate::gen3::{ArmModel, Joints, HOME};
+use crate::holds::Holds;
 use crate::ik::{hand_target_in_base, solve, IkParams, IkSolution};
 use crate::joint_motion::{brake, step, stopping_configuration, JointState};
 use crate::tracking::SetPoint;
@@ -250,9 +251,9 @@ impl Gen3Arm {
 }
 
 impl ArmBackend for Gen3Arm {
-    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), String> {
+    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), BackendError> {
         if !sp.q.iter().all(|v| v.is_finite()) {
-            return Err("non-finite set point".into());
+            return Err(BackendError::NonFiniteSetPoint);
         }
         self.gripper_closed = close_gripper;
         if let Some(m) = &mut self.measured {
@@ -323,7 +324,56 @@ impl ArmBackend for Gen3Arm {
             self.gripper_measured.unwrap_or(self.gripper_closed),
         )
     }
+
+    fn name(&self) -> &'static str {
+        "sim-gen3"
+    }
+
+    fn set_peers(&mut self, peers: &[PeerArm]) {
+        self.peers.clear();
+        self.peers.extend_from_slice(peers);
+    }
+
+    /// Stale or missing joints and tracking errors exist only for a real
+    /// arm's measured joints ([`Self::follow_measurements`]).
+    fn condition(&self) -> Condition {
+        Condition {
+            joints_stale: self.measurement_stale(),
+            tracking: self.tracking.map(|t| (t.joint, t.error)),
+            ..Condition::default()
+        }
+    }
+
+    fn rejoin(&mut self) {
+        self.restart_from_measurement();
+    }
+
+    /// Held on stale joints: the last measurement, at rest, is the best
+    /// the other arms' clearance checks can have.
+    fn joint_state(&self) -> Option<JointState> {
+        Some(self.measured_state().unwrap_or(self.state))
+    }
+
+    fn status(&self, _holds: &Holds) -> Vec<(&'static str, serde_json::Value)> {
+        vec![
+            ("ik_reached", serde_json::json!(self.reached())),
+            (
+                "clearance",
+                serde_json::json!(self.violation.map(|v| v.to_string())),
+            ),
+        ]
+    }
+
+    fn at_rest(&self) -> bool {
+        !self.measurement_stale()
+            && self
+                .measured_state()
+                .is_some_and(|m| m.dq.amax() <= AT_REST_RAD_S)
+    }
 }
+
+/// Joints slower than this, rad/s, are at rest (for a fault reset).
+pub const AT_REST_RAD_S: f64 = 0.01;
 
 /// Points of `workspace` (a grid of `n` per axis over its box, corners
 /// included, inside its reach ball if it has one) that an arm at `base`

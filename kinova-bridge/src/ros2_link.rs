@@ -13,7 +13,7 @@
 
 use std::time::{Duration as WallDuration, Instant};
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use sha2::{Digest, Sha256};
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::liveliness::LivelinessToken;
@@ -52,6 +52,29 @@ pub struct Ros2Options {
     pub gripper_timeout: WallDuration,
     /// How keys write type hashes.
     pub distro: Distro,
+}
+
+/// Why the link did not send a trajectory.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum LinkError {
+    /// No trajectory can be made from the state (a non-finite one).
+    #[error("{what}: {why}")]
+    NoTrajectory {
+        /// Which trajectory: `window` or `stop`.
+        what: &'static str,
+        /// Why.
+        why: Rejected,
+    },
+    /// The bridge's own check found a rule of the controller's broken (a
+    /// bug if it ever happens): not sent.
+    #[error("not sent: the controller would refuse it: {0}")]
+    NotSent(Rejected),
+    /// The message does not encode.
+    #[error(transparent)]
+    Encode(#[from] crate::ros2::CdrError),
+    /// Zenoh failed to publish it.
+    #[error("publish trajectory: {0}")]
+    Publish(String),
 }
 
 /// What the link has seen, for status.
@@ -224,12 +247,14 @@ impl Ros2Link {
 
     /// Send `msg`; a `stop` waits out a congested link rather than being
     /// dropped (a window that is dropped is replaced 10 ms later; a stop is
-    /// sent once a second).
-    async fn put(&mut self, msg: &JointTrajectory, stop: bool) -> Result<()> {
+    /// sent once a second). Synchronous: zenoh resolves a put at once (its
+    /// future is `ready(wait())`).
+    fn put(&mut self, msg: &JointTrajectory, stop: bool) -> Result<(), LinkError> {
+        use zenoh::Wait;
         if let Err(why) = stream::check(msg, &self.names) {
             self.counters.not_sent += 1;
             self.last_not_sent = Some(why.to_string());
-            return Err(anyhow::Error::new(why).context("not sent: the controller would refuse it"));
+            return Err(LinkError::NotSent(why));
         }
         let payload = encode(msg)?;
         self.seq += 1;
@@ -243,8 +268,8 @@ impl Ros2Link {
             .put(&self.trajectory_key, payload)
             .attachment(attachment.to_bytes().to_vec())
             .congestion_control(congestion)
-            .await
-            .map_err(|e| anyhow::anyhow!("publish trajectory: {e}"))?;
+            .wait()
+            .map_err(|e| LinkError::Publish(e.to_string()))?;
         self.counters.sent += 1;
         Ok(())
     }
@@ -253,13 +278,20 @@ impl Ros2Link {
     /// rest where braking from there ends ([`stream::window`]).
     ///
     /// # Errors
-    /// A non-finite state, a window the controller would refuse (not sent),
-    /// or a zenoh failure.
-    pub async fn send(&mut self, model: &ArmModel, next: &JointState, lead: f64) -> Result<()> {
-        let msg = stream::window(model, &self.names, next, lead)
-            .ok_or(Rejected::NonFinite(0))
-            .context("window")?;
-        self.put(&msg, false).await
+    /// [`LinkError`]: a non-finite state, a window the controller would
+    /// refuse (not sent), or a zenoh failure.
+    pub fn send(
+        &mut self,
+        model: &ArmModel,
+        next: &JointState,
+        lead: f64,
+    ) -> Result<(), LinkError> {
+        let msg =
+            stream::window(model, &self.names, next, lead).ok_or(LinkError::NoTrajectory {
+                what: "window",
+                why: Rejected::NonFinite(0),
+            })?;
+        self.put(&msg, false)
     }
 
     /// Stop the arm: to rest where braking from its measured state ends, in
@@ -267,16 +299,18 @@ impl Ros2Link {
     ///
     /// # Errors
     /// As [`Self::send`].
-    pub async fn stop(
+    pub fn stop(
         &mut self,
         model: &ArmModel,
         measured: &JointState,
         min_s: f64,
-    ) -> Result<()> {
-        let msg = stream::stop(model, &self.names, measured, min_s)
-            .ok_or(Rejected::NonFinite(0))
-            .context("stop")?;
-        self.put(&msg, true).await?;
+    ) -> Result<(), LinkError> {
+        let msg =
+            stream::stop(model, &self.names, measured, min_s).ok_or(LinkError::NoTrajectory {
+                what: "stop",
+                why: Rejected::NonFinite(0),
+            })?;
+        self.put(&msg, true)?;
         self.counters.stops += 1;
         Ok(())
     }

@@ -14,7 +14,7 @@ pub const HEADER_BE: [u8; 4] = [0x00, 0x00, 0x00, 0x00];
 pub const MAX_PAYLOAD: usize = 1 << 20;
 
 /// A payload that cannot be encoded or decoded.
-#[derive(Debug, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum CdrError {
     /// Shorter than the header, or longer than [`MAX_PAYLOAD`].
     #[error("CDR payload of {0} bytes: not between 4 and {MAX_PAYLOAD}")]
