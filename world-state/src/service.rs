@@ -10,12 +10,11 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    ComponentPoses, EStopLatch, HandStateMsg, Node, Progress, Role, SnapshotComponent, WirePose,
-    WorldSnapshot,
+    ComponentPoses, EStopLatch, HandStateMsg, Node, Progress, Queue, Role, SnapshotComponent,
+    WirePose, WorldSnapshot,
 };
 use clap::Parser;
 use nalgebra::Isometry3;
-use zenoh::handlers::{FifoChannel, RingChannel};
 
 use crate::feature::{goal_loss, pose_feature};
 use crate::grasp::GraspAxis;
@@ -106,8 +105,8 @@ impl WorldModel {
 
     /// Filtered poses from tag-filter. Unknown ids are ignored and counted
     /// by the caller. A held part the camera sees away from where its hand
-    /// had it *when the camera saw it* slipped out (see
-    /// [`WorldModel::slipped`]).
+    /// had it *when the camera saw it* slipped out: farther than twice
+    /// `sim.slip_distance` from it.
     pub fn on_components(&mut self, msg: &ComponentPoses) -> usize {
         let mut unknown = 0;
         for c in &msg.components {
@@ -403,17 +402,11 @@ pub async fn run(args: Args) -> Result<()> {
         .await
         .context("latching the e-stop")?;
     let poses_sub = node
-        .session()
-        .declare_subscriber(keys.tags_components())
-        .with(RingChannel::new(1))
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+        .subscriber::<ComponentPoses>(keys.tags_components(), Queue::Latest(1))
+        .await?;
     let hands_sub = node
-        .session()
-        .declare_subscriber(keys.all_arm_states())
-        .with(FifoChannel::new(1024))
-        .await
-        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+        .subscriber::<HandStateMsg>(keys.all_arm_states(), Queue::Fifo(1024))
+        .await?;
     let snapshot_pub = node
         .publisher::<WorldSnapshot>(keys.world_snapshot())
         .await?;
@@ -434,10 +427,7 @@ pub async fn run(args: Args) -> Result<()> {
             () = &mut gone => { tracing::info!("launcher gone: exiting"); return Ok(()); }
             _ = interval.tick() => {}
         }
-        while let Ok(Some(sample)) = hands_sub.try_recv() {
-            let Some(state) = node.decode_sample::<HandStateMsg>(&sample) else {
-                continue;
-            };
+        for state in hands_sub.drain() {
             let Ok(pose) = state.pose.to_isometry("hand") else {
                 continue;
             };
@@ -447,12 +437,10 @@ pub async fn run(args: Args) -> Result<()> {
             }
             model.on_hand(ArmId(state.arm), pose, state.gripper_closed, state.stamp_us);
         }
-        if let Ok(Some(sample)) = poses_sub.try_recv() {
-            if let Some(msg) = node.decode_sample::<ComponentPoses>(&sample) {
-                last_poses_us = msg.stamp_us;
-                for _ in 0..model.on_components(&msg) {
-                    node.count("unknown_component");
-                }
+        if let Some(msg) = poses_sub.try_recv() {
+            last_poses_us = msg.stamp_us;
+            for _ in 0..model.on_components(&msg) {
+                node.count("unknown_component");
             }
         }
         seq += 1;
