@@ -168,6 +168,9 @@ fn report(node: &Node, status: &TickStatus) {
     for _ in 0..status.disturbances {
         node.count("disturbance");
     }
+    for _ in 0..status.unknown_arm_states {
+        node.count("unknown_arm_state");
+    }
     for e in &status.errors {
         node.set_error(e.clone());
     }
