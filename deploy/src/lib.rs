@@ -1,5 +1,17 @@
-//! The `bgbg` program's library: in-process simulated runs with the agents'
-//! planner, the paper's convergence and timing benchmarks, and their reports.
+//! The `bgbg` program's library, in four rooms:
+//!
+//! - [`cell`]: the multi-process cell: its launcher (`bgbg launch`, one OS
+//!   process per role and arm, supervised) and the tools of a running cell
+//!   (`status`, `spy`, the latched e-stop `estop`, an arm's `fault-reset`,
+//!   `goals record`);
+//! - [`recording`]: a cell's bus in an MCAP file (`record`), what a file
+//!   holds (`inspect`) and its messages published again (`replay`);
+//! - [`experiments`]: one simulated assembly in one process (`run`), the
+//!   paper's experiments (`bench`) and its evaluation from run directories
+//!   (`report`: Table I and the figures);
+//! - `view` (the `view` feature): a cell, live or recorded, in Rerun.
+//!
+//! [`cli`] is the command line that dispatches to them.
 
 /// `println!` for the program's output: when stdout is closed (`bgbg spy |
 /// head`, a pager that quit) the program ends quietly with success instead
@@ -13,23 +25,22 @@ macro_rules! out {
     }};
 }
 
-pub mod bench;
-pub mod busbench;
+pub mod cell;
 pub mod cli;
-pub mod episode;
-pub mod estop;
-pub mod estop_bench;
-pub mod evaluation;
-pub mod fault_reset;
-pub mod goals;
-pub mod launch;
-pub mod record;
-pub mod replay;
-pub mod report;
-pub mod spy;
+pub mod experiments;
+pub mod payload;
+pub mod recording;
 #[cfg(feature = "view")]
 pub mod view;
 
-pub use episode::{
+pub use experiments::assembly::{
     run_episode, ArmStep, Episode, EpisodeError, RunOptions, StepRecord, CONVERGENCE_THRESHOLD,
 };
+/// `bgbg replay`'s plan, at its former path ([`recording::replay`]).
+pub use recording::replay;
+
+/// The per-arm counts of a simulated run at their former path (now in
+/// [`experiments::assembly`]).
+pub mod report {
+    pub use crate::experiments::assembly::{arm_summaries, holders, ArmSummary};
+}

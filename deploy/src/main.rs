@@ -1,4 +1,7 @@
-//! `bgbg`: see `bgbg --help` and the README.
+//! `bgbg`, the BGBG program: the cell (its launcher and the tools of a
+//! running cell), recording (record, inspect, replay), experiments (run,
+//! bench, report) and the view (the `view` feature). `bgbg --help` lists the
+//! commands; the library ([`deploy`]) holds them.
 
 use std::process::ExitCode;
 

@@ -31,8 +31,8 @@ use re_sdk_types::components::{Color, FillMode};
 use re_sdk_types::datatypes::Quaternion;
 use world_state::Scenario;
 
-use crate::record::SCENARIO_TEXT;
-use crate::spy::{deadline_in, join_as_tool, until};
+use crate::cell::{deadline_in, join_as_tool, until, CellArgs};
+use crate::recording::SCENARIO_TEXT;
 
 /// The Rerun SDK this program logs with; a viewer of the same version reads
 /// what it writes (`pip install rerun-sdk==0.36.3` ships one).
@@ -74,12 +74,9 @@ pub struct ViewArgs {
     /// Also log the cameras' frames (large: a 1280×720 frame is 0.9 MB).
     #[arg(long)]
     pub images: bool,
-    /// Key prefix of the cell.
-    #[arg(long, default_value = bus::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Endpoint of the cell's hub.
-    #[arg(long, default_value = bus::DEFAULT_HUB)]
-    pub hub: String,
+    /// The cell.
+    #[command(flatten)]
+    pub cell: CellArgs,
     /// Live: stop after this many seconds (default: on SIGINT or SIGTERM).
     #[arg(long)]
     pub duration: Option<f64>,
@@ -631,7 +628,7 @@ pub async fn view(args: &ViewArgs) -> Result<()> {
         Some(path) => {
             let bytes =
                 std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-            let inspection = crate::record::inspect(&bytes)
+            let inspection = crate::recording::inspect::inspect(&bytes)
                 .with_context(|| format!("reading {}", path.display()))?;
             Some((bytes, inspection.metadata))
         }
@@ -660,7 +657,7 @@ pub async fn view(args: &ViewArgs) -> Result<()> {
                 .or_else(|| recorded_speed(metadata))
                 .unwrap_or(1.0);
             let mut log = CellLog::new(rec, &scenario, speed, args.images)?;
-            for m in crate::replay::plan(bytes, &[])? {
+            for m in crate::recording::replay::plan(bytes, &[])? {
                 log.log_payload(&m.key, &m.payload)?;
             }
             log
@@ -782,7 +779,7 @@ fn open_stream(args: &ViewArgs, scenario: &Scenario) -> Result<RecordingStream> 
 /// The speed the cell's world-state runs at (its status field `speed`),
 /// asked for at most `timeout`.
 async fn cell_speed(node: &Node, keys: &Keys, timeout: std::time::Duration) -> Option<f64> {
-    let statuses = crate::spy::statuses(node.session(), keys, timeout)
+    let statuses = crate::cell::statuses(node.session(), keys, timeout)
         .await
         .ok()?;
     statuses.iter().find_map(|(_, text)| {
@@ -795,8 +792,8 @@ async fn cell_speed(node: &Node, keys: &Keys, timeout: std::time::Duration) -> O
 }
 
 async fn live(args: &ViewArgs, scenario: &Scenario, rec: RecordingStream) -> Result<CellLog> {
-    let keys = Keys::new(&args.prefix)?;
-    let node = join_as_tool(&keys, &args.hub, "view").await?;
+    let keys = args.cell.keys()?;
+    let node = join_as_tool(&keys, &args.cell.hub, "view").await?;
     // The cell's speed from its world-state, which may still be starting:
     // asked for up to 10 s before the view subscribes.
     let speed = match args.speed {

@@ -184,7 +184,52 @@ fn bench_timing_ends_with_the_per_component_median() {
     let stdout = text(&o.stdout);
     let last = stdout.lines().last().expect("output");
     assert!(last.starts_with("per_component_us median="), "{last}");
-    assert!(stdout.contains("per_tick_ns median="));
+    // The figures, not only their labels: what was asked for, and spreads
+    // that are positive, finite and ordered.
+    let head = figures(&stdout, "runs=");
+    let components = world_state::Scenario::load(&workspace_root().join("scenarios/handover.toml"))
+        .expect("scenario")
+        .components
+        .len();
+    assert_eq!(head["runs"], 2.0, "{stdout}");
+    assert_eq!(head["components"], components as f64, "{stdout}");
+    assert!((0.0..=2.0).contains(&head["assembled"]), "{stdout}");
+    let spread = |name: &str| {
+        let f = figures(&stdout, &format!("{name} "));
+        let (median, p90, max) = (f["median"], f["p90"], f["max"]);
+        assert!(
+            median.is_finite() && median > 0.0 && median <= p90 && p90 <= max,
+            "{name}: {f:?}"
+        );
+        (median, max)
+    };
+    let (_, ticks_max) = spread("ticks_per_run");
+    let (_, tick_ns_max) = spread("per_tick_ns");
+    let (_, component_us_max) = spread("per_component_us");
+    spread("sim_per_run_ms");
+    // A run's planner time is the sum of its ticks: at least its longest
+    // tick, at most its tick count times the longest (µs against ns: a
+    // wrong unit is off by 1000).
+    let run_ns = component_us_max * components as f64 * 1000.0;
+    assert!(run_ns >= 0.99 * tick_ns_max, "{stdout}");
+    assert!(run_ns <= 1.01 * ticks_max * tick_ns_max, "{stdout}");
+}
+
+/// The `key=value` figures of the output line that starts with `start`.
+fn figures(stdout: &str, start: &str) -> std::collections::BTreeMap<String, f64> {
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with(start))
+        .unwrap_or_else(|| panic!("no line starting with {start:?} in:\n{stdout}"));
+    line.split_whitespace()
+        .filter_map(|field| field.split_once('='))
+        .map(|(k, v)| {
+            let v: f64 = v
+                .parse()
+                .unwrap_or_else(|_| panic!("{k}={v} is no number in {line:?}"));
+            (k.to_owned(), v)
+        })
+        .collect()
 }
 
 #[test]

@@ -34,40 +34,91 @@ fn square_assembles_on_every_seed_of_a_sample() {
     assert!(failed.is_empty(), "seeds that did not assemble: {failed:?}");
 }
 
+/// The staircase of the paper's loss curve (Fig. 4), component by
+/// component: the total goal loss `Σ_n g_n` (equation `eq:goal`) falls in
+/// steps, each step a part carried to its goal. Checked on each of a sample
+/// of seeds of the square, from every row of the episode:
+///
+/// - a part's goal loss reaches `ε_g` (placed) only in a row where it is
+///   carried: never pushed into its goal;
+/// - a hand lets go of a part at its goal only at or below the release
+///   threshold (selection's hysteresis, docs/method.md);
+/// - after its last release every part stays placed to the end of the run
+///   (a part knocked off its goal by another's carry is carried back);
+/// - the episode's `placed` count is the number of parts within `ε_g`, row
+///   by row, so the steps of the curve line up with placements;
+/// - the run ends assembled with `Σ_n g_n ≤ N ε_g`, after at least one
+///   carry per part.
+///
+/// Parts do move without being carried (a carried beam shoves a resting
+/// one: seed 1 knocks three placed parts off by ~1e-3), so "the loss moves
+/// only while something is carried" is not what is checked here: it holds
+/// by construction of the simulator.
 #[test]
-fn loss_curve_is_a_staircase() {
+fn the_loss_falls_in_steps_each_part_reaching_its_goal_only_while_carried() {
     let s = scenario("square");
-    let e = run(&s, 1);
-    let mut plateaus = 0;
-    let mut drops = 0;
-    let mut flat_run = 0;
-    for pair in e.records.windows(2) {
-        let (a, b) = (&pair[0], &pair[1]);
-        let nobody_carries = a.held_by.iter().chain(&b.held_by).all(Option::is_none);
-        if nobody_carries {
-            // Hands moving between sub-goals change nothing: a plateau.
-            assert_eq!(
-                a.total_loss.to_bits(),
-                b.total_loss.to_bits(),
-                "loss moved at step {} with nothing carried",
-                b.step
-            );
-        }
-        if a.total_loss == b.total_loss {
-            flat_run += 1;
-        } else {
-            if flat_run >= 3 {
-                plateaus += 1;
+    let n = s.components.len();
+    let eps_g = s.planner.goal_threshold;
+    let release = s.planner.release_threshold;
+    for seed in 0..8 {
+        let e = run(&s, seed);
+        assert!(e.assembled, "seed {seed}: final loss {}", e.final_loss());
+        for (c, spec) in s.components.iter().enumerate() {
+            let g = |row: usize| component_loss(&s, &e, row, c);
+            let mut carries = 0;
+            let mut last_release = None;
+            for row in 1..e.records.len() {
+                let (a, b) = (&e.records[row - 1], &e.records[row]);
+                let carried = a.held_by[c].is_some() || b.held_by[c].is_some();
+                if g(row - 1) > eps_g && g(row) <= eps_g {
+                    assert!(
+                        carried,
+                        "seed {seed}: {} reached its goal at step {} uncarried",
+                        spec.name, b.step
+                    );
+                }
+                if a.held_by[c].is_none() && b.held_by[c].is_some() {
+                    carries += 1;
+                }
+                if a.held_by[c].is_some() && b.held_by[c].is_none() {
+                    last_release = Some(row);
+                    // Relative slack: the loss is recomputed from the poses.
+                    assert!(
+                        g(row) > eps_g || g(row) <= release * (1.0 + 1e-9),
+                        "seed {seed}: {} let go of at its goal with g = {:e} > {release:e}",
+                        spec.name,
+                        g(row)
+                    );
+                }
             }
-            flat_run = 0;
-            if b.total_loss < a.total_loss {
-                drops += 1;
+            assert!(carries >= 1, "seed {seed}: {} never carried", spec.name);
+            let released = last_release
+                .unwrap_or_else(|| panic!("seed {seed}: {} never let go of", spec.name));
+            if let Some(row) = (released..e.records.len()).find(|&row| g(row) > eps_g) {
+                panic!(
+                    "seed {seed}: {} off its goal at step {} after its last release (g = {:e})",
+                    spec.name,
+                    e.records[row].step,
+                    g(row)
+                );
             }
         }
+        for (row, r) in e.records.iter().enumerate() {
+            let within = (0..n)
+                .filter(|&c| component_loss(&s, &e, row, c) <= eps_g)
+                .count();
+            assert_eq!(r.placed, within, "seed {seed} step {}", r.step);
+        }
+        let last = e.records.last().expect("rows");
+        #[allow(clippy::cast_precision_loss)]
+        let floor = n as f64 * eps_g;
+        assert!(
+            last.total_loss <= floor,
+            "seed {seed}: Σ g ends at {:e} > N ε_g = {floor:e}",
+            last.total_loss
+        );
+        assert!(e.converged(), "seed {seed}");
     }
-    assert!(plateaus >= 4, "only {plateaus} plateaus");
-    assert!(drops >= s.components.len(), "only {drops} dropping steps");
-    assert!(e.converged());
 }
 
 #[test]
@@ -185,9 +236,10 @@ fn a_placed_component_knocked_away_mid_run_is_placed_again() {
 
 #[test]
 fn two_arrows_assembles_on_a_sample_of_seeds() {
+    // Every one of them: it used to accept 9 of 10, and all 10 assemble.
     let s = scenario("two-arrows");
-    let assembled = (0..10).filter(|&seed| run(&s, seed).assembled).count();
-    assert!(assembled >= 9, "assembled {assembled}/10");
+    let failed: Vec<u64> = (0..10).filter(|&seed| !run(&s, seed).assembled).collect();
+    assert!(failed.is_empty(), "seeds that did not assemble: {failed:?}");
 }
 
 #[test]

@@ -1,63 +1,43 @@
-//! The paper's experiments: convergence over many random initial states
-//! ("Convergence") and planning time per component ("Task And Motion
-//! Planning Speed Comparison").
+//! `bgbg bench convergence`: the paper's "Convergence" experiment, many runs
+//! from random initial states, judged by the paper's criterion (normalised
+//! goal loss below 0.05) beside the headline, assembled (every component
+//! placed and released).
 
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Duration;
+use std::path::PathBuf;
+use std::process::ExitCode;
 
+use anyhow::Result;
+use clap::Args;
 use serde::Serialize;
 use world_state::{normalised_loss, Scenario};
 
-use crate::episode::{run_episode, Episode, EpisodeError, RunOptions, CONVERGENCE_THRESHOLD};
+use super::{progress, quantile, run_many, ScenarioRuns, Workers};
+use crate::experiments::assembly::{Episode, CONVERGENCE_THRESHOLD};
+use crate::experiments::figures::plot_loss_curves;
+use crate::experiments::run_files::{ensure_dir, write_json, write_run_files};
+use crate::experiments::{load_with, PhysicsArgs};
 
-/// Run `runs` episodes with seeds `seed..seed+runs` on up to `threads`
-/// threads. Results come back in seed order and do not depend on the thread
-/// count (each run is independent and deterministic). `on_done` is called
-/// once per finished run (for a progress bar).
-///
-/// # Errors
-/// The first [`EpisodeError`] in seed order.
-pub fn run_many(
-    scenario: &Scenario,
-    seed: u64,
-    runs: usize,
-    threads: usize,
-    on_done: &(dyn Fn() + Sync),
-) -> Result<Vec<Episode>, EpisodeError> {
-    let next = AtomicUsize::new(0);
-    let mut results: Vec<(usize, Result<Episode, EpisodeError>)> = Vec::with_capacity(runs);
-    std::thread::scope(|scope| {
-        let workers: Vec<_> = (0..threads.clamp(1, runs.max(1)))
-            .map(|_| {
-                scope.spawn(|| {
-                    let mut mine = Vec::new();
-                    loop {
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i >= runs {
-                            break mine;
-                        }
-                        mine.push((
-                            i,
-                            run_episode(scenario, seed + i as u64, RunOptions::default()),
-                        ));
-                        on_done();
-                    }
-                })
-            })
-            .collect();
-        for worker in workers {
-            match worker.join() {
-                Ok(mine) => results.extend(mine),
-                Err(panic) => std::panic::resume_unwind(panic),
-            }
-        }
-    });
-    results.sort_by_key(|(i, _)| *i);
-    results.into_iter().map(|(_, r)| r).collect()
+/// Options of `bgbg bench convergence`.
+#[derive(Debug, Args)]
+pub struct ConvergenceArgs {
+    /// The scenario and its seeds.
+    #[command(flatten)]
+    pub runs: ScenarioRuns,
+    /// Output directory for summary.json and loss_curves.png.
+    #[arg(long, default_value = "runs/convergence")]
+    pub out: PathBuf,
+    /// The threads.
+    #[command(flatten)]
+    pub workers: Workers,
+    /// Step budget of the `within_budget` counts (the authors' setting: 180).
+    #[arg(long, default_value_t = AUTHORS_BUDGET, value_parser = clap::value_parser!(u32).range(1..))]
+    pub budget: u32,
+    #[command(flatten)]
+    pub physics: PhysicsArgs,
 }
 
 /// The step budget of the authors' setting: their planner runs 180 steps of
-/// step size 0.2 (issue #8, from the authors' code and logs).
+/// step size 0.2 (from the authors' code and logs).
 pub const AUTHORS_BUDGET: u32 = 180;
 
 /// One run in `summary.json`.
@@ -209,114 +189,50 @@ pub fn convergence_summary(
     }
 }
 
-/// Median, p90, p99 and max of a sample.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub struct Spread {
-    /// Median.
-    pub median: f64,
-    /// 90th percentile.
-    pub p90: f64,
-    /// 99th percentile.
-    pub p99: f64,
-    /// Maximum.
-    pub max: f64,
-}
-
-impl Spread {
-    /// The spread of `values` (any order); `None` when empty.
-    #[must_use]
-    pub fn of(values: &[f64]) -> Option<Self> {
-        let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
-        v.sort_by(f64::total_cmp);
-        Some(Self {
-            median: quantile(&v, 0.5)?,
-            p90: quantile(&v, 0.9)?,
-            p99: quantile(&v, 0.99)?,
-            max: *v.last()?,
-        })
+/// Run `bgbg bench convergence`: the runs, `summary.json`, the run files
+/// and the loss curves; a summary ending with the assembled count.
+///
+/// # Errors
+/// A bad scenario file, a failed run or an unwritable output.
+pub fn convergence(args: &ConvergenceArgs) -> Result<ExitCode> {
+    let ScenarioRuns {
+        scenario: ref path,
+        runs,
+        seed,
+    } = args.runs;
+    let scenario = load_with(path, args.physics)?;
+    let bar = progress(u64::from(runs));
+    let runs = runs as usize;
+    let episodes = run_many(&scenario, seed, runs, args.workers.count(), &|| bar.inc(1))?;
+    bar.finish_and_clear();
+    ensure_dir(&args.out)?;
+    let summary = convergence_summary(&scenario, seed, args.budget, &episodes);
+    write_json(&args.out.join("summary.json"), &summary)?;
+    write_run_files(&args.out, &scenario, &episodes)?;
+    let curves: Vec<Vec<f64>> = episodes.iter().map(Episode::normalised_curve).collect();
+    plot_loss_curves(
+        &args.out.join("loss_curves.png"),
+        &format!("{}: {} runs from seed {}", scenario.name, runs, seed),
+        &curves,
+    )?;
+    let n = summary.runs;
+    if let Some(m) = summary.steps_to_assemble_median {
+        out!(
+            "steps to assemble median={m:.0} max={}",
+            summary.steps_to_assemble_max.unwrap_or(0)
+        );
     }
-}
-
-/// Linear-interpolated quantile of sorted values.
-#[must_use]
-pub fn quantile(sorted: &[f64], q: f64) -> Option<f64> {
-    if sorted.is_empty() {
-        return None;
-    }
-    #[allow(clippy::cast_precision_loss)]
-    let pos = q.clamp(0.0, 1.0) * (sorted.len() - 1) as f64;
-    #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-    let lo = pos.floor() as usize;
-    let hi = (lo + 1).min(sorted.len() - 1);
-    #[allow(clippy::cast_precision_loss)]
-    let frac = pos - lo as f64;
-    Some(sorted[lo] + (sorted[hi] - sorted[lo]) * frac)
-}
-
-/// Figures of `bgbg bench timing`.
-#[derive(Debug, Clone, Serialize)]
-pub struct TimingSummary {
-    /// Runs.
-    pub runs: usize,
-    /// Components per assembly.
-    pub components: usize,
-    /// Runs that assembled completely.
-    pub assembled: usize,
-    /// Planner time per component over one whole assembly, µs.
-    pub per_component_us: Spread,
-    /// One planner tick (one hand), ns.
-    pub per_tick_ns: Spread,
-    /// Planner ticks per assembly (all hands).
-    pub ticks_per_run: Spread,
-    /// Simulator time per assembly (excluded from the planner figures), ms.
-    pub sim_per_run_ms: Spread,
-}
-
-fn us(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e6
-}
-
-/// Summarise timing runs. Per component: the time spent in planner ticks
-/// of all arms over one unpaced assembly divided by its component count.
-#[must_use]
-pub fn timing_summary(episodes: &[Episode]) -> Option<TimingSummary> {
-    #[allow(clippy::cast_precision_loss)]
-    let per_component: Vec<f64> = episodes
-        .iter()
-        .map(|e| us(e.planner_time) / e.components.max(1) as f64)
-        .collect();
-    let ticks: Vec<f64> = episodes
-        .iter()
-        .flat_map(|e| e.tick_times.iter().map(|d| d.as_secs_f64() * 1e9))
-        .collect();
-    #[allow(clippy::cast_precision_loss)]
-    let ticks_per_run: Vec<f64> = episodes.iter().map(|e| e.tick_times.len() as f64).collect();
-    let sim: Vec<f64> = episodes
-        .iter()
-        .map(|e| e.sim_time.as_secs_f64() * 1e3)
-        .collect();
-    Some(TimingSummary {
-        runs: episodes.len(),
-        components: episodes.first()?.components,
-        assembled: episodes.iter().filter(|e| e.assembled).count(),
-        per_component_us: Spread::of(&per_component)?,
-        per_tick_ns: Spread::of(&ticks)?,
-        ticks_per_run: Spread::of(&ticks_per_run)?,
-        sim_per_run_ms: Spread::of(&sim)?,
-    })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn quantiles_interpolate() {
-        let v = [1.0, 2.0, 3.0, 4.0];
-        assert_eq!(quantile(&v, 0.5), Some(2.5));
-        assert_eq!(quantile(&v, 1.0), Some(4.0));
-        assert_eq!(quantile(&[], 0.5), None);
-        let s = Spread::of(&[5.0, 1.0, 3.0]).expect("non-empty");
-        assert_eq!((s.median, s.max), (3.0, 5.0));
-    }
+    out!(
+        "paper's criterion (normalised loss < {}): converged {}/{n} (each run's own maximum), {}/{n} (one normaliser for all runs)",
+        summary.threshold, summary.converged, summary.converged_common
+    );
+    let b = &summary.within_budget;
+    out!(
+        "within {} steps: assembled {}/{n}, converged {}/{n} (own maximum), {}/{n} (one normaliser)",
+        summary.budget_steps, b.assembled, b.converged, b.converged_common
+    );
+    out!("contested grasps {}", summary.contested_grasps);
+    out!("wrote {}", args.out.join("summary.json").display());
+    out!("assembled {}/{n}", summary.assembled);
+    Ok(ExitCode::SUCCESS)
 }

@@ -34,8 +34,8 @@ use agent_arm::planner::{HandView, Planner, TickInput, WorkMemory};
 use agent_arm::service::views_from_snapshot;
 use anyhow::{bail, Context, Result};
 use bus::{
-    decode, encode, BusConfig, HandStateMsg, HandTarget, Keys, SnapshotComponent, SubGoalMsg,
-    WirePose, WorldSnapshot,
+    encode, BusConfig, HandStateMsg, HandTarget, Keys, Node, Queue, Role, SnapshotComponent,
+    SubGoalMsg, WirePose, WorldSnapshot,
 };
 use nalgebra::Isometry3;
 use tokio::io::AsyncReadExt;
@@ -43,7 +43,7 @@ use tokio::process::{Child, Command};
 use world_state::Scenario;
 use zenoh::Wait;
 
-use crate::bench::Spread;
+use super::Spread;
 
 /// Options of `bgbg bench bus`.
 #[derive(Debug, Clone, clap::Args)]
@@ -79,7 +79,10 @@ const AGENT_SPEED: f64 = 10.0;
 /// Untimed rounds before each timed phase (connections, caches, routes).
 const WARM_UP: u32 = 20;
 /// How long one round waits for every reply.
-const ROUND_TIMEOUT: Duration = Duration::from_millis(500);
+pub const ROUND_TIMEOUT: Duration = Duration::from_millis(500);
+/// Samples a subscriber of the replanning phase holds until read: zenoh's
+/// default for a subscriber's channel.
+const REPLY_QUEUE: usize = 256;
 
 fn ping_key(prefix: &str) -> String {
     format!("{prefix}/bench/ping")
@@ -196,10 +199,15 @@ fn spawn_all<'a>(
         .collect()
 }
 
-/// Ping every echo until all answer (they start and connect at their own
-/// pace), then time `rounds` fan-out round trips, `spacing` apart.
-/// Returns the round trips, µs, of every echo in every timed round.
-async fn ping_pong(
+/// The baseline: ping every echo (`bgbg bench pong` processes on `prefix`)
+/// until all answer (they start and connect at their own pace), then time
+/// `rounds` fan-out round trips, `spacing` apart. Returns the round trips,
+/// µs, of every echo in every timed round: `echoes × rounds` of them, each
+/// within [`ROUND_TIMEOUT`].
+///
+/// # Errors
+/// A bus failure, or no answer of every echo within 20 s.
+pub async fn ping_pong(
     hub: &zenoh::Session,
     prefix: &str,
     echoes: usize,
@@ -256,7 +264,7 @@ struct Replanning {
 }
 
 async fn replanning(
-    hub: &zenoh::Session,
+    hub: &Node,
     scenario: &Scenario,
     poses: &[Isometry3<f64>],
     keys: &Keys,
@@ -264,13 +272,14 @@ async fn replanning(
     spacing: Duration,
 ) -> Result<Replanning> {
     let subgoals = hub
-        .declare_subscriber(keys.all_subgoals())
+        .subscriber::<SubGoalMsg>(keys.all_subgoals(), Queue::Fifo(REPLY_QUEUE))
         .await
-        .map_err(zerr)?;
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let targets = hub
-        .declare_subscriber(keys.all_targets())
+        .subscriber::<HandTarget>(keys.all_targets(), Queue::Fifo(REPLY_QUEUE))
         .await
-        .map_err(zerr)?;
+        .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
+    let hub = hub.session();
     // Published as world-state publishes snapshots.
     let qos = bus::qos_for(bus::Stream::WorldState);
     let snap_pub = hub
@@ -332,22 +341,21 @@ async fn replanning(
         };
         let deadline = tokio::time::Instant::now() + ROUND_TIMEOUT;
         while !complete(&planned, &targeted) {
-            let sample = tokio::select! {
-                s = tokio::time::timeout_at(deadline, subgoals.recv_async()) => s,
-                s = tokio::time::timeout_at(deadline, targets.recv_async()) => s,
-            };
-            let Ok(Ok(sample)) = sample else { break };
-            let bytes = sample.payload().to_bytes();
-            if let Ok(m) = decode::<SubGoalMsg>(&bytes) {
-                if m.snapshot_seq == seq {
-                    #[allow(clippy::cast_precision_loss)]
-                    let latency = m.stamp_us.saturating_sub(snap.stamp_us) as f64;
-                    planned.entry(m.arm).or_insert((latency, m.seq));
+            tokio::select! {
+                m = tokio::time::timeout_at(deadline, subgoals.recv()) => {
+                    let Ok(Some(m)) = m else { break };
+                    if m.snapshot_seq == seq {
+                        #[allow(clippy::cast_precision_loss)]
+                        let latency = m.stamp_us.saturating_sub(snap.stamp_us) as f64;
+                        planned.entry(m.arm).or_insert((latency, m.seq));
+                    }
                 }
-            } else if let Ok(t) = decode::<HandTarget>(&bytes) {
-                targeted
-                    .entry((t.arm, t.seq))
-                    .or_insert_with(|| sent.elapsed().as_secs_f64() * 1e6);
+                t = tokio::time::timeout_at(deadline, targets.recv()) => {
+                    let Ok(Some(t)) = t else { break };
+                    targeted
+                        .entry((t.arm, t.seq))
+                        .or_insert_with(|| sent.elapsed().as_secs_f64() * 1e6);
+                }
             }
         }
         if complete(&planned, &targeted) {
@@ -361,6 +369,57 @@ async fn replanning(
         }
     }
     Ok(out)
+}
+
+/// What `bgbg bench bus` reports, µs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BusFigures {
+    /// One-way bus latency: half of each paced ping-pong round trip.
+    pub one_way: Spread,
+    /// The same, pinged back to back (the machine kept hot).
+    pub one_way_back_to_back: Spread,
+    /// The paced ping-pong round trips.
+    pub round_trip: Spread,
+    /// Sub-goal stamp minus the snapshot's stamp it was planned on.
+    pub replanning_latency: Spread,
+    /// From the snapshot's publication to the arm's hand target arriving
+    /// back (the clock-free cross-check, beside [`Self::round_trip`]).
+    pub round_trip_to_target: Spread,
+    /// The median planner tick on the benchmark's snapshot.
+    pub planner_tick_us: f64,
+}
+
+impl BusFigures {
+    /// The figures of the paced and back-to-back round trips of the
+    /// baseline, the replanning phase and the planner tick.
+    ///
+    /// # Errors
+    /// A phase without samples.
+    fn of(paced: &[f64], hot: &[f64], measured: &Replanning, planner_tick_us: f64) -> Result<Self> {
+        let half = |v: &[f64]| v.iter().map(|r| r / 2.0).collect::<Vec<f64>>();
+        Ok(Self {
+            one_way: Spread::of(&half(paced)).context("no ping-pong samples")?,
+            one_way_back_to_back: Spread::of(&half(hot)).context("no ping-pong samples")?,
+            round_trip: Spread::of(paced).context("no ping-pong samples")?,
+            replanning_latency: Spread::of(&measured.latency).context("no latency samples")?,
+            round_trip_to_target: Spread::of(&measured.round_trip_to_target)
+                .context("no latency samples")?,
+            planner_tick_us,
+        })
+    }
+
+    /// The target's bound on the median replanning latency: 1.2 × the
+    /// median one-way bus latency plus the planner tick.
+    #[must_use]
+    pub fn bound_us(&self) -> f64 {
+        1.2 * self.one_way.median + self.planner_tick_us
+    }
+
+    /// Whether the median replanning latency is within [`Self::bound_us`].
+    #[must_use]
+    pub fn target_met(&self) -> bool {
+        self.replanning_latency.median <= self.bound_us()
+    }
 }
 
 fn line(name: &str, s: &Spread) {
@@ -382,10 +441,11 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
     let poses = sim::sample_initial_poses(&scenario, 0)?;
     let prefix = format!("bench-{}", std::process::id());
     let keys = Keys::new(&prefix)?;
-    let hub = zenoh::open(
-        BusConfig::hub(&args.hub)
-            .to_zenoh()
-            .map_err(anyhow::Error::msg)?,
+    let hub = Node::open(
+        &BusConfig::hub(&args.hub),
+        keys.clone(),
+        Role::Tool,
+        "bench-bus",
     )
     .await
     .map_err(|e| anyhow::anyhow!("listening on {}: {e}", args.hub))?;
@@ -406,8 +466,8 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
         },
         names(),
     )?;
-    let paced = ping_pong(&hub, &prefix, arms, args.samples, spacing).await?;
-    let hot = ping_pong(&hub, &prefix, arms, args.samples, Duration::ZERO).await?;
+    let paced = ping_pong(hub.session(), &prefix, arms, args.samples, spacing).await?;
+    let hot = ping_pong(hub.session(), &prefix, arms, args.samples, Duration::ZERO).await?;
     drop(pongs);
 
     // Phase 2: the agents under test.
@@ -440,37 +500,71 @@ pub async fn bench_bus(args: &BusBenchArgs) -> Result<()> {
     drop(agents);
     let tick_us = planner_tick_us(&scenario, &snapshot(&scenario, &poses, 0))?;
 
-    let half: Vec<f64> = paced.iter().map(|r| r / 2.0).collect();
-    let hot_half: Vec<f64> = hot.iter().map(|r| r / 2.0).collect();
-    let one_way = Spread::of(&half).context("no ping-pong samples")?;
-    let rtt = Spread::of(&paced).context("no ping-pong samples")?;
-    let latency = Spread::of(&measured.latency).context("no latency samples")?;
-    let to_target = Spread::of(&measured.round_trip_to_target).context("no latency samples")?;
+    let figures = BusFigures::of(&paced, &hot, &measured, tick_us)?;
     out!(
         "samples={} arms={arms} spacing_us={:.0}",
         args.samples,
         spacing.as_secs_f64() * 1e6
     );
-    line("one_way_bus_us", &one_way);
-    line(
-        "one_way_bus_back_to_back_us",
-        &Spread::of(&hot_half).context("no ping-pong samples")?,
-    );
+    line("one_way_bus_us", &figures.one_way);
+    line("one_way_bus_back_to_back_us", &figures.one_way_back_to_back);
     out!("planner_tick_us median={tick_us:.1}");
-    line("replanning_latency_us", &latency);
-    line("ping_pong_round_trip_us", &rtt);
-    line("round_trip_to_target_us", &to_target);
-    let bound = 1.2 * one_way.median + tick_us;
+    line("replanning_latency_us", &figures.replanning_latency);
+    line("ping_pong_round_trip_us", &figures.round_trip);
+    line("round_trip_to_target_us", &figures.round_trip_to_target);
     out!(
-        "target: median replanning latency {:.0} us <= 1.2 x {:.0} + {:.1} = {bound:.0} us: {}",
-        latency.median,
-        one_way.median,
+        "target: median replanning latency {:.0} us <= 1.2 x {:.0} + {:.1} = {:.0} us: {}",
+        figures.replanning_latency.median,
+        figures.one_way.median,
         tick_us,
-        if latency.median <= bound {
+        figures.bound_us(),
+        if figures.target_met() {
             "met"
         } else {
             "NOT met"
         }
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_figures_halve_the_round_trips_and_judge_the_median_against_the_bound() {
+        // Round trips of 100..=300 µs: one way is half of each.
+        let paced: Vec<f64> = (0..=200).map(|i| 100.0 + f64::from(i)).collect();
+        let hot = [40.0, 60.0, f64::NAN];
+        let measured = Replanning {
+            latency: vec![150.0, 130.0, 140.0],
+            round_trip_to_target: vec![400.0, 500.0],
+        };
+        let f = BusFigures::of(&paced, &hot, &measured, 20.0).expect("figures");
+        assert_eq!(f.round_trip.median, 200.0);
+        assert_eq!(f.one_way.median, 100.0);
+        assert_eq!(f.one_way.max, 150.0);
+        assert!((f.one_way.p90 - 140.0).abs() < 1e-9, "{:?}", f.one_way);
+        // A sample that is no number is left out, not a NaN figure.
+        assert_eq!(f.one_way_back_to_back.median, 25.0);
+        assert_eq!(f.replanning_latency.median, 140.0);
+        assert_eq!(f.round_trip_to_target.max, 500.0);
+        // 1.2 × 100 + 20 = 140: a median of 140 meets it, 141 does not.
+        assert!((f.bound_us() - 140.0).abs() < 1e-9);
+        assert!(f.target_met());
+        let slower = Replanning {
+            latency: vec![141.0],
+            ..measured
+        };
+        assert!(!BusFigures::of(&paced, &hot, &slower, 20.0)
+            .expect("figures")
+            .target_met());
+        // No samples: an error naming them, not a panic.
+        let none = Replanning {
+            latency: Vec::new(),
+            round_trip_to_target: Vec::new(),
+        };
+        assert!(BusFigures::of(&paced, &hot, &none, 20.0).is_err());
+        assert!(BusFigures::of(&[], &hot, &slower, 20.0).is_err());
+    }
 }

@@ -16,7 +16,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use bus::{encode, encoding_of, qos_for, EStopMsg, Keys, Message};
 
-use crate::spy::{statuses, tool_session, CellArgs};
+use super::{statuses, tool_session, CellArgs};
 
 /// How long to wait for the cell's first status reply.
 const CELL_WAIT: Duration = Duration::from_secs(3);

@@ -1,4 +1,4 @@
-//! `bgbg replay`: what a recording ([`crate::record`]) carried, published
+//! `bgbg replay`: what a recording ([`crate::recording`]) carried, published
 //! again at its recorded pace. `docs/recording.md` has the workflows.
 //!
 //! Every channel that holds payloads as they were sent is replayed, byte for
@@ -16,8 +16,8 @@ use bus::codec::peek_kind;
 use bus::{now_us, qos_for, BusConfig, EStopMsg, Keys, Message, Node, Role};
 use zenoh::key_expr::KeyExpr;
 
-use crate::record::{RecordError, JSON_PREFIX};
-use crate::spy::{restamp, stream_of};
+use super::{RecordError, JSON_PREFIX};
+use crate::payload::{restamp, stream_of};
 
 /// The slowest `--speed`: a recording of a year replays in a thousand.
 const MIN_SPEED: f64 = 0.001;
@@ -297,8 +297,8 @@ mod tests {
     use std::fs::File;
 
     use super::*;
-    use crate::record::tests::sub_goal;
-    use crate::record::Recording;
+    use crate::recording::record::tests::sub_goal;
+    use crate::recording::record::Recording;
     use bus::Stream;
 
     fn recording() -> Vec<u8> {

@@ -1,7 +1,8 @@
 //! One simulated assembly in one process: every arm runs the same
 //! [`agent_arm::Planner`] the agent processes run, sees only the component
 //! state, its own hand and the other arms' sub-goals published on the
-//! previous tick, and commands its hand in the simulated table.
+//! previous tick, and commands its hand in the simulated table; and what
+//! each arm did over such a run ([`arm_summaries`], [`holders`]).
 
 use std::time::{Duration, Instant};
 
@@ -9,7 +10,10 @@ use agent_arm::{
     ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput, TickOutput,
     WorkMemory,
 };
-use world_state::{normalised_loss, ArmId, ComponentId, ComponentState, Scenario};
+use serde::Serialize;
+use world_state::{
+    goal_loss, normalised_loss, pose_feature, ArmId, ComponentId, ComponentState, Scenario,
+};
 
 use kinova_bridge::bridge::ArmBackend;
 use kinova_bridge::gen3_arm::{Gen3Arm, PeerArm};
@@ -413,6 +417,69 @@ fn record(table: &Table, step: u32, eps_g: f64, arms: Vec<ArmStep>) -> StepRecor
         poses: table.poses().to_vec(),
         hands: table.hands().iter().map(|h| h.pose).collect(),
     }
+}
+
+/// Per-arm counts of one run.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct ArmSummary {
+    /// Arm name.
+    pub arm: String,
+    /// Components this arm released at their goal.
+    pub placed: usize,
+    /// Components this arm left for another arm (released short of the goal).
+    pub handed_over: usize,
+}
+
+/// Per-arm placements and handovers of an episode, from its releases.
+#[must_use]
+pub fn arm_summaries(scenario: &Scenario, episode: &Episode) -> Vec<ArmSummary> {
+    let eps_g = scenario.planner.goal_threshold;
+    let mut out: Vec<ArmSummary> = scenario
+        .arms
+        .iter()
+        .map(|a| ArmSummary {
+            arm: a.name.clone(),
+            placed: 0,
+            handed_over: 0,
+        })
+        .collect();
+    for pair in episode.records.windows(2) {
+        let (before, after) = (&pair[0], &pair[1]);
+        for (c, (held_before, held_after)) in before.held_by.iter().zip(&after.held_by).enumerate()
+        {
+            let Some(arm) = held_before else { continue };
+            if held_after.is_some() {
+                continue;
+            }
+            let spec = &scenario.components[c];
+            let g = goal_loss(&pose_feature(&after.poses[c]), &spec.goal_feature());
+            if let Some(summary) = out.get_mut(usize::from(arm.0)) {
+                if g <= eps_g {
+                    summary.placed += 1;
+                } else {
+                    summary.handed_over += 1;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The arms that held each component at some point of the episode.
+#[must_use]
+pub fn holders(episode: &Episode) -> Vec<Vec<ArmId>> {
+    let n = episode.components;
+    let mut out = vec![Vec::new(); n];
+    for row in &episode.records {
+        for (c, held) in row.held_by.iter().enumerate() {
+            if let Some(arm) = held {
+                if !out[c].contains(arm) {
+                    out[c].push(*arm);
+                }
+            }
+        }
+    }
+    out
 }
 
 #[cfg(test)]

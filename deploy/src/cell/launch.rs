@@ -13,13 +13,13 @@ use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use bus::{BusConfig, Keys, Node, Progress, Role, WorldSnapshot};
+use bus::{BusConfig, Keys, Node, Progress, Queue, Role, WorldSnapshot};
 use serde::Serialize;
 use tokio::process::{Child, Command};
 use world_state::Scenario;
-use zenoh::handlers::RingChannel;
 
-use crate::evaluation::{write_rows, PlacementRow, PLACEMENT_CSV};
+use crate::experiments::placement_error::PlacementRow;
+use crate::experiments::run_files::{write_rows, PLACEMENT_CSV};
 
 /// Options of `bgbg launch`.
 #[derive(Debug, Clone, clap::Args)]
@@ -240,7 +240,7 @@ fn binary(name: &str) -> Result<PathBuf> {
 /// The ros2_kortex stand-in (`tests/standins/ros2_kortex_standin.py`, an
 /// independent Python implementation of ROS 2 over zenoh), built into
 /// `bgbg` so a launch needs no source tree.
-const ROS2_STANDIN: &str = include_str!("../../tests/standins/ros2_kortex_standin.py");
+const ROS2_STANDIN: &str = include_str!("../../../tests/standins/ros2_kortex_standin.py");
 
 /// The Python that runs the stand-in and the script written into the run
 /// directory; a clear error when that Python lacks its packages.
@@ -475,7 +475,7 @@ fn spawn(spec: &Spec, run_dir: &Path) -> Result<Child> {
 }
 
 /// Wait until `--record`'s recorder is subscribed (its status says
-/// [`crate::record::RECORDING_FIELD`]), at most 10 s.
+/// [`crate::recording::RECORDING_FIELD`]), at most 10 s.
 async fn wait_for_recorder(
     node: &Node,
     keys: &Keys,
@@ -495,13 +495,13 @@ async fn wait_for_recorder(
                     .display()
             );
         }
-        let statuses = crate::spy::statuses(node.session(), keys, Duration::from_millis(200))
+        let statuses = super::statuses(node.session(), keys, Duration::from_millis(200))
             .await
             .unwrap_or_default();
         let subscribed = statuses.iter().any(|(key, text)| {
             key == &status_key
                 && serde_json::from_str::<serde_json::Value>(text)
-                    .is_ok_and(|v| v.get(crate::record::RECORDING_FIELD).is_some())
+                    .is_ok_and(|v| v.get(crate::recording::RECORDING_FIELD).is_some())
         });
         if subscribed {
             return Ok(());
@@ -569,15 +569,11 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     .await
     .with_context(|| format!("listening on {}", args.hub))?;
     let progress = node
-        .session()
-        .declare_subscriber(keys.world_progress())
-        .with(RingChannel::new(1))
+        .subscriber::<Progress>(keys.world_progress(), Queue::Latest(1))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let snapshots = node
-        .session()
-        .declare_subscriber(keys.world_snapshot())
-        .with(RingChannel::new(1))
+        .subscriber::<WorldSnapshot>(keys.world_snapshot(), Queue::Latest(1))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let mut last_snapshot: Option<WorldSnapshot> = None;
@@ -611,15 +607,11 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             _ = sigterm.recv() => break "signal",
             _ = poll.tick() => {}
         }
-        if let Ok(Some(sample)) = progress.try_recv() {
-            if let Some(p) = node.decode_sample::<Progress>(&sample) {
-                last = Some(p);
-            }
+        if let Some(p) = progress.try_recv() {
+            last = Some(p);
         }
-        if let Ok(Some(sample)) = snapshots.try_recv() {
-            if let Some(s) = node.decode_sample::<WorldSnapshot>(&sample) {
-                last_snapshot = Some(s);
-            }
+        if let Some(s) = snapshots.try_recv() {
+            last_snapshot = Some(s);
         }
         if last.as_ref().is_some_and(|p| p.assembled) && !args.linger {
             break "assembled";
@@ -654,7 +646,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
 
     // Every process's last word, for a look at how the run ended.
     let statuses: serde_json::Map<String, serde_json::Value> =
-        crate::spy::statuses(node.session(), &keys, Duration::from_millis(500))
+        super::statuses(node.session(), &keys, Duration::from_millis(500))
             .await
             .unwrap_or_default()
             .into_iter()

@@ -13,9 +13,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context, Result};
 use bus::Role;
 
-use crate::estop::EStopArgs;
-use crate::launch::ArmBackendChoice;
-use crate::spy::{statuses, tool_session, CellArgs};
+use crate::cell::estop::EStopArgs;
+use crate::cell::launch::ArmBackendChoice;
+use crate::cell::{statuses, tool_session, CellArgs};
 
 /// Options of `bgbg bench estop`.
 #[derive(Debug, Clone, clap::Args)]
@@ -157,7 +157,7 @@ pub async fn estop_bench(args: &EstopBenchArgs) -> Result<ExitCode> {
             by: Some("bgbg bench estop".into()),
             cell: cell.clone(),
         };
-        crate::estop::estop(&estop).await?;
+        crate::cell::estop::estop(&estop).await?;
         tokio::time::sleep(Duration::from_millis(1500)).await;
         for b in bridge_statuses(&session, &keys).await? {
             let name = b["name"].as_str().unwrap_or("?").to_owned();

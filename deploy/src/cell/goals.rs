@@ -6,8 +6,14 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use bus::{decode, ComponentPoses, Keys};
+use bus::{ComponentPoses, Queue};
 use world_state::Scenario;
+
+use super::{join_as_tool, CellArgs};
+
+/// Samples of `<prefix>/tags/components` held until read: zenoh's default
+/// for a subscriber's channel.
+const POSES_QUEUE: usize = 256;
 
 /// Options of `bgbg goals record`.
 #[derive(Debug, Clone, clap::Args)]
@@ -18,12 +24,9 @@ pub struct RecordArgs {
     /// Goal set file to write (TOML).
     #[arg(long)]
     pub out: PathBuf,
-    /// Key prefix of the cell.
-    #[arg(long, default_value = bus::DEFAULT_PREFIX)]
-    pub prefix: String,
-    /// Endpoint of the cell's hub.
-    #[arg(long, default_value = bus::DEFAULT_HUB)]
-    pub hub: String,
+    /// The cell.
+    #[command(flatten)]
+    pub cell: CellArgs,
     /// Give up after this many seconds without fresh poses of every component.
     #[arg(long, default_value_t = 5.0)]
     pub wait: f64,
@@ -35,23 +38,22 @@ pub struct RecordArgs {
 /// No cell, stale or missing components, or an unwritable file.
 pub async fn record(args: &RecordArgs) -> Result<()> {
     let scenario = Scenario::load(&args.scenario)?;
-    let keys = Keys::new(&args.prefix)?;
-    let session = crate::spy::tool_session(&args.hub).await?;
-    let sub = session
-        .declare_subscriber(keys.tags_components())
+    let keys = args.cell.keys()?;
+    let node = join_as_tool(&keys, &args.cell.hub, "goals").await?;
+    let poses = node
+        .subscriber::<ComponentPoses>(keys.tags_components(), Queue::Fifo(POSES_QUEUE))
         .await
         .map_err(|e| anyhow::anyhow!("subscribe: {e}"))?;
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(args.wait);
     loop {
-        let Ok(Ok(sample)) = tokio::time::timeout_at(deadline, sub.recv_async()).await else {
+        // Samples that do not decode are skipped (and counted in the
+        // tool's status).
+        let Ok(Some(msg)) = tokio::time::timeout_at(deadline, poses.recv()).await else {
             bail!(
                 "no complete, fresh set of component poses on {} within {} s",
                 keys.tags_components(),
                 args.wait
             );
-        };
-        let Ok(msg) = decode::<ComponentPoses>(&sample.payload().to_bytes()) else {
-            continue;
         };
         let fresh: Vec<(usize, nalgebra::Isometry3<f64>)> = msg
             .components

@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::Result;
 use bus::{FaultResetReply, Keys};
 
-use crate::spy::{tool_session, CellArgs};
+use super::{tool_session, CellArgs};
 
 /// How long to wait for the bridge's reply (the controller may take a while).
 const REPLY_WAIT: Duration = Duration::from_secs(5);
