@@ -241,7 +241,7 @@ impl Keys {
     }
 
     /// `<prefix>/estop`: the cell's e-stop ([`crate::EStopMsg`]), engaged or
-    /// reset, latched by every [`crate::estop::EStopLatch`].
+    /// reset, latched by every `EStopLatch` (the `session` feature).
     #[must_use]
     pub fn estop(&self) -> String {
         format!("{}/estop", self.prefix)

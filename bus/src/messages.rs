@@ -579,7 +579,7 @@ impl Message for ComponentPoses {
 pub const MAX_ESTOP_BY: usize = 64;
 
 /// `<prefix>/estop`: the cell's e-stop, engaged or reset by an operator
-/// (`bgbg estop`). Every [`crate::estop::EStopLatch`] holds the newest one it
+/// (`bgbg estop`). Every `EStopLatch` (the `session` feature) holds the newest one it
 /// has seen: a message applies only if its `stamp_us` is not older than the
 /// one held, so a delayed reset cannot release a newer engage.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
