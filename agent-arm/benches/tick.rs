@@ -1,10 +1,13 @@
 //! One planner tick of one hand for 8, 32 and 128 components, in each
 //! situation a tick meets: approaching, carrying, releasing, and carrying a
-//! part toward the set's edge for a handover.
+//! part toward the set's edge for a handover. The planner is the one the
+//! agents run ([`Planner::for_scenario`]: goal supports, occupied goals,
+//! grasps along beams), with the arm's own commitment and work memory
+//! ([`Fixture`]).
 //! `cargo bench -p agent-arm --bench tick`
 
 use agent_arm::fixture::{Fixture, Situation};
-use agent_arm::{Planner, PlannerParams, TickInput, WorkMemory};
+use agent_arm::Planner;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 fn tick(c: &mut Criterion) {
@@ -12,18 +15,10 @@ fn tick(c: &mut Criterion) {
         let mut group = c.benchmark_group(format!("planner_tick/{}", situation.name()));
         for n in [8u16, 32, 128] {
             let f = Fixture::with(n, situation);
-            let planner = Planner::new(&f.arm, PlannerParams::default());
+            let planner = Planner::for_scenario(&f.arm, &f.scenario);
             group.throughput(Throughput::Elements(u64::from(n)));
             group.bench_with_input(BenchmarkId::from_parameter(n), &f, |b, f| {
-                b.iter(|| {
-                    planner.tick(std::hint::black_box(&TickInput {
-                        hand: &f.hand,
-                        components: &f.components,
-                        peers: &f.peers,
-                        published: None,
-                        memory: &WorkMemory::default(),
-                    }))
-                });
+                b.iter(|| planner.tick(std::hint::black_box(&f.input())));
             });
         }
         group.finish();

@@ -30,18 +30,18 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
 use bus::{
-    EStopLatch, HandStateMsg, HandTarget, Keys, Node, Role, SubGoalMsg, TypedPublisher, WirePose,
-    WorldSnapshot,
+    EStopLatch, HandStateMsg, HandTarget, Keys, Node, Queue, Role, SubGoalMsg, TypedPublisher,
+    TypedSubscriber, WirePose, WorldSnapshot,
 };
 use clap::Parser;
 use world_state::{ArmId, ArmSpec, ComponentId, ComponentState, RuntimeParams, Scenario};
-use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannel, RingChannelHandler};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::{Sample, SampleKind};
 
 use crate::planner::{
-    takeover_workspace, ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, TickInput,
-    WorkMemory,
+    takeover_workspace, ComponentView, Gripper, HandView, PeerSubGoal, Phase, Planner, SubGoal,
+    TickInput, TickOutput, WorkMemory,
 };
 
 /// agent-arm: the BGBG planner of one arm.
@@ -254,6 +254,86 @@ pub fn planning_inputs(
     views_from_snapshot(snapshot, names.len()).map_err(|why| why.describe(names))
 }
 
+/// What an arm knows of its own side of the cell between ticks, free of I/O:
+/// the sub-goal it last published (its claim, what its peers see of it;
+/// [`TickInput::published`]) and its work memory ([`WorkMemory`]). Every
+/// tick that publishes a sub-goal goes through [`Self::plan`] or
+/// [`Self::hold`], so what the arm believes it claims is what it published.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct OwnState {
+    published: Option<PeerSubGoal>,
+    memory: WorkMemory,
+}
+
+impl OwnState {
+    /// One planning tick of `planner` on these inputs, with the arm's own
+    /// last published sub-goal and memory; the tick's sub-goal becomes the
+    /// published one and is remembered.
+    pub fn plan(
+        &mut self,
+        planner: &Planner,
+        hand: &HandView,
+        components: &[ComponentView],
+        peers: &[PeerSubGoal],
+    ) -> TickOutput {
+        let out = planner.tick(&TickInput {
+            hand,
+            components,
+            peers,
+            published: self.published.as_ref(),
+            memory: &self.memory,
+        });
+        self.memory
+            .record(hand, &out.sub_goal, planner.params().stall_ticks);
+        self.publish(planner.arm(), &out.sub_goal);
+        out
+    }
+
+    /// A tick that holds still (its inputs are stale): the sub-goal it
+    /// publishes names no part and holds none, and the arm's own claim is
+    /// that sub-goal too. Keeping the claim of the tick before would let the
+    /// next tick plan as the incumbent on a part its peers last saw it claim
+    /// nothing of: with its old published energy as its claim, and the
+    /// grasp commitment and hystereses of a part it works on.
+    pub fn hold(&mut self, arm: ArmId) -> SubGoal {
+        let sub = SubGoal {
+            component: None,
+            energy: 0.0,
+            holding: false,
+            phase: Phase::Hold,
+        };
+        self.publish(arm, &sub);
+        sub
+    }
+
+    /// The arm resumed after standing aside: its peers have dropped what
+    /// they last saw of it.
+    pub fn forget_published(&mut self) {
+        self.published = None;
+    }
+
+    /// The sub-goal the arm last published, as its peers see it.
+    #[must_use]
+    pub fn published(&self) -> Option<&PeerSubGoal> {
+        self.published.as_ref()
+    }
+
+    /// The arm's memory of its own work.
+    #[must_use]
+    pub fn memory(&self) -> &WorkMemory {
+        &self.memory
+    }
+
+    fn publish(&mut self, arm: ArmId, sub: &SubGoal) {
+        self.published = Some(PeerSubGoal {
+            arm,
+            component: sub.component,
+            energy: sub.energy,
+            holding: sub.holding,
+        });
+    }
+}
+
 /// Which workspace set the planner works in this tick.
 #[derive(Debug, Clone, Copy)]
 enum WorkspaceInUse {
@@ -286,8 +366,8 @@ struct Agent {
     peer_msgs: BTreeMap<ArmId, SubGoalMsg>,
     snapshot: Option<WorldSnapshot>,
     hand: Option<HandStateMsg>,
-    published: Option<PeerSubGoal>,
-    memory: WorkMemory,
+    /// Its last published sub-goal and its work memory.
+    own: OwnState,
     peers: Vec<PeerSubGoal>,
     seq: u64,
     last_plan: Option<Instant>,
@@ -305,8 +385,8 @@ struct Agent {
     /// Stand aside while the bridge's ready token is absent.
     require_bridge_ready: bool,
     ready: Subscriber<FifoChannelHandler<Sample>>,
-    own_state: Subscriber<RingChannelHandler<Sample>>,
-    subgoals: Subscriber<FifoChannelHandler<Sample>>,
+    own_state: TypedSubscriber<HandStateMsg>,
+    subgoals: TypedSubscriber<SubGoalMsg>,
     alive: Subscriber<FifoChannelHandler<Sample>>,
     subgoal_pub: TypedPublisher<SubGoalMsg>,
     target_pub: TypedPublisher<HandTarget>,
@@ -357,12 +437,8 @@ impl Agent {
                 };
             }
         }
-        while let Ok(Some(sample)) = self.subgoals.try_recv() {
-            let Some(msg) = self.node.decode_sample::<SubGoalMsg>(&sample) else {
-                continue;
-            };
-            let key_arm = Keys::segment_from_end(sample.key_expr().as_str(), 1)
-                .and_then(|n| self.arm_ids.get(n));
+        while let Some((key, msg)) = self.subgoals.try_recv_keyed() {
+            let key_arm = Keys::segment_from_end(&key, 1).and_then(|n| self.arm_ids.get(n));
             if key_arm.map(|a| a.0) != Some(msg.arm) {
                 self.node.count("mislabelled_subgoal");
                 continue;
@@ -371,11 +447,9 @@ impl Agent {
                 self.peer_msgs.insert(ArmId(msg.arm), msg);
             }
         }
-        if let Ok(Some(sample)) = self.own_state.try_recv() {
-            if let Some(h) = self.node.decode_sample::<HandStateMsg>(&sample) {
-                if h.arm == self.arm.id.0 {
-                    self.hand = Some(h);
-                }
+        if let Some(h) = self.own_state.try_recv() {
+            if h.arm == self.arm.id.0 {
+                self.hand = Some(h);
             }
         }
     }
@@ -397,7 +471,7 @@ impl Agent {
             Participation::Resumed => {
                 tracing::info!("taking part again, on inputs from now on");
                 // The peers have dropped what they last saw of this arm.
-                self.published = None;
+                self.own.forget_published();
             }
             Participation::TakingPart => {}
         }
@@ -469,28 +543,11 @@ impl Agent {
                     pose,
                     gripper_closed: h.gripper_closed,
                 };
-                let out = self.planner.tick(&TickInput {
-                    hand: &hand,
-                    components: &views,
-                    peers: &self.peers,
-                    published: self.published.as_ref(),
-                    memory: &self.memory,
-                });
-                self.memory
-                    .record(&hand, &out.sub_goal, self.planner.params().stall_ticks);
-                self.published = Some(PeerSubGoal {
-                    arm: self.arm.id,
-                    component: out.sub_goal.component,
-                    energy: out.sub_goal.energy,
-                    holding: out.sub_goal.holding,
-                });
-                let sub = (
-                    out.sub_goal.component.map(|c| c.0),
-                    out.sub_goal.energy,
-                    out.sub_goal.holding,
-                    out.sub_goal.phase,
-                );
-                (sub, Some((out.command.target, out.command.gripper)))
+                let out = self.own.plan(&self.planner, &hand, &views, &self.peers);
+                (
+                    out.sub_goal,
+                    Some((out.command.target, out.command.gripper)),
+                )
             }
             (pose, h, _) => {
                 // Inputs stale: hold still where the hand is.
@@ -503,10 +560,9 @@ impl Agent {
                     };
                     (p, gripper)
                 });
-                ((None, 0.0, false, Phase::Hold), hold)
+                (self.own.hold(self.arm.id), hold)
             }
         };
-        let (component, energy, holding, phase) = sub;
         // Stamped at publication: peers judge staleness by it, and the
         // replanning latency (docs/bus.md) is measured to it.
         let stamp = bus::now_us();
@@ -526,10 +582,10 @@ impl Agent {
             arm: self.arm.id.0,
             seq: self.seq,
             stamp_us: stamp,
-            component,
-            energy,
-            holding,
-            phase,
+            component: sub.component.map(|c| c.0),
+            energy: sub.energy,
+            holding: sub.holding,
+            phase: sub.phase,
             snapshot_seq,
         };
         if let Err(e) = self.subgoal_pub.put_now(&msg) {
@@ -639,8 +695,7 @@ pub async fn run(args: Args) -> Result<()> {
         peer_msgs: BTreeMap::new(),
         snapshot: None,
         hand: None,
-        published: None,
-        memory: WorkMemory::default(),
+        own: OwnState::default(),
         peers: Vec::with_capacity(scenario.arms.len()),
         seq: 0,
         last_plan: None,
@@ -659,16 +714,12 @@ pub async fn run(args: Args) -> Result<()> {
             .with(FifoChannel::new(16))
             .await
             .map_err(err)?,
-        own_state: session
-            .declare_subscriber(keys.arm_state(&arm.name))
-            .with(RingChannel::new(1))
-            .await
-            .map_err(err)?,
-        subgoals: session
-            .declare_subscriber(keys.all_subgoals())
-            .with(FifoChannel::new(256))
-            .await
-            .map_err(err)?,
+        own_state: node
+            .subscriber(keys.arm_state(&arm.name), Queue::Latest(1))
+            .await?,
+        subgoals: node
+            .subscriber(keys.all_subgoals(), Queue::Fifo(256))
+            .await?,
         alive: session
             .liveliness()
             .declare_subscriber(keys.alive_role(Role::Arm))
@@ -748,6 +799,55 @@ mod tests {
             by: Some("ops@cell".into()),
             changed: false,
         }
+    }
+
+    #[test]
+    fn after_a_hold_the_arm_claims_nothing_as_it_published_nothing() {
+        let ws = world_state::Workspace::boxed(
+            nalgebra::Vector3::new(-1.0, -1.0, 0.0),
+            nalgebra::Vector3::new(1.0, 1.0, 0.6),
+        );
+        let arm = ArmSpec {
+            id: ArmId(0),
+            name: "left".into(),
+            home: world_state::table_pose(0.0, 0.0, 0.3, 0.0),
+            workspace: ws,
+            reachable: ws,
+            mount: None,
+        };
+        let planner = Planner::new(&arm, world_state::PlannerParams::default());
+        let part = ComponentView::new(&ComponentState {
+            id: ComponentId(0),
+            pose: world_state::table_pose(0.3, 0.0, 0.021, 0.0),
+            goal: world_state::table_pose(-0.3, 0.0, 0.021, 0.0),
+            held_by: None,
+        });
+        let hand = HandView {
+            pose: world_state::table_pose(0.0, 0.0, 0.2, 0.0),
+            gripper_closed: false,
+        };
+        let mut own = OwnState::default();
+        let out = own.plan(&planner, &hand, &[part], &[]);
+        assert_eq!(out.sub_goal.component, Some(ComponentId(0)));
+        assert_eq!(
+            own.published().and_then(|p| p.component),
+            Some(ComponentId(0))
+        );
+        // Inputs stale: the arm holds and publishes no part. It must not
+        // go on believing it claims part 0 at its old energy.
+        let held = own.hold(arm.id);
+        assert_eq!(held.phase, Phase::Hold);
+        assert_eq!(held.component, None);
+        let claim = own.published().copied();
+        assert_eq!(claim.and_then(|p| p.component), held.component);
+        assert_eq!(claim.map(|p| (p.energy, p.holding)), Some((0.0, false)));
+        // Planning again, it is a newcomer on part 0 like any arm.
+        let again = own.plan(&planner, &hand, &[part], &[]);
+        assert_eq!(again.sub_goal.component, Some(ComponentId(0)));
+        assert_eq!(
+            own.published().map(|p| p.energy),
+            Some(again.sub_goal.energy)
+        );
     }
 
     #[test]

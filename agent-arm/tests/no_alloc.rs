@@ -1,12 +1,15 @@
 //! A planner tick allocates nothing: counted with a global allocator, per
 //! thread, so the test harness's own threads (printing, timing) do not count.
+//! The planner is the one the agents run ([`Planner::for_scenario`]), in a
+//! closed loop through every phase.
 #![allow(unsafe_code)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use agent_arm::fixture::{Fixture, Situation};
-use agent_arm::{Phase, Planner, PlannerParams, TickInput, WorkMemory};
+use agent_arm::{Gripper, PeerSubGoal, Phase, Planner, TickInput};
+use world_state::pose_feature;
 
 struct Counting;
 
@@ -45,54 +48,103 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// The phases a tick in each situation must produce: the allocation count is
-/// only meaningful if the ticks took the path the situation names.
-fn expected(situation: Situation) -> &'static [Phase] {
+/// The phases the first tick in each situation must produce: the allocation
+/// count is only meaningful if the ticks took the paths the situation names.
+fn first(situation: Situation) -> &'static [Phase] {
     match situation {
-        Situation::Approach => &[Phase::Approach, Phase::Descend, Phase::Grasp],
+        Situation::Approach => &[Phase::Approach, Phase::Descend],
         Situation::Carry | Situation::Handover => &[Phase::Carry],
         Situation::Release => &[Phase::Release],
     }
 }
 
+/// Ticks of each closed loop: enough for several parts to be approached,
+/// grasped, carried and let go of.
+const TICKS: usize = 400;
+
+/// The scenario-aware planner of the benchmarks ([`Planner::for_scenario`]:
+/// goal supports, occupied goals, grasps along beams), in a closed loop that
+/// starts from each situation with the arm's own commitment and memory: the
+/// hand goes where it is sent, the gripper closes on the part when the tick
+/// says grasp, the part follows the hand while held and stays where it is
+/// let go of; the tick publishes, and remembers, as the agents do. Only the
+/// ticks are counted (the memory grows when it first counts a part).
 #[test]
-fn a_tick_does_not_allocate_in_any_situation() {
+fn a_tick_does_not_allocate_through_approach_grasp_carry_and_release() {
     for situation in Situation::ALL {
         for n in [8u16, 32, 128] {
             let f = Fixture::with(n, situation);
-            let planner = Planner::new(&f.arm, PlannerParams::default());
-            let mut hand = f.hand;
-            let before = allocations();
-            let mut wrong = None;
-            for _ in 0..200 {
+            let name = situation.name();
+            let planner = Planner::for_scenario(&f.arm, &f.scenario);
+            let stall_ticks = planner.params().stall_ticks;
+            let (mut hand, mut parts) = (f.hand, f.components.clone());
+            let (mut published, mut memory) = (f.published, f.memory.clone());
+            let mut seen = Vec::with_capacity(TICKS);
+            let mut allocated = 0;
+            for _ in 0..TICKS {
+                let before = allocations();
                 let out = planner.tick(&TickInput {
                     hand: &hand,
-                    components: &f.components,
+                    components: &parts,
                     peers: &f.peers,
-                    published: None,
-                    memory: &WorkMemory::default(),
+                    published: published.as_ref(),
+                    memory: &memory,
                 });
-                if !expected(situation).contains(&out.sub_goal.phase) && wrong.is_none() {
-                    wrong = Some(out.sub_goal.phase);
+                allocated += allocations() - before;
+                let sub = out.sub_goal;
+                seen.push(sub.phase);
+                memory.record(&hand, &sub, stall_ticks);
+                published = Some(PeerSubGoal {
+                    arm: f.arm.id,
+                    component: sub.component,
+                    energy: sub.energy,
+                    holding: sub.holding,
+                });
+                // The world: the held part moves rigidly with the hand.
+                let to = out.command.target;
+                for c in parts.iter_mut().filter(|c| c.held_by == Some(f.arm.id)) {
+                    c.pose = to * hand.pose.inverse() * c.pose;
+                    c.feature = pose_feature(&c.pose);
                 }
-                // Approaching, close the loop: the hand goes where commanded
-                // (toward the pre-grasp, then down). Holding, the same tick
-                // again: a carried part reaches its goal and is released.
-                if situation == Situation::Approach {
-                    hand.pose = out.command.target;
+                hand.pose = to;
+                match (out.command.gripper, sub.phase, sub.component) {
+                    (Gripper::Closed, Phase::Grasp, Some(id)) => {
+                        hand.gripper_closed = true;
+                        if let Some(c) = parts.iter_mut().find(|c| c.id == id) {
+                            c.held_by = Some(f.arm.id);
+                        }
+                    }
+                    (Gripper::Open, _, _) => {
+                        hand.gripper_closed = false;
+                        for c in parts.iter_mut().filter(|c| c.held_by == Some(f.arm.id)) {
+                            c.held_by = None;
+                        }
+                    }
+                    _ => {}
                 }
             }
-            let after = allocations();
-            let name = situation.name();
-            assert_eq!(
-                wrong, None,
-                "{name}, {n} components: a tick left the situation"
+            assert!(
+                first(situation).contains(&seen[0]),
+                "{name}, {n} components: the first tick was {:?}",
+                seen[0]
             );
+            for phase in [
+                Phase::Approach,
+                Phase::Descend,
+                Phase::Grasp,
+                Phase::Carry,
+                Phase::Release,
+            ] {
+                assert!(
+                    seen.contains(&phase),
+                    "{name}, {n} components: never {phase:?} in {TICKS} ticks"
+                );
+            }
+            let grasps = seen.iter().filter(|p| **p == Phase::Grasp).count();
+            assert!(grasps >= 2, "{name}, {n} components: {grasps} grasp ticks");
             assert_eq!(
-                after - before,
-                0,
-                "{name}, {n} components: {} allocations",
-                after - before
+                allocated, 0,
+                "{name}, {n} components: {allocated} allocations in {TICKS} ticks"
             );
         }
     }
