@@ -12,6 +12,22 @@
 //! - `view` (the `view` feature): a cell, live or recorded, in Rerun.
 //!
 //! [`cli`] is the command line that dispatches to them.
+//!
+//! One simulated assembly in one process, as `bgbg run` does it
+//! (deterministic: the same scenario and seed give the same run):
+//!
+//! ```
+//! use std::path::Path;
+//!
+//! let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/handover.toml");
+//! let scenario = world_state::Scenario::load(&path).expect("a shipped scenario");
+//! let episode = deploy::run_episode(&scenario, 1, deploy::RunOptions::default())
+//!     .expect("a run");
+//! assert!(episode.assembled, "the hand-over assembles");
+//! let again = deploy::run_episode(&scenario, 1, deploy::RunOptions::default())
+//!     .expect("a run");
+//! assert_eq!(episode.steps_to_assemble(), again.steps_to_assemble());
+//! ```
 
 /// `println!` for the program's output: when stdout is closed (`bgbg spy |
 /// head`, a pager that quit) the program ends quietly with success instead

@@ -310,7 +310,7 @@ impl ArmModel {
 }
 
 #[cfg(test)]
-#[allow(clippy::approx_constant)] // the hardware notes' values (0.4342 m is not log10(e))
+#[allow(clippy::approx_constant)] // docs/hardware-facts.md's values (0.4342 m is not log10(e))
 mod tests {
     use super::*;
 

@@ -34,7 +34,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 HERE = os.path.dirname(os.path.abspath(__file__))
 STANDIN = os.path.join(HERE, 'ros2_kortex_standin.py')
 
-# RIHS01 hashes.  The first two are published (ros2-zenoh hardware notes, made with rosbags);
+# RIHS01 hashes.  The first two are published (docs/hardware-facts.md, made with rosbags);
 # GoalStatusArray and CancelGoal match an independent codec's golden keys; the control_msgs and
 # example_interfaces ones were computed with rosidl's rules and agree with the bridge's own
 # calculator on their prefixes (ParallelGripperCommand_SendGoal 567c3737..., _GetResult e4c7f0e8...).

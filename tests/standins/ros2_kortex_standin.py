@@ -269,7 +269,7 @@ class Types:
 
 
 # Published hashes this calculator must reproduce (checked at start-up; the stand-in refuses to
-# run with a wrong calculator).  The first four: the hardware notes (rosbags-made); AddTwoInts:
+# run with a wrong calculator).  The first four: docs/hardware-facts.md (rosbags-made); AddTwoInts:
 # ros2/rmw_zenoh docs/design.md; the Fibonacci ones: golden keys of an independent ROS 2 codec
 # (SwiftROS2Wire ActionWireTests.swift, its newer service-level version).
 KNOWN_HASHES = {
