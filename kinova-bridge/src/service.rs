@@ -262,6 +262,11 @@ pub async fn run(args: Args) -> Result<()> {
     let mut estop = bus::EStopLatch::open(&node)
         .await
         .context("the e-stop latch")?;
+    // Peers that come into view late are asked late: wait their answers out
+    // before driving, so a bridge restarted while the e-stop is engaged
+    // starts held (on a loaded machine one once drove a cycle, ready, before
+    // its latch heard of the e-stop; the e-stop cell test caught it).
+    tokio::time::sleep(bus::estop::OPEN_QUERY_TIMEOUT).await;
     // `bgbg fault-reset ARM` asks here; only the operator resets a fault.
     let fault_resets = node
         .session()

@@ -568,12 +568,6 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     )
     .await
     .with_context(|| format!("listening on {}", args.hub))?;
-    // The hub keeps the e-stop too: every process connects to it first, so
-    // one that starts (or restarts) while the e-stop is engaged hears of it
-    // from the hub's latch even before it has met the other processes.
-    let _estop = bus::EStopLatch::open(&node)
-        .await
-        .context("the e-stop latch")?;
     let progress = node
         .subscriber::<Progress>(keys.world_progress(), Queue::Latest(1))
         .await

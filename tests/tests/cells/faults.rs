@@ -580,7 +580,10 @@ fn the_estop_stops_the_default_cell_a_restarted_bridge_stays_stopped_and_only_th
         .unwrap_or(0.0);
     cell.signal("kinova-bridge-left", "KILL");
     let again = wait_for_sync(Duration::from_secs(15), || {
-        bridge("left").filter(|b| b["uptime_s"].as_f64().is_some_and(|u| u < old))
+        // Restarted, and running its control loop (its `hold` field set).
+        bridge("left").filter(|b| {
+            b["uptime_s"].as_f64().is_some_and(|u| u < old) && b.get("hold").is_some()
+        })
     });
     assert_eq!(
         again["hold"]["kind"], "estop",
