@@ -581,9 +581,8 @@ fn the_estop_stops_the_default_cell_a_restarted_bridge_stays_stopped_and_only_th
     cell.signal("kinova-bridge-left", "KILL");
     let again = wait_for_sync(Duration::from_secs(15), || {
         // Restarted, and running its control loop (its `hold` field set).
-        bridge("left").filter(|b| {
-            b["uptime_s"].as_f64().is_some_and(|u| u < old) && b.get("hold").is_some()
-        })
+        bridge("left")
+            .filter(|b| b["uptime_s"].as_f64().is_some_and(|u| u < old) && b.get("hold").is_some())
     });
     assert_eq!(
         again["hold"]["kind"], "estop",
