@@ -525,17 +525,20 @@ fn the_estop_stops_the_default_cell_a_restarted_bridge_stays_stopped_and_only_th
     println!("{said}");
     let bridge = |arm: &str| rt.block_on(status(&s, &keys.status(bus::Role::Bridge, arm)));
     let agent = |arm: &str| rt.block_on(status(&s, &keys.status(bus::Role::Arm, arm)));
+    // Each process's latch acknowledged at once; its control loop shows the
+    // hold at its next cycle (a bridge's 10 ms, an agent's tick): within 2 s.
     for arm in ["left", "right"] {
-        let b = bridge(arm).expect("bridge status");
-        assert_eq!(b["hold"]["kind"], "estop", "{b}");
+        let b = wait_for_sync(Duration::from_secs(2), || {
+            bridge(arm).filter(|b| b["hold"]["kind"] == "estop")
+        });
         assert_eq!(b["ready"], false, "{b}");
-        let a = agent(arm).expect("agent status");
-        assert!(
-            a["hold_reason"]
-                .as_str()
-                .is_some_and(|r| r.contains("e-stop")),
-            "{a}"
-        );
+        wait_for_sync(Duration::from_secs(2), || {
+            agent(arm).filter(|a| {
+                a["hold_reason"]
+                    .as_str()
+                    .is_some_and(|r| r.contains("e-stop"))
+            })
+        });
     }
     // The hands stand still (braked to rest within 1 s at 10x speed).
     let hands = |rt: &tokio::runtime::Runtime| {
