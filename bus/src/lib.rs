@@ -10,6 +10,9 @@
 //! - **The session** (feature `session`, on by default: [`session`],
 //!   [`node`], [`estop_latch`], [`cli`]): a process on zenoh, its liveliness
 //!   token, status queryable, typed publishers and subscribers.
+//! - **ROS 2's wire** (feature `ros2`: [`ros2`](mod@ros2)): rmw_zenoh's CDR payloads,
+//!   attachments, keys, type hashes and liveliness tokens, for processes
+//!   that talk to ROS 2 nodes.
 //!
 //! ```
 //! use bus::{decode, encode, Gripper, HandTarget, WirePose};
@@ -37,6 +40,8 @@ pub mod cli;
 pub mod estop_latch;
 #[cfg(feature = "session")]
 pub mod node;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 #[cfg(feature = "session")]
 pub mod session;
 

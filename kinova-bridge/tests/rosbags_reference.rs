@@ -16,7 +16,7 @@ use std::process::{Command, Stdio};
 use kinova_bridge::gen3::{ArmModel, HOME};
 use kinova_bridge::ros2::gripper::{self, GripperAction, GripperOutcome};
 use kinova_bridge::ros2::msgs::goal_status;
-use kinova_bridge::ros2::type_hash::Registry;
+use kinova_bridge::ros2::type_hash::ros2_kortex;
 use kinova_bridge::ros2::{encode, Duration, JointTrajectory, JointTrajectoryPoint, Time};
 use serde_json::{json, Value};
 
@@ -112,7 +112,7 @@ fn rosbags_decodes_reencodes_and_hashes_what_the_bridge_sends() {
                                    "time_from_start": {"sec": 0, "nanosec": 20_000_000}}]},
         },
     ]);
-    let registry = Registry::ros2_kortex();
+    let registry = ros2_kortex();
     let mut hashes = serde_json::Map::new();
     for action in [pg, gc] {
         for part in [

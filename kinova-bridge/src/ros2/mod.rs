@@ -1,16 +1,17 @@
 //! ROS 2's wire format as rmw_zenoh puts it on zenoh, for talking to
-//! ros2_kortex's controllers without a ROS install: the message types the
-//! bridge exchanges, their CDR encoding, the 33-byte attachment every sample
-//! carries, the key expressions and liveliness tokens, what is streamed to
-//! the trajectory controller and the rules it must pass, and what the ROS
-//! graph holds (`docs/kinova.md`). Pure: bytes in, bytes out.
+//! ros2_kortex's controllers without a ROS install (`docs/kinova.md`). The
+//! generic parts (CDR, the 33-byte attachment, key expressions, type hashes,
+//! liveliness tokens, `Header`/`Time`) are [`bus::ros2`]'s, re-exported
+//! here under their old paths; this module adds the message types the
+//! bridge exchanges, their keys and type hashes, what is streamed to the
+//! trajectory controller and the rules it must pass, the gripper's action,
+//! and what the ROS graph holds. Pure: bytes in, bytes out.
 
-pub mod attachment;
-pub mod cdr;
+pub use bus::ros2::{attachment, cdr, liveliness};
+
 pub mod graph;
 pub mod gripper;
 pub mod keys;
-pub mod liveliness;
 pub mod msgs;
 pub mod stream;
 pub mod type_hash;

@@ -4,62 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-/// `builtin_interfaces/msg/Time`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Time {
-    /// Seconds.
-    pub sec: i32,
-    /// Nanoseconds, 0..1e9.
-    pub nanosec: u32,
-}
-
-/// `builtin_interfaces/msg/Duration`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Duration {
-    /// Seconds.
-    pub sec: i32,
-    /// Nanoseconds, 0..1e9.
-    pub nanosec: u32,
-}
-
-impl Duration {
-    /// From seconds (finite, non-negative, below 2³¹ s); `None` otherwise.
-    #[must_use]
-    pub fn from_secs(s: f64) -> Option<Self> {
-        if !(s.is_finite() && (0.0..2_147_483_647.0).contains(&s)) {
-            return None;
-        }
-        #[allow(clippy::cast_possible_truncation, clippy::cast_sign_loss)]
-        let (sec, nanosec) = (s.floor() as i32, ((s - s.floor()) * 1e9).round() as u32);
-        Some(if nanosec >= 1_000_000_000 {
-            Self {
-                sec: sec + 1,
-                nanosec: 0,
-            }
-        } else {
-            Self { sec, nanosec }
-        })
-    }
-}
-
-impl Time {
-    /// From nanoseconds since the epoch; `None` past the year 2038.
-    #[must_use]
-    pub fn from_nanos(ns: u64) -> Option<Self> {
-        let sec = i32::try_from(ns / 1_000_000_000).ok()?;
-        let nanosec = u32::try_from(ns % 1_000_000_000).ok()?;
-        Some(Self { sec, nanosec })
-    }
-}
-
-/// `std_msgs/msg/Header`.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Header {
-    /// Stamp.
-    pub stamp: Time,
-    /// Frame.
-    pub frame_id: String,
-}
+pub use bus::ros2::msgs::{Duration, Header, Time};
 
 /// `trajectory_msgs/msg/JointTrajectoryPoint`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -233,4 +178,83 @@ pub struct TriggerResponse {
     pub success: bool,
     /// The server's word on it.
     pub message: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gen3::HOME;
+    use crate::ros2::cdr::{decode, encode, CdrError, HEADER_BE, MAX_PAYLOAD};
+
+    fn hex(s: &str) -> Vec<u8> {
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).expect("hex"))
+            .collect()
+    }
+
+    /// Reference bytes made with Python `rosbags` 0.11.9 (Jazzy type store), an independent CDR
+    /// library (rosbags, ROS 2 Jazzy type store).
+    const TRAJECTORY_AT_HOME: &str = "000100000000000000000000010000000000000007000000080000006a6f696e745f3100080000006a6f696e745f3200080000006a6f696e745f3300080000006a6f696e745f3400080000006a6f696e745f3500080000006a6f696e745f3600080000006a6f696e745f370001000000070000000000000000000000a4703d0ad7a3d03f1f85eb51b81e0940295c8fc2f52802c00000000000000000b81e85eb51b8ee3f1f85eb51b81ef93f0000000000000000000000000000000000e1f505";
+
+    fn at_home() -> JointTrajectory {
+        JointTrajectory {
+            joint_names: (1..=7).map(|i| format!("joint_{i}")).collect(),
+            points: vec![JointTrajectoryPoint {
+                positions: HOME.to_vec(),
+                time_from_start: Duration::from_secs(0.1).expect("duration"),
+                ..JointTrajectoryPoint::default()
+            }],
+            ..JointTrajectory::default()
+        }
+    }
+
+    #[test]
+    fn a_joint_trajectory_encodes_to_the_reference_bytes() {
+        let bytes = encode(&at_home()).expect("encode");
+        assert_eq!(bytes.len(), 192);
+        assert_eq!(bytes, hex(TRAJECTORY_AT_HOME));
+        let back: JointTrajectory = decode(&bytes).expect("decode");
+        assert_eq!(back, at_home());
+    }
+
+    #[test]
+    fn a_joint_state_round_trips_in_both_byte_orders() {
+        let js = JointState {
+            name: vec!["joint_1".into(), "joint_2".into()],
+            position: vec![0.5, -1.25],
+            velocity: vec![0.0, 0.1],
+            ..JointState::default()
+        };
+        let le = encode(&js).expect("encode");
+        assert_eq!(decode::<JointState>(&le).expect("decode"), js);
+        let mut be = HEADER_BE.to_vec();
+        be.extend(cdr_encoding::to_vec::<_, byteorder::BigEndian>(&js).expect("be"));
+        assert_eq!(decode::<JointState>(&be).expect("decode be"), js);
+    }
+
+    #[test]
+    fn malformed_payloads_are_errors_not_panics() {
+        let good = encode(&at_home()).expect("encode");
+        for cut in [0, 3, 4, 10, 50, 191] {
+            assert!(
+                decode::<JointTrajectory>(&good[..cut]).is_err(),
+                "cut at {cut}"
+            );
+        }
+        let mut xcdr2 = good.clone();
+        xcdr2[1] = 0x07;
+        assert!(matches!(
+            decode::<JointTrajectory>(&xcdr2),
+            Err(CdrError::Encapsulation(_))
+        ));
+        // A sequence claiming four billion names.
+        let mut huge = good;
+        huge[20..24].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(decode::<JointTrajectory>(&huge).is_err());
+        assert!(matches!(
+            decode::<JointState>(&vec![0u8; MAX_PAYLOAD + 1]),
+            Err(CdrError::Size { .. })
+        ));
+    }
 }

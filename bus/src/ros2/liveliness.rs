@@ -1,4 +1,4 @@
-//! rmw_zenoh's liveliness tokens: what makes the bridge appear in
+//! rmw_zenoh's liveliness tokens: what makes a process appear in
 //! `ros2 node list` and `ros2 topic list` on the robot side (data flows by
 //! key alone). Layout, from rmw_zenoh's `liveliness_utils.cpp`:
 //!
@@ -38,7 +38,7 @@ impl EntityKind {
     }
 }
 
-/// The QoS the bridge announces, as far as the token carries it.
+/// The QoS an entity announces, as far as the token carries it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
     /// Best effort instead of reliable.
@@ -145,7 +145,11 @@ pub fn entity_token(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::ros2::keys::JOINT_TRAJECTORY;
+
+    const JOINT_TRAJECTORY: RosType = RosType {
+        name: "trajectory_msgs/msg/JointTrajectory",
+        hash: "179b33eba59d676f6d967ac71fe35e7ca2f64b2f3928f4a018cec115e213796e",
+    };
 
     fn node() -> NodeId {
         NodeId {
