@@ -338,7 +338,8 @@ fn avi1_marked(jpeg: &[u8]) -> Vec<u8> {
 }
 
 /// ITU-R BT.601 luma of full-range RGB, rounded (weights ×256: 77, 150, 29).
-fn bt601(r: u8, g: u8, b: u8) -> u8 {
+#[must_use]
+pub fn bt601(r: u8, g: u8, b: u8) -> u8 {
     let y = 77 * u32::from(r) + 150 * u32::from(g) + 29 * u32::from(b);
     // (255 × 256 + 128) >> 8 = 255: never above a byte.
     u8::try_from((y + 128) >> 8).unwrap_or(u8::MAX)

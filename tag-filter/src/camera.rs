@@ -9,11 +9,26 @@
 //! Distortion models (the names ROS's `camera_info` uses):
 //! - `plumb_bob` (OpenCV's radial-tangential, 4, 5 or 8 coefficients
 //!   `k1 k2 p1 p2 [k3 [k4 k5 k6]]`; 8 is ROS's `rational_polynomial`);
-//! - `equidistant` (OpenCV's fisheye model, `k1 k2 k3 k4`).
+//! - `equidistant` (OpenCV's fisheye model, `k1 k2 k3 k4`; also what an
+//!   OpenCV file with `fisheye_model: 1` holds).
+//!
+//! Raw and rectified frames ([`Frames`]), after the field comments of ROS's
+//! `sensor_msgs/msg/CameraInfo.msg` (ros2/common_interfaces): `K` and `D`
+//! describe the raw (distorted) image; `R` rotates the camera frame to the
+//! ideal (rectified) one; `P`'s left 3×3 is the intrinsic matrix of the
+//! rectified image. A camera whose frames are raw is undistorted with `K`
+//! and `D`, then turned by `R`; a camera whose frames are already
+//! rectified (image_proc's `image_rect`) is the pinhole of `P`, with no
+//! distortion, and is never undistorted again. Either way a pixel's ray,
+//! and so a tag's pose, is in the rectified optical frame, which for a
+//! monocular camera (`R` the identity, as the message says they normally
+//! have) is the optical frame of the image's `header.frame_id`. `P`'s
+//! fourth column (a stereo pair's baseline) is not applied: poses are in
+//! this camera's own frame.
 
 use std::path::Path;
 
-use nalgebra::{Isometry3, Point3, Vector2};
+use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Vector2, Vector3};
 
 /// Errors reading or checking a camera model.
 #[derive(Debug, thiserror::Error)]
@@ -50,6 +65,145 @@ pub enum Distortion {
     Equidistant([f64; 4]),
 }
 
+/// What the frames a camera delivers are: raw from the sensor, or already
+/// rectified (see the module's doc). A calibration file says it with a
+/// `frames: raw | rectified` line (bgbg's; ROS and OpenCV ignore it),
+/// `tag-filter camera --frames` for a ROS topic; raw when unsaid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Frames {
+    /// Raw frames: undistorted with `K` and `D`, then turned by `R`.
+    #[default]
+    Raw,
+    /// Rectified frames (image_proc's `image_rect`): the pinhole of `P`.
+    Rectified,
+}
+
+impl Frames {
+    /// The word a calibration file writes.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Raw => "raw",
+            Self::Rectified => "rectified",
+        }
+    }
+}
+
+/// The calibration fields of a ROS `sensor_msgs/msg/CameraInfo` (and of the
+/// ROS calibration YAML that stores one): one path from a message or a
+/// file to [`Intrinsics`] ([`Intrinsics::from_camera_info`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraInfoFields {
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// `plumb_bob`, `rational_polynomial`, `equidistant` (or empty).
+    pub distortion_model: String,
+    /// Distortion coefficients.
+    pub d: Vec<f64>,
+    /// The raw image's intrinsic matrix, row-major.
+    pub k: [f64; 9],
+    /// Rectification rotation, row-major (zero or identity: none).
+    pub r: [f64; 9],
+    /// The rectified image's projection matrix, 3×4 row-major (zero: none).
+    pub p: [f64; 12],
+}
+
+/// The 3×3 identity, row-major.
+const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+
+impl CameraInfoFields {
+    /// The ROS calibration YAML of these fields, laid out line for line as
+    /// ROS's camera calibrator writes `ost.yaml` (ros-perception/
+    /// image_pipeline, `camera_calibration/src/camera_calibration/
+    /// calibrator.py`, `lryaml`), with every number written exactly
+    /// (shortest round-trip form) instead of rounded, then bgbg's `frames`
+    /// line.
+    #[must_use]
+    pub fn to_ros_yaml(&self, camera_name: &str, frames: Frames) -> String {
+        let mat = |m: &[f64], cols: usize| {
+            let rows: Vec<String> = m
+                .chunks(cols)
+                .map(|r| {
+                    r.iter()
+                        .map(|v| format!("{v:?}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                })
+                .collect();
+            format!("[{}]", rows.join(",\n         "))
+        };
+        let d: Vec<String> = self.d.iter().map(|v| format!("{v:?}")).collect();
+        let model = if self.distortion_model.is_empty() {
+            "plumb_bob"
+        } else {
+            &self.distortion_model
+        };
+        let name = if camera_name.is_empty() {
+            "camera"
+        } else {
+            camera_name
+        };
+        [
+            format!("image_width: {}", self.width),
+            format!("image_height: {}", self.height),
+            format!("camera_name: {name}"),
+            "camera_matrix:".into(),
+            "  rows: 3".into(),
+            "  cols: 3".into(),
+            format!("  data: {}", mat(&self.k, 3)),
+            format!("distortion_model: {model}"),
+            "distortion_coefficients:".into(),
+            "  rows: 1".into(),
+            format!("  cols: {}", self.d.len()),
+            format!("  data: [{}]", d.join(", ")),
+            "rectification_matrix:".into(),
+            "  rows: 3".into(),
+            "  cols: 3".into(),
+            format!("  data: {}", mat(&self.r, 3)),
+            "projection_matrix:".into(),
+            "  rows: 3".into(),
+            "  cols: 4".into(),
+            format!("  data: {}", mat(&self.p, 4)),
+            format!("frames: {}", frames.as_str()),
+            String::new(),
+        ]
+        .join("\n")
+    }
+
+    /// How these fields disagree with `expected` (a scenario camera's
+    /// intrinsics, frames as `expected.frames` says): another image size,
+    /// focal lengths more than 0.5 % off, the principal point more than 2
+    /// pixels off, or fields that are no calibration at all. `None` when
+    /// they agree.
+    #[must_use]
+    pub fn mismatch(&self, expected: &Intrinsics) -> Option<String> {
+        let got = match Intrinsics::from_camera_info(self, expected.frames) {
+            Ok(got) => got,
+            Err(e) => return Some(format!("camera_info is not a calibration: {e}")),
+        };
+        let mut why = Vec::new();
+        if (got.width, got.height) != (expected.width, expected.height) {
+            why.push(format!(
+                "size {}×{}, not {}×{}",
+                got.width, got.height, expected.width, expected.height
+            ));
+        }
+        for (name, a, b) in [("fx", got.fx, expected.fx), ("fy", got.fy, expected.fy)] {
+            if (a - b).abs() > 0.005 * b.abs() {
+                why.push(format!("{name} {a}, not {b}"));
+            }
+        }
+        for (name, a, b) in [("cx", got.cx, expected.cx), ("cy", got.cy, expected.cy)] {
+            if (a - b).abs() > 2.0 {
+                why.push(format!("{name} {a}, not {b}"));
+            }
+        }
+        (!why.is_empty()).then(|| why.join("; "))
+    }
+}
+
 /// Pinhole intrinsics with distortion.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Intrinsics {
@@ -69,6 +223,13 @@ pub struct Intrinsics {
     pub skew: f64,
     /// Lens distortion.
     pub distortion: Distortion,
+    /// ROS's rectification `R`: the rotation from the raw camera frame to
+    /// the rectified one a pixel's ray is given in; `None` for the identity.
+    /// Only with raw frames.
+    pub rectification: Option<Rotation3<f64>>,
+    /// Whether the camera's frames are raw or already rectified (then
+    /// `fx`..`skew` are `P`'s and there is no distortion).
+    pub frames: Frames,
 }
 
 impl Intrinsics {
@@ -86,7 +247,79 @@ impl Intrinsics {
             cy: (f64::from(height) - 1.0) / 2.0,
             skew: 0.0,
             distortion: Distortion::None,
+            rectification: None,
+            frames: Frames::Raw,
         }
+    }
+
+    /// The intrinsics of the frames a camera with these `CameraInfo`
+    /// fields delivers: raw frames by `K`, `D` and `R`, rectified ones by
+    /// `P` alone (see the module's doc). A missing (all-zero) `R` is the
+    /// identity; a missing `P` is `K` (a monocular camera's).
+    ///
+    /// # Errors
+    /// A zero `K` (an uncalibrated camera), an unknown distortion model or
+    /// the wrong number of coefficients, an `R` that is not a rotation, or
+    /// bad values.
+    pub fn from_camera_info(info: &CameraInfoFields, frames: Frames) -> Result<Self, CameraError> {
+        let bad = |why: String| CameraError::Invalid(why);
+        let zero = |m: &[f64]| m.iter().all(|v| *v == 0.0);
+        if zero(&info.k) {
+            return Err(bad(
+                "the camera matrix K is zero: the camera is not calibrated".into(),
+            ));
+        }
+        let intrinsics = match frames {
+            Frames::Rectified => {
+                let p = if zero(&info.p) {
+                    let k = &info.k;
+                    [
+                        k[0], k[1], k[2], 0.0, k[3], k[4], k[5], 0.0, k[6], k[7], k[8], 0.0,
+                    ]
+                } else {
+                    info.p
+                };
+                if p[8..11] != [0.0, 0.0, 1.0] || p[4] != 0.0 {
+                    return Err(bad(format!(
+                        "projection matrix {p:?}: not a pinhole's (its rows must end [.., 0, fy, cy, ..] and [0, 0, 1, 0])"
+                    )));
+                }
+                Self {
+                    width: info.width,
+                    height: info.height,
+                    fx: p[0],
+                    fy: p[5],
+                    cx: p[2],
+                    cy: p[6],
+                    skew: p[1],
+                    distortion: Distortion::None,
+                    rectification: None,
+                    frames,
+                }
+            }
+            Frames::Raw => {
+                let k = &info.k;
+                if k[3] != 0.0 || k[6..9] != [0.0, 0.0, 1.0] {
+                    return Err(bad(format!(
+                        "camera matrix {k:?}: not a pinhole's (its rows must be [0, fy, cy] and [0, 0, 1])"
+                    )));
+                }
+                Self {
+                    width: info.width,
+                    height: info.height,
+                    fx: k[0],
+                    fy: k[4],
+                    cx: k[2],
+                    cy: k[5],
+                    skew: k[1],
+                    distortion: distortion_of(&info.distortion_model, &info.d).map_err(bad)?,
+                    rectification: rotation_of(&info.r).map_err(bad)?,
+                    frames,
+                }
+            }
+        };
+        intrinsics.validate()?;
+        Ok(intrinsics)
     }
 
     /// Check the values.
@@ -117,6 +350,15 @@ impl Intrinsics {
                 "image size {}×{}",
                 self.width, self.height
             )));
+        }
+        if self.frames == Frames::Rectified
+            && (self.distortion != Distortion::None || self.rectification.is_some())
+        {
+            return Err(CameraError::Invalid(
+                "rectified frames have no distortion or rectification left to remove \
+                 (they are not undistorted twice)"
+                    .into(),
+            ));
         }
         Ok(())
     }
@@ -149,10 +391,16 @@ impl Intrinsics {
         }
     }
 
-    /// Project a point of the camera frame to pixels (`None` behind the
-    /// camera).
+    /// Project a point of the (rectified) camera frame to pixels of the
+    /// camera's frames (`None` behind the camera): turned back by `R`,
+    /// distorted, through `K` for raw frames; through `P` for rectified
+    /// ones.
     #[must_use]
     pub fn project(&self, p: &Point3<f64>) -> Option<Vector2<f64>> {
+        let p = match &self.rectification {
+            Some(r) => r.inverse_transform_point(p),
+            None => *p,
+        };
         if p.z <= 1e-9 {
             return None;
         }
@@ -169,14 +417,27 @@ impl Intrinsics {
         )
     }
 
-    /// Pixels to normalised undistorted coordinates: the inverse of
-    /// [`Self::project`] up to depth. Distortion is removed by Gauss-Newton
+    /// Pixels to normalised undistorted coordinates of the (rectified)
+    /// camera frame: the inverse of [`Self::project`] up to depth (`None`
+    /// for a ray that `R` turns behind the camera). Distortion is removed
+    /// by Gauss-Newton
     /// on the distortion model (at most 30 steps, to 1e-12), which also
     /// holds where OpenCV's fixed-point iteration diverges at strong barrel
     /// distortion. `None` where it does not converge (outside the lens
     /// model's valid field).
     #[must_use]
     pub fn undistort(&self, pixel: Vector2<f64>) -> Option<Vector2<f64>> {
+        let n = self.undistort_raw(pixel)?;
+        let Some(r) = &self.rectification else {
+            return Some(n);
+        };
+        let ray = r * Vector3::new(n.x, n.y, 1.0);
+        (ray.z > 1e-9).then(|| Vector2::new(ray.x / ray.z, ray.y / ray.z))
+    }
+
+    /// Pixels to normalised undistorted coordinates of the raw camera
+    /// frame (before `R`).
+    fn undistort_raw(&self, pixel: Vector2<f64>) -> Option<Vector2<f64>> {
         let y = (pixel.y - self.cy) / self.fy;
         let x = (pixel.x - self.cx - self.skew * y) / self.fx;
         let target = Vector2::new(x, y);
@@ -203,11 +464,14 @@ impl Intrinsics {
     }
 
     /// Read a calibration file: ROS `camera_info` YAML (the
-    /// `camera_calibration` format, or a `camera_info` message as
-    /// `ros2 topic echo` prints it) or OpenCV FileStorage YAML
-    /// (`%YAML:1.0`, `!!opencv-matrix`; keys `camera_matrix`/`K`/
-    /// `cameraMatrix` and `distortion_coefficients`/`D`/`dist_coeffs`/
-    /// `distCoeffs`).
+    /// `camera_calibration` format, `ost.yaml`, or a `camera_info` message
+    /// as `ros2 topic echo` prints it: `K`, `D`, `R` and `P` honoured, see
+    /// [`Self::from_camera_info`]) or OpenCV FileStorage YAML (`%YAML:1.0`,
+    /// `!!opencv-matrix`; keys `camera_matrix`/`K`/`cameraMatrix` and
+    /// `distortion_coefficients`/`D`/`dist_coeffs`/`distCoeffs`; a fisheye
+    /// calibration by `distortion_model: equidistant` or `fisheye_model:
+    /// 1`). A `frames: rectified` line says the camera's frames are
+    /// already rectified ([`Frames`]).
     ///
     /// # Errors
     /// Unreadable file, not YAML, missing fields, bad values.
@@ -219,6 +483,10 @@ impl Intrinsics {
         })?;
         Self::parse(&text).map_err(|reason| match reason {
             CameraError::Format { reason, .. } => CameraError::Format { path: name, reason },
+            CameraError::Invalid(reason) => CameraError::Format {
+                path: name,
+                reason: format!("bad intrinsics: {reason}"),
+            },
             other => other,
         })
     }
@@ -285,9 +553,10 @@ impl Intrinsics {
         let k = get(&["camera_matrix", "k", "K", "cameraMatrix"])
             .ok_or_else(|| fail("no `camera_matrix` (or `k`, `K`, `cameraMatrix`)".into()))
             .and_then(|v| numbers(v).map_err(|e| fail(format!("camera matrix: {e}"))))?;
-        if k.len() != 9 {
-            return Err(fail(format!("camera matrix has {} values, not 9", k.len())));
-        }
+        let k: [f64; 9] = k
+            .as_slice()
+            .try_into()
+            .map_err(|_| fail(format!("camera matrix has {} values, not 9", k.len())))?;
         let d = match get(&[
             "distortion_coefficients",
             "d",
@@ -299,44 +568,112 @@ impl Intrinsics {
             Some(v) => numbers(v).map_err(|e| fail(format!("distortion: {e}")))?,
             None => Vec::new(),
         };
-        let model = get(&["distortion_model"])
-            .and_then(serde_yaml::Value::as_str)
-            .unwrap_or(if d.is_empty() { "none" } else { "plumb_bob" });
-        let distortion = match model {
-            _ if d.iter().all(|c| *c == 0.0) => Distortion::None,
-            "plumb_bob" | "rational_polynomial" | "radtan" => {
-                if !matches!(d.len(), 4 | 5 | 8) {
-                    return Err(fail(format!(
-                        "{model} needs 4, 5 or 8 coefficients, not {}",
-                        d.len()
-                    )));
-                }
-                let mut c = [0.0; 8];
-                c[..d.len()].copy_from_slice(&d);
-                Distortion::PlumbBob(c)
+        let matrix = |keys: &[&str], what: &str| -> Result<Vec<f64>, CameraError> {
+            match get(keys) {
+                Some(v) => numbers(v).map_err(|e| fail(format!("{what}: {e}"))),
+                None => Ok(Vec::new()),
             }
-            "equidistant" | "fisheye" => {
-                let c: [f64; 4] = d
-                    .as_slice()
-                    .try_into()
-                    .map_err(|_| fail(format!("{model} needs 4 coefficients, not {}", d.len())))?;
-                Distortion::Equidistant(c)
-            }
-            other => return Err(fail(format!("unsupported distortion model `{other}`"))),
         };
-        let intrinsics = Self {
+        let r = matrix(&["rectification_matrix", "r", "R"], "rectification matrix")?;
+        let r: [f64; 9] = match r.len() {
+            0 => IDENTITY,
+            _ => r.as_slice().try_into().map_err(|_| {
+                fail(format!(
+                    "rectification matrix has {} values, not 9",
+                    r.len()
+                ))
+            })?,
+        };
+        let p = matrix(&["projection_matrix", "p", "P"], "projection matrix")?;
+        let p: [f64; 12] = match p.len() {
+            0 => [0.0; 12],
+            _ => p
+                .as_slice()
+                .try_into()
+                .map_err(|_| fail(format!("projection matrix has {} values, not 12", p.len())))?,
+        };
+        // OpenCV's calibration sample (`camera_calibration.cpp`) marks a
+        // fisheye calibration `fisheye_model: 1`, and names no model.
+        let fisheye = get(&["fisheye_model"])
+            .is_some_and(|v| v.as_bool() == Some(true) || v.as_u64() == Some(1));
+        let model = get(&["distortion_model", "camera_model"])
+            .map(|v| {
+                v.as_str()
+                    .map(str::to_owned)
+                    .ok_or_else(|| fail(format!("`distortion_model` is not a name: {v:?}")))
+            })
+            .transpose()?
+            .unwrap_or_else(|| if fisheye { "equidistant" } else { "" }.to_owned());
+        let frames = match get(&["frames"]).map(|v| v.as_str()) {
+            None | Some(Some("raw")) => Frames::Raw,
+            Some(Some("rectified")) => Frames::Rectified,
+            Some(other) => {
+                return Err(fail(format!(
+                    "`frames` is `raw` or `rectified`, not {other:?}"
+                )))
+            }
+        };
+        let info = CameraInfoFields {
             width,
             height,
-            fx: k[0],
-            fy: k[4],
-            cx: k[2],
-            cy: k[5],
-            skew: k[1],
-            distortion,
+            distortion_model: model,
+            d,
+            k,
+            r,
+            p,
         };
-        intrinsics.validate()?;
-        Ok(intrinsics)
+        Self::from_camera_info(&info, frames)
     }
+}
+
+/// The distortion of a ROS model name (or OpenCV's `fisheye`, Kalibr's
+/// `radtan`) and its coefficients; all zero or none is no distortion.
+fn distortion_of(model: &str, d: &[f64]) -> Result<Distortion, String> {
+    if d.iter().all(|c| *c == 0.0) {
+        return Ok(Distortion::None);
+    }
+    match model {
+        "plumb_bob" | "rational_polynomial" | "radtan" | "" => {
+            if !matches!(d.len(), 4 | 5 | 8) {
+                return Err(format!(
+                    "{} needs 4, 5 or 8 coefficients, not {}",
+                    if model.is_empty() { "plumb_bob" } else { model },
+                    d.len()
+                ));
+            }
+            let mut c = [0.0; 8];
+            c[..d.len()].copy_from_slice(d);
+            Ok(Distortion::PlumbBob(c))
+        }
+        "equidistant" | "fisheye" => {
+            let c: [f64; 4] = d
+                .try_into()
+                .map_err(|_| format!("{model} needs 4 coefficients, not {}", d.len()))?;
+            Ok(Distortion::Equidistant(c))
+        }
+        other => Err(format!("unsupported distortion model `{other}`")),
+    }
+}
+
+/// ROS's `R` as a rotation: `None` for the identity or an all-zero matrix
+/// (an unset field); within 1e-6 of orthonormal with determinant +1
+/// (calibration files round it to 8 digits), else an error.
+fn rotation_of(r: &[f64; 9]) -> Result<Option<Rotation3<f64>>, String> {
+    if r.iter().all(|v| *v == 0.0) {
+        return Ok(None);
+    }
+    if r.iter().any(|v| !v.is_finite()) {
+        return Err(format!("non-finite rectification matrix {r:?}"));
+    }
+    let m = Matrix3::from_row_slice(r);
+    if (m.transpose() * m - Matrix3::identity()).amax() > 1e-6 || m.determinant() < 0.0 {
+        return Err(format!("rectification matrix {r:?} is not a rotation"));
+    }
+    if (m - Matrix3::identity()).amax() < 1e-9 {
+        return Ok(None);
+    }
+    // Re-orthonormalised, so round trips are exact to machine precision.
+    Ok(Some(Rotation3::from_matrix(&m)))
 }
 
 /// A value without its YAML tag (`!!opencv-matrix`).
@@ -429,9 +766,10 @@ pub fn sees(
 /// the white border).
 pub const VIEW_MARGIN_PX: f64 = 2.0;
 
-/// Whether a camera sees a whole tag: the four corners of its print (the
-/// black square of edge `size` and its white border, tag36h11: 10/8 of
-/// it) at `tag_in_table` project inside the image by [`VIEW_MARGIN_PX`].
+/// Whether a camera sees a whole tag of the cell's family, tag36h11: the
+/// four corners of its print (the black square of edge `size` and its
+/// white border, 10/8 of it) at `tag_in_table` project inside the image by
+/// [`VIEW_MARGIN_PX`]. [`sees_tag_of`] for another family.
 #[must_use]
 pub fn sees_tag(
     intrinsics: &Intrinsics,
@@ -439,7 +777,27 @@ pub fn sees_tag(
     tag_in_table: &Isometry3<f64>,
     size: f64,
 ) -> bool {
-    crate::pose::tag_corners(size * crate::pose::PRINT_PER_SQUARE)
+    sees_tag_of(
+        crate::apriltag::Family::Tag36h11,
+        intrinsics,
+        camera_in_table,
+        tag_in_table,
+        size,
+    )
+}
+
+/// [`sees_tag`] for a tag of `family`, whose print is
+/// [`crate::apriltag::Family::print_per_square`] times its black square
+/// (tagStandard41h12: 9/5, its data ring outside the square included).
+#[must_use]
+pub fn sees_tag_of(
+    family: crate::apriltag::Family,
+    intrinsics: &Intrinsics,
+    camera_in_table: &Isometry3<f64>,
+    tag_in_table: &Isometry3<f64>,
+    size: f64,
+) -> bool {
+    crate::pose::tag_corners(size * family.print_per_square())
         .iter()
         .all(|corner| {
             sees(
@@ -757,5 +1115,283 @@ p: [600.0, 0.0, 320.0, 0.0, 0.0, 600.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0]
         assert!((p.translation.vector - Vector3::new(0.0, 0.1, 1.0)).norm() < 1e-12);
         let p = head.camera_in_table(0.0, std::f64::consts::FRAC_PI_2);
         assert!((p.translation.vector - Vector3::new(0.0, 0.0, 0.9)).norm() < 1e-12);
+    }
+
+    fn fixture(name: &str) -> String {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/data")
+            .join(name);
+        std::fs::read_to_string(&path).expect("fixture")
+    }
+
+    #[test]
+    fn the_ros_camera_calibrator_s_files_parse_to_their_numbers() {
+        // tests/data/ost-*.yaml: the layout of camera_calibration's `lryaml` (image_pipeline).
+        let k = Intrinsics::parse(&fixture("ost-plumb-bob.yaml")).expect("plumb_bob");
+        assert_eq!((k.width, k.height, k.frames), (1280, 720, Frames::Raw));
+        assert_eq!(
+            (k.fx, k.fy, k.cx, k.cy, k.skew),
+            (912.71838, 911.07593, 651.41254, 362.62939, 0.0)
+        );
+        assert_eq!(
+            k.distortion,
+            Distortion::PlumbBob([
+                0.112341, -0.231567, 0.001234, -0.000871, 0.084512, 0.0, 0.0, 0.0
+            ])
+        );
+        assert_eq!(k.rectification, None);
+        // The same file for rectified frames: P's pinhole, nothing to undistort.
+        let rect = Intrinsics::parse(&(fixture("ost-plumb-bob.yaml") + "frames: rectified\n"))
+            .expect("rectified");
+        assert_eq!(
+            (rect.fx, rect.fy, rect.cx, rect.cy, rect.frames),
+            (921.34521, 922.11963, 650.77783, 362.1333, Frames::Rectified)
+        );
+        assert_eq!(
+            (rect.distortion, rect.rectification),
+            (Distortion::None, None)
+        );
+
+        let fish = Intrinsics::parse(&fixture("ost-equidistant.yaml")).expect("equidistant");
+        assert_eq!(
+            (fish.width, fish.height, fish.fx, fish.cy),
+            (848, 800, 285.72, 404.02)
+        );
+        assert_eq!(
+            fish.distortion,
+            Distortion::Equidistant([-0.0071, 0.0431, -0.0408, 0.0076])
+        );
+
+        let left = Intrinsics::parse(&fixture("ost-stereo-left.yaml")).expect("rational");
+        assert_eq!(
+            left.distortion,
+            Distortion::PlumbBob([0.41, -0.12, 0.0011, -0.0009, 0.015, 0.62, -0.05, 0.07])
+        );
+        let r = left.rectification.expect("a stereo camera's R");
+        let (roll, pitch, yaw) = r.euler_angles();
+        assert!((roll - 0.01).abs() < 1e-6 && pitch.abs() < 1e-6 && (yaw - 0.02).abs() < 1e-6);
+    }
+
+    #[test]
+    fn an_opencv_fisheye_file_is_read_as_fisheye() {
+        // cv::fisheye::calibrate's results as OpenCV's calibration sample saves them
+        // (`fisheye_model: 1`, a 4×1 distortion matrix, no model name).
+        let k = Intrinsics::parse(&fixture("opencv-fisheye.yaml")).expect("fisheye");
+        assert_eq!((k.width, k.height), (1280, 800));
+        assert!((k.fx - 431.223_162_841_796_88).abs() < 1e-12);
+        assert_eq!(
+            k.distortion,
+            Distortion::Equidistant(
+                [
+                    "-1.2435172498226166e-02",
+                    "4.4123239815235138e-02",
+                    "-3.9731368422508240e-02",
+                    "9.8513606935739517e-03",
+                ]
+                .map(|v| v.parse::<f64>().expect("a number"))
+            )
+        );
+        // A 5-coefficient file marked fisheye is refused, not read as plumb_bob.
+        let five = fixture("opencv-fisheye.yaml")
+            .replace("rows: 4\n   cols: 1", "rows: 5\n   cols: 1")
+            .replace("9.8513606935739517e-03 ]", "9.8513606935739517e-03, 0.1 ]");
+        let e = Intrinsics::parse(&five)
+            .expect_err("5 coefficients")
+            .to_string();
+        assert!(e.contains("equidistant needs 4 coefficients"), "{e}");
+    }
+
+    /// A camera's (rectified-frame) ray of a pixel projects back to it, and
+    /// a point's pixel back to its ray.
+    fn assert_round_trips(cam: &Intrinsics) {
+        for u in (0..=cam.width).step_by(64) {
+            for v in (0..=cam.height).step_by(60) {
+                let px = Vector2::new(f64::from(u), f64::from(v));
+                let Some(n) = cam.undistort(px) else {
+                    continue;
+                };
+                let back = cam.project(&Point3::new(n.x, n.y, 1.0)).expect("in front");
+                assert!((back - px).norm() < 1e-6, "{px:?} → {n:?} → {back:?}");
+            }
+        }
+        for (x, y) in [(0.0, 0.0), (0.2, -0.1), (-0.3, 0.25)] {
+            let p = Point3::new(x * 2.0, y * 2.0, 2.0);
+            let px = cam.project(&p).expect("in front");
+            let n = cam.undistort(px).expect("converges");
+            assert!(
+                (n - Vector2::new(x, y)).norm() < 1e-9,
+                "{p:?} → {px:?} → {n:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn projection_and_undistortion_round_trip_for_every_model_and_rectification() {
+        for name in [
+            "ost-plumb-bob.yaml",
+            "ost-stereo-left.yaml",
+            "ost-equidistant.yaml",
+            "opencv-fisheye.yaml",
+        ] {
+            let raw = Intrinsics::parse(&fixture(name)).expect(name);
+            assert_round_trips(&raw);
+            let rect = Intrinsics::parse(&(fixture(name) + "frames: rectified\n")).expect(name);
+            assert_round_trips(&rect);
+        }
+    }
+
+    #[test]
+    fn raw_and_rectified_frames_of_one_camera_give_the_same_ray_and_are_not_undistorted_twice() {
+        let text = fixture("ost-stereo-left.yaml");
+        let raw = Intrinsics::parse(&text).expect("raw");
+        let rect = Intrinsics::parse(&(text + "frames: rectified\n")).expect("rectified");
+        // A point of the rectified camera frame: its raw pixel (K, D, R) and
+        // its rectified pixel (P) both lead back to it.
+        let p = Point3::new(0.11, -0.07, 0.9);
+        let raw_px = raw.project(&p).expect("raw pixel");
+        let rect_px = rect.project(&p).expect("rectified pixel");
+        assert!(
+            (rect_px - Vector2::new(600.0 * 0.11 / 0.9 + 318.0, 600.0 * -0.07 / 0.9 + 244.0))
+                .norm()
+                < 1e-9
+        );
+        assert!(
+            (raw_px - rect_px).norm() > 5.0,
+            "distortion and R move the raw pixel"
+        );
+        let ray = Vector2::new(p.x / p.z, p.y / p.z);
+        assert!((raw.undistort(raw_px).expect("raw") - ray).norm() < 1e-9);
+        // A rectified pixel is P's pinhole: no distortion removed from it again.
+        let rect_ray = rect.undistort(rect_px).expect("rect");
+        assert!((rect_ray - ray).norm() < 1e-12);
+        assert_eq!(
+            rect.undistort(Vector2::new(318.0 + 600.0, 244.0)),
+            Some(Vector2::new(1.0, 0.0))
+        );
+        // Distortion on a rectified camera is refused outright.
+        let twice = Intrinsics {
+            distortion: raw.distortion.clone(),
+            ..rect.clone()
+        };
+        let e = twice.validate().expect_err("undistorted twice").to_string();
+        assert!(e.contains("not undistorted twice"), "{e}");
+    }
+
+    #[test]
+    fn camera_info_fields_write_the_calibrator_s_layout_and_read_back_exactly() {
+        let fields = CameraInfoFields {
+            width: 640,
+            height: 480,
+            distortion_model: "rational_polynomial".into(),
+            d: vec![0.41, -0.12, 0.0011, -0.0009, 0.015, 0.62, -0.05, 0.07],
+            k: [615.12, 0.0, 322.51, 0.0, 615.93, 241.22, 0.0, 0.0, 1.0],
+            r: Rotation3::from_euler_angles(0.01, 0.0, 0.02)
+                .matrix()
+                .transpose()
+                .as_slice()
+                .try_into()
+                .expect("9"),
+            p: [
+                600.0, 0.0, 318.0, 0.0, 0.0, 600.0, 244.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+        };
+        let text = fields.to_ros_yaml("stereo/left", Frames::Raw);
+        // Line for line the calibrator's keys and shape.
+        let calibrators = fixture("ost-stereo-left.yaml");
+        let keys: Vec<&str> = calibrators
+            .lines()
+            .filter(|l| !l.starts_with(' '))
+            .map(|l| l.split(':').next().unwrap_or_default())
+            .collect();
+        let ours: Vec<&str> = text
+            .lines()
+            .filter(|l| !l.starts_with(' '))
+            .map(|l| l.split(':').next().unwrap_or_default())
+            .collect();
+        assert_eq!(&ours[..ours.len() - 1], &keys[..]);
+        assert!(
+            text.contains("  data: [615.12, 0.0, 322.51,\n         0.0, 615.93, 241.22,\n"),
+            "{text}"
+        );
+        for frames in [Frames::Raw, Frames::Rectified] {
+            let back = Intrinsics::parse(&fields.to_ros_yaml("c", frames)).expect("parse");
+            assert_eq!(
+                back,
+                Intrinsics::from_camera_info(&fields, frames).expect("fields")
+            );
+        }
+    }
+
+    #[test]
+    fn a_camera_info_that_disagrees_with_the_scenario_says_how() {
+        let fields = CameraInfoFields {
+            width: 640,
+            height: 480,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.0; 5],
+            k: [615.1, 0.0, 322.5, 0.0, 615.9, 241.2, 0.0, 0.0, 1.0],
+            r: IDENTITY,
+            p: [
+                615.1, 0.0, 322.5, 0.0, 0.0, 615.9, 241.2, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+        };
+        let expected = Intrinsics::parse(ROS).expect("scenario's");
+        assert_eq!(fields.mismatch(&expected), None);
+        let off = CameraInfoFields {
+            width: 1280,
+            k: [640.0, 0.0, 330.0, 0.0, 615.9, 241.2, 0.0, 0.0, 1.0],
+            ..fields.clone()
+        };
+        let why = off.mismatch(&expected).expect("mismatch");
+        assert!(
+            why.contains("1280×480") && why.contains("fx 640") && why.contains("cx 330"),
+            "{why}"
+        );
+        assert!(!why.contains("fy"), "{why}");
+        let uncalibrated = CameraInfoFields {
+            k: [0.0; 9],
+            ..fields
+        };
+        let why = uncalibrated.mismatch(&expected).expect("uncalibrated");
+        assert!(why.contains("not calibrated"), "{why}");
+    }
+
+    #[test]
+    fn bad_rectification_projection_and_frames_say_what_is_wrong() {
+        let base = "image_width: 640\nimage_height: 480\ncamera_matrix: [500, 0, 320, 0, 500, 240, 0, 0, 1]\n";
+        let cases = [
+            ("rectification_matrix: [1, 0, 0, 0, 2, 0, 0, 0, 1]\n", "not a rotation"),
+            ("rectification_matrix: [-1, 0, 0, 0, 1, 0, 0, 0, 1]\n", "not a rotation"),
+            ("rectification_matrix: [1, 0, 0]\n", "not 9"),
+            ("projection_matrix: [500, 0, 320, 0, 500, 240, 0, 0, 1]\n", "not 12"),
+            ("frames: undistorted\n", "`raw` or `rectified`"),
+            ("frames: rectified\nprojection_matrix: [500, 0, 320, 0, 0, 500, 240, 0, 0, 0, 0, 1]\n", "not a pinhole"),
+            ("distortion_model: 7\n", "not a name"),
+        ];
+        for (extra, needle) in cases {
+            let text = format!("{base}{extra}");
+            let e = Intrinsics::parse(&text).expect_err(extra).to_string();
+            assert!(e.contains(needle), "{extra:?}: {e}");
+        }
+        let zero =
+            "image_width: 640\nimage_height: 480\ncamera_matrix: [0, 0, 0, 0, 0, 0, 0, 0, 0]\n";
+        let e = Intrinsics::parse(zero).expect_err("zero K").to_string();
+        assert!(e.contains("not calibrated"), "{e}");
+        // The file's name in the message when loaded.
+        let dir = tempfile::tempdir().expect("dir");
+        let path = dir.path().join("bad.yaml");
+        std::fs::write(
+            &path,
+            format!("{base}rectification_matrix: [1, 0, 0, 0, 2, 0, 0, 0, 1]\n"),
+        )
+        .expect("write");
+        let e = Intrinsics::load(&path).expect_err("bad").to_string();
+        assert!(
+            e.contains("bad.yaml") && e.contains("not a rotation"),
+            "{e}"
+        );
+        // Rectified frames without a P take K's pinhole.
+        let k = Intrinsics::parse(&format!("{base}frames: rectified\n")).expect("K as P");
+        assert_eq!((k.fx, k.cx, k.frames), (500.0, 320.0, Frames::Rectified));
     }
 }

@@ -2,11 +2,14 @@
 //! (`bgbg.Frame`, mono8) on `<prefix>/camera/<camera>/image`, which the
 //! tag-filter service detects tags in (`docs/perception.md`). Its source is
 //! a sequence of image files, as a lab records them (PNG, JPEG, PGM; files
-//! or directories in name order), replayed at a frame rate, or (feature
-//! `v4l2`) a live V4L2 camera, `--device /dev/videoN`.
+//! or directories in name order), replayed at a frame rate, (feature
+//! `v4l2`) a live V4L2 camera, `--device /dev/videoN`, or a ROS 2 camera
+//! driver's `sensor_msgs/Image` topic over rmw_zenoh, `--ros-image TOPIC`
+//! ([`crate::ros_image`]).
 //!
 //! Each frame is stamped when it is published (a live frame: when it is
-//! dequeued from the driver) and numbered per camera. An image that cannot
+//! dequeued from the driver; a ROS image: its header's stamp) and numbered
+//! per camera. An image that cannot
 //! be read, a live frame that is corrupt, or one larger than a frame may
 //! be, is skipped with the reason in the status (`last_error`, counter
 //! `bad_image`); the process never stops for one. A camera that goes away
@@ -31,12 +34,51 @@ pub struct CameraArgs {
     pub camera: String,
     /// Image files or directories (their images in name order) to publish
     /// as the camera's frames.
-    #[arg(long = "images", num_args = 1.., required_unless_present = "device", conflicts_with = "device")]
+    #[arg(
+        long = "images",
+        num_args = 1..,
+        required_unless_present_any = ["device", "ros_image"],
+        conflicts_with_all = ["device", "ros_image"]
+    )]
     pub images: Vec<PathBuf>,
     /// A live V4L2 camera instead of files, e.g. `/dev/video0` (needs the
     /// `v4l2` cargo feature).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "ros_image")]
     pub device: Option<PathBuf>,
+    /// A ROS 2 camera driver's `sensor_msgs/msg/Image` topic instead of
+    /// files, e.g. `/camera/color/image_raw`, over rmw_zenoh (fully
+    /// qualified; `docs/perception.md`, "Frames from ROS cameras").
+    #[arg(long = "ros-image")]
+    pub ros_image: Option<String>,
+    /// With `--ros-image`: the `sensor_msgs/msg/CameraInfo` topic; default
+    /// the image topic's sibling `camera_info` (the ROS convention).
+    #[arg(long = "ros-camera-info")]
+    pub ros_camera_info: Option<String>,
+    /// With `--ros-image`: the ROS domain id (`ROS_DOMAIN_ID`).
+    #[arg(long = "ros-domain", default_value_t = 0)]
+    pub ros_domain: u32,
+    /// With `--ros-image`: the ROS side's zenoh router (rmw_zenohd).
+    #[arg(long = "ros-router", default_value = "tcp/127.0.0.1:7447")]
+    pub ros_router: String,
+    /// With `--ros-image`: the ROS distribution's rmw_zenoh key layout
+    /// (`humble` writes no type hashes).
+    #[arg(long = "ros-distro", value_enum, default_value = "jazzy")]
+    pub ros_distro: bus::ros2::Distro,
+    /// With `--ros-image`: whether the topic's frames are `raw` (e.g.
+    /// `image_raw`) or already `rectified` (image_proc's `image_rect`),
+    /// for comparing and writing the driver's calibration.
+    #[arg(long, value_enum, default_value = "raw")]
+    pub frames: crate::camera::Frames,
+    /// With `--ros-image`: the scenario whose camera `--camera`'s
+    /// intrinsics the driver's `camera_info` is compared with (counter
+    /// `camera_info_mismatch`).
+    #[arg(long)]
+    pub scenario: Option<PathBuf>,
+    /// With `--ros-image`: save the driver's `camera_info` to this file as
+    /// a ROS calibration YAML (the camera calibrator's layout, with a
+    /// `frames` line), for the scenario camera's `intrinsics`.
+    #[arg(long = "write-calibration")]
+    pub write_calibration: Option<PathBuf>,
     /// The live camera's frame size, `WIDTHxHEIGHT`: the scenario camera's
     /// `width` and `height`.
     #[arg(long, default_value = "1280x720", value_parser = parse_size, requires = "device")]
@@ -117,7 +159,7 @@ fn frame_of(path: &Path, seq: u64) -> Result<Frame, String> {
 
 /// A grey image as the camera's frame `seq`, stamped now, or why it cannot
 /// be one.
-fn frame_of_grey(grey: crate::images::Grey, seq: u64) -> Result<Frame, String> {
+pub(crate) fn frame_of_grey(grey: crate::images::Grey, seq: u64) -> Result<Frame, String> {
     let (w, h) = (grey.width as u64, grey.height as u64);
     if w * h > MAX_FRAME_PIXELS {
         return Err(format!(
@@ -145,6 +187,18 @@ pub async fn run(args: &CameraArgs) -> Result<()> {
         bail!("--fps {}: must be in (0, 1000]", args.fps);
     }
     Keys::check_name(&args.camera).context("--camera")?;
+    if let Some(topic) = &args.ros_image {
+        return crate::ros_image::run(args, topic).await;
+    }
+    for (set, flag) in [
+        (args.ros_camera_info.is_some(), "--ros-camera-info"),
+        (args.scenario.is_some(), "--scenario"),
+        (args.write_calibration.is_some(), "--write-calibration"),
+    ] {
+        if set {
+            bail!("{flag} is for a ROS camera: give --ros-image TOPIC too");
+        }
+    }
     if let Some(device) = &args.device {
         return live(args, device).await;
     }
@@ -188,15 +242,15 @@ pub async fn run(args: &CameraArgs) -> Result<()> {
 }
 
 /// The SIGTERM stream a launcher stops the process with.
-fn sigterm() -> Result<tokio::signal::unix::Signal> {
+pub(crate) fn sigterm() -> Result<tokio::signal::unix::Signal> {
     tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("SIGTERM handler")
 }
 
 /// The process on the bus: its node, the frame publisher, where the
 /// head's angles come from.
-struct Out {
-    node: Node,
+pub(crate) struct Out {
+    pub(crate) node: Node,
     publisher: bus::TypedPublisher<Frame>,
     head: Head,
 }
@@ -252,7 +306,7 @@ fn angles_at(recent: &[bus::HeadAngles], stamp_us: u64, max_gap_us: u64) -> Opti
 
 impl Out {
     /// Join the bus as the camera.
-    async fn join(args: &CameraArgs) -> Result<Self> {
+    pub(crate) async fn join(args: &CameraArgs) -> Result<Self> {
         let keys = args.bus.keys()?;
         let node = Node::open(&args.bus.member(), keys.clone(), Role::Camera, &args.camera)
             .await
@@ -321,7 +375,7 @@ impl Out {
     }
 
     /// Publish a frame, or count and report why there is none.
-    async fn send(&self, frame: Result<Frame, String>) {
+    pub(crate) async fn send(&self, frame: Result<Frame, String>) {
         match frame {
             Ok(mut frame) => {
                 frame.pan_tilt = self.head_angles(frame.stamp_us);

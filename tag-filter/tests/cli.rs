@@ -20,6 +20,50 @@ fn an_unreadable_scenario_is_an_error_and_a_bad_option_is_a_usage_error() {
     assert_eq!(o.status.code(), Some(2));
 }
 
+#[test]
+fn ros_camera_options_are_checked_before_anything_is_joined() {
+    let run = |args: &[&str]| {
+        let o = Command::new(env!("CARGO_BIN_EXE_tag-filter"))
+            .arg("camera")
+            .args(args)
+            .output()
+            .expect("tag-filter runs");
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).into_owned(),
+        )
+    };
+    // Two sources at once, or a bad `--frames`: usage errors; ROS-only options without a ROS
+    // topic: errors naming it.
+    let (code, err) = run(&["--ros-image", "/cam/image_raw", "--images", "a.png"]);
+    assert_eq!(code, Some(2), "{err}");
+    let (code, err) = run(&["--images", "a.png", "--write-calibration", "x.yaml"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("give --ros-image"), "{err}");
+    let (code, err) = run(&["--ros-image", "/cam/image_raw", "--frames", "undistorted"]);
+    assert_eq!(code, Some(2), "{err}");
+    // A scenario that cannot be read, or has no such camera: errors before joining.
+    let (code, err) = run(&[
+        "--ros-image",
+        "/cam/image_raw",
+        "--scenario",
+        "/nonexistent/cell.toml",
+    ]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("/nonexistent/cell.toml"), "{err}");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/../scenarios/two-arrows.toml");
+    let (code, err) = run(&[
+        "--ros-image",
+        "/i",
+        "--camera",
+        "side",
+        "--scenario",
+        scenario,
+    ]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("not a camera of"), "{err}");
+}
+
 mod detect {
     use std::path::Path;
     use std::process::Command;
