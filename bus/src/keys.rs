@@ -174,6 +174,13 @@ impl Keys {
         format!("{}/arm/*/joints", self.prefix)
     }
 
+    /// `<prefix>/arm/<arm>/joint-target`: joints for the arm's bridge to
+    /// go to ([`crate::JointTarget`]; `bgbg calibrate arm`).
+    #[must_use]
+    pub fn arm_joint_target(&self, arm: &str) -> String {
+        format!("{}/arm/{arm}/joint-target", self.prefix)
+    }
+
     /// `<prefix>/camera/<camera>/image`: grey camera frames.
     #[must_use]
     pub fn camera_image(&self, camera: &str) -> String {
@@ -311,6 +318,7 @@ mod tests {
         assert_eq!(k.arm_target("left"), "bgbg/arm/left/target");
         assert_eq!(k.arm_state("left"), "bgbg/arm/left/state");
         assert_eq!(k.arm_joints("left"), "bgbg/arm/left/joints");
+        assert_eq!(k.arm_joint_target("left"), "bgbg/arm/left/joint-target");
         assert_eq!(k.camera_detections("top"), "bgbg/camera/top/detections");
         assert_eq!(k.tags_components(), "bgbg/tags/components");
         assert_eq!(k.alive(Role::Arm, "left"), "bgbg/alive/arm/left");

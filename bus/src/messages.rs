@@ -133,6 +133,24 @@ pub trait Message: Serialize + for<'de> Deserialize<'de> {
     /// express flag ([`crate::qos_for`]), for every publisher of it, a
     /// replay's included.
     const STREAM: Stream;
+    /// The version of its layout, written in every payload header (the
+    /// codec's byte 2): 1 until the type's fields change, then bumped, with
+    /// the older bodies read by [`Message::decode_older`].
+    const VERSION: u8 = crate::codec::FORMAT_VERSION;
+    /// Decode the body of an older `version` (1 ≤ `version` < `VERSION`) into
+    /// the current type, e.g. with [`crate::codec::older`] from a legacy
+    /// struct. The default reads none.
+    ///
+    /// # Errors
+    /// [`crate::DecodeError::Version`] for a version it has no reader for,
+    /// [`crate::DecodeError::Body`] for a malformed body.
+    fn decode_older(version: u8, body: &[u8]) -> Result<Self, crate::DecodeError>
+    where
+        Self: Sized,
+    {
+        let _ = body;
+        Err(crate::DecodeError::Version(version))
+    }
     /// Semantic checks after decoding.
     ///
     /// # Errors
@@ -496,7 +514,9 @@ impl Message for Frame {
     }
 }
 
-/// One AprilTag detection in the camera frame.
+/// One AprilTag detection in the camera frame, with how well its pose fits
+/// (version 2 of `bgbg.Detections`; version 1 had no `reprojection_px` and
+/// `ambiguity`, [`TagDetectionV1`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TagDetection {
     /// Tag id (AprilTag family id).
@@ -505,6 +525,59 @@ pub struct TagDetection {
     pub pose: WirePose,
     /// Detector decision margin or equivalent confidence, ≥ 0.
     pub quality: f64,
+    /// RMS reprojection error of the pose over the tag's corners, pixels,
+    /// ≥ 0 (0: not known, as in a version-1 payload).
+    pub reprojection_px: f64,
+    /// The ratio of the image errors of the planar pose's two solutions,
+    /// best / second (`tag_filter::pose::Solutions::ambiguity`), in [0, 1]:
+    /// near 0 the fit decides, near 1 it cannot (0: not known).
+    pub ambiguity: f64,
+}
+
+/// A tag detection as version 1 of `bgbg.Detections` carried it: what a
+/// recording of that version holds, read into [`TagDetection`] with its
+/// fit unknown (0 px, ambiguity 0).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TagDetectionV1 {
+    /// Tag id.
+    pub tag_id: u32,
+    /// Tag pose in the camera frame.
+    pub pose: WirePose,
+    /// Detector decision margin or equivalent confidence.
+    pub quality: f64,
+}
+
+impl From<TagDetectionV1> for TagDetection {
+    fn from(t: TagDetectionV1) -> Self {
+        Self {
+            tag_id: t.tag_id,
+            pose: t.pose,
+            quality: t.quality,
+            reprojection_px: 0.0,
+            ambiguity: 0.0,
+        }
+    }
+}
+
+/// `bgbg.Detections` version 1 (tags without their fit).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionsV1 {
+    /// Per-camera frame sequence number.
+    pub seq: u64,
+    /// Capture stamp, µs.
+    pub stamp_us: u64,
+    /// Detections of this frame.
+    pub tags: Vec<TagDetectionV1>,
+}
+
+impl From<DetectionsV1> for Detections {
+    fn from(d: DetectionsV1) -> Self {
+        Self {
+            seq: d.seq,
+            stamp_us: d.stamp_us,
+            tags: d.tags.into_iter().map(Into::into).collect(),
+        }
+    }
 }
 
 /// `<prefix>/camera/<camera>/detections`: one frame's detections.
@@ -522,6 +595,13 @@ impl Message for Detections {
     const KIND: u16 = 6;
     const NAME: &'static str = "bgbg.Detections";
     const STREAM: Stream = Stream::Detections;
+    const VERSION: u8 = 2;
+    fn decode_older(version: u8, body: &[u8]) -> Result<Self, crate::DecodeError> {
+        match version {
+            1 => crate::codec::older::<DetectionsV1, Self>(body),
+            v => Err(crate::DecodeError::Version(v)),
+        }
+    }
     fn stamp_us_mut(&mut self) -> &mut u64 {
         &mut self.stamp_us
     }
@@ -530,6 +610,12 @@ impl Message for Detections {
             t.pose.to_isometry("tag pose")?;
             if t.quality.is_nan() || t.quality < 0.0 {
                 return Err(Invalid::OutOfRange("tag quality"));
+            }
+            if !(t.reprojection_px.is_finite() && t.reprojection_px >= 0.0) {
+                return Err(Invalid::OutOfRange("tag reprojection error"));
+            }
+            if !(0.0..=1.0).contains(&t.ambiguity) {
+                return Err(Invalid::OutOfRange("tag ambiguity"));
             }
         }
         Ok(())
@@ -620,6 +706,46 @@ pub struct FaultResetReply {
     /// The controller's or the bridge's words on it.
     pub message: String,
 }
+
+// --- bgbg.JointTarget (kind 12) ---
+
+/// `<prefix>/arm/<arm>/joint-target`: joints for a bridge that drives its
+/// arm in joint space to go to (`bgbg calibrate arm` visits poses with
+/// them). While a joint target is fresher than the arm's last hand target
+/// the bridge follows it instead of the hand target's inverse kinematics,
+/// through the same joint limits, clearance, watchdog and e-stop; the next
+/// hand target takes over again (`docs/kinova.md`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JointTarget {
+    /// The arm.
+    pub arm: u16,
+    /// Per-sender sequence number.
+    pub seq: u64,
+    /// Wall-clock stamp, µs.
+    pub stamp_us: u64,
+    /// Joint positions to go to, rad, `joint_1` first.
+    pub position: Vec<f64>,
+}
+
+impl Message for JointTarget {
+    const KIND: u16 = 12;
+    const NAME: &'static str = "bgbg.JointTarget";
+    const STREAM: Stream = Stream::HandTarget;
+    fn stamp_us_mut(&mut self) -> &mut u64 {
+        &mut self.stamp_us
+    }
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.position.is_empty() || self.position.len() > MAX_JOINTS {
+            return Err(Invalid::OutOfRange("joint count"));
+        }
+        for v in &self.position {
+            finite("joint target", *v)?;
+        }
+        Ok(())
+    }
+}
+
+// --- end bgbg.JointTarget ---
 
 #[cfg(test)]
 mod tests {
@@ -779,6 +905,7 @@ mod tests {
             Frame::KIND,
             HeadAngles::KIND,
             EStopMsg::KIND,
+            JointTarget::KIND,
         ];
         let unique: std::collections::BTreeSet<u16> = kinds.iter().copied().collect();
         assert_eq!(unique.len(), kinds.len());

@@ -93,14 +93,11 @@ impl BusConfig {
 }
 
 /// The zenoh encoding of a message type: `application/octet-stream` with
-/// the schema `bgbg.<Type>.v<format>`, so tools can tell what a sample is.
+/// the schema `bgbg.<Type>.v<version>` (the type's [`Message::VERSION`]),
+/// so tools can tell what a sample is.
 #[must_use]
 pub fn encoding_of<M: Message>() -> Encoding {
-    Encoding::APPLICATION_OCTET_STREAM.with_schema(format!(
-        "{}.v{}",
-        M::NAME,
-        crate::codec::FORMAT_VERSION
-    ))
+    Encoding::APPLICATION_OCTET_STREAM.with_schema(format!("{}.v{}", M::NAME, M::VERSION))
 }
 
 /// Ask every queryable matching `key` (all of them, each reply kept: no

@@ -5,7 +5,7 @@
 use bus::codec::peek_kind;
 use bus::{
     decode, ComponentPoses, Detections, EStopMsg, Frame, HandStateMsg, HandTarget, HeadAngles,
-    JointStateMsg, Message, Progress, Stream, SubGoalMsg, WorldSnapshot,
+    JointStateMsg, JointTarget, Message, Progress, Stream, SubGoalMsg, WorldSnapshot,
 };
 use serde::Serialize;
 
@@ -26,6 +26,7 @@ macro_rules! by_kind {
             Some(HeadAngles::KIND) => Some($f::<HeadAngles>($bytes $(, $arg)*)),
             Some(ComponentPoses::KIND) => Some($f::<ComponentPoses>($bytes $(, $arg)*)),
             Some(EStopMsg::KIND) => Some($f::<EStopMsg>($bytes $(, $arg)*)),
+            Some(JointTarget::KIND) => Some($f::<JointTarget>($bytes $(, $arg)*)),
             _ => None,
         }
     };

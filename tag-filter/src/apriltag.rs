@@ -94,6 +94,37 @@ impl Family {
         Self::NAMES[i]
     }
 
+    /// The family's layout in bit cells: `(width_at_border, total_width)`,
+    /// the edge of the square whose outer corners the detector reports (the
+    /// "black square" a tag's `size` measures; for the reversed-border
+    /// families, tagStandard and tagCircle and tagCustom48h12, it is the
+    /// square between the white and the black border rings) and the edge of
+    /// the whole print. The values of the C library's family files
+    /// (`tf->width_at_border`, `tf->total_width` in `tag36h11.c` and the
+    /// others, apriltag 3.4.5 as vendored by `apriltag-sys` 0.4.0; checked
+    /// against the library's own families in a test).
+    #[must_use]
+    pub fn layout(self) -> (u32, u32) {
+        match self {
+            Family::Tag36h11 => (8, 10),
+            Family::Tag25h9 => (7, 9),
+            Family::Tag16h5 => (6, 8),
+            Family::TagStandard41h12 | Family::TagCircle21h7 => (5, 9),
+            Family::TagStandard52h13 | Family::TagCustom48h12 => (6, 10),
+            Family::TagCircle49h12 => (5, 11),
+        }
+    }
+
+    /// The whole print's edge over the black square's (`total_width /
+    /// width_at_border`, [`Family::layout`]): 10/8 for tag36h11, 9/5 for
+    /// tagStandard41h12. A tag of `size` m is `size · print_per_square()`
+    /// m across on paper, white border and any outer data ring included.
+    #[must_use]
+    pub fn print_per_square(self) -> f64 {
+        let (border, total) = self.layout();
+        f64::from(total) / f64::from(border)
+    }
+
     fn create(self) -> *mut sys::apriltag_family_t {
         // SAFETY: the constructors take no input and return a new family
         // (or null on allocation failure, checked by the caller).
@@ -536,6 +567,65 @@ mod tests {
             })
             .expect("blank image");
         assert!(none.is_empty());
+    }
+
+    #[test]
+    fn each_familys_layout_is_the_c_librarys() {
+        for family in Family::ALL {
+            let f = family.create();
+            assert!(!f.is_null(), "{family}");
+            // SAFETY: a live family, read and then destroyed once.
+            let (border, total) = unsafe {
+                let layout = ((*f).width_at_border, (*f).total_width);
+                family.destroy(f);
+                layout
+            };
+            let as_u32 = |v| u32::try_from(v).expect("a positive width");
+            let (border, total) = (as_u32(border), as_u32(total));
+            assert_eq!(family.layout(), (border, total), "{family}");
+            let bitmap = family.bitmap(0).expect("bitmap");
+            assert_eq!(bitmap.size, total as usize, "{family}");
+            assert_eq!(bitmap.edge_cells(), border as usize, "{family}");
+        }
+        assert!((Family::Tag36h11.print_per_square() - 1.25).abs() < 1e-12);
+        assert!((Family::TagStandard41h12.print_per_square() - 1.8).abs() < 1e-12);
+    }
+
+    #[test]
+    fn whether_a_camera_sees_a_tag_near_the_edge_depends_on_its_familys_print() {
+        use crate::camera::{sees_tag, sees_tag_of, Intrinsics};
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let k = Intrinsics::ideal(640, 480, 70.0);
+        let down = Isometry3::from_parts(
+            Translation3::new(0.0, 0.0, 1.5),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.0),
+        );
+        // A 33.6 mm black square at 1.5 m is about 10 px; its centre 7.5 px
+        // inside the 2-pixel margin at the right edge: tag36h11's print
+        // (10/8, 6.4 px each side) is inside it, tagStandard41h12's (9/5,
+        // 9.2 px) crosses it.
+        let size = 0.0336;
+        let u = f64::from(k.width) - 1.0 - crate::camera::VIEW_MARGIN_PX - 7.5;
+        let x = (u - k.cx) * 1.5 / k.fx;
+        let tag = Isometry3::translation(x, 0.0, 0.0);
+        assert!(sees_tag(&k, &down, &tag, size));
+        assert!(sees_tag_of(Family::Tag36h11, &k, &down, &tag, size));
+        assert!(!sees_tag_of(
+            Family::TagStandard41h12,
+            &k,
+            &down,
+            &tag,
+            size
+        ));
+        // Moved 4 px in, the larger print fits too.
+        let inside = Isometry3::translation(x - 4.0 * 1.5 / k.fx, 0.0, 0.0);
+        assert!(sees_tag_of(
+            Family::TagStandard41h12,
+            &k,
+            &down,
+            &inside,
+            size
+        ));
     }
 
     #[test]

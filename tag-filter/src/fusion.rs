@@ -95,6 +95,78 @@ pub fn fuse(
     ))
 }
 
+/// How well one estimate fits its image: what the filter judges it by.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fit {
+    /// RMS reprojection error of the pose, pixels (0: not known).
+    pub reprojection_px: f64,
+    /// [`crate::pose::Solutions::ambiguity`] of the pose (0: not known).
+    pub ambiguity: f64,
+    /// Whether the pose rests on which planar solution was taken: a tag
+    /// pose as a detector reports it, or a bundle solved without the table
+    /// prior whose choice only the fit made ([`crate::pose::Chosen::FitAmbiguous`]).
+    /// With the table prior roll and pitch are the table's, and the
+    /// ambiguity (which of two tilts) does not reach the pose.
+    pub ambiguity_counts: bool,
+}
+
+/// When an estimate is refused, and how its weight falls with its fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitLimits {
+    /// Refused beyond this RMS reprojection error, pixels.
+    pub max_reprojection_px: f64,
+    /// Refused at or beyond this ambiguity (when it counts).
+    pub max_ambiguity: f64,
+    /// The reprojection error at which the weight is halved, pixels.
+    pub scale_px: f64,
+}
+
+impl Default for FitLimits {
+    /// 3 px, 0.8 and 1 px: rendered tags fit to 0.03-0.3 px and a
+    /// calibrated real camera to a few tenths; a tag moved on its part, a
+    /// wrong lens model or a mis-detection fit by pixels.
+    fn default() -> Self {
+        Self {
+            max_reprojection_px: 3.0,
+            max_ambiguity: 0.8,
+            scale_px: 1.0,
+        }
+    }
+}
+
+/// What the filter does with an estimate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Verdict {
+    /// Used, with this weight ∈ (0, 1] ([`judge`]).
+    Use(f64),
+    /// Refused: it fits its corners worse than [`FitLimits::max_reprojection_px`].
+    PoorFit,
+    /// Refused: its two planar solutions fit about equally well and nothing
+    /// else chose between them.
+    Ambiguous,
+}
+
+/// Judge an estimate by its fit: refused when it fits poorly, or when it is
+/// ambiguous and that counts; else weighted
+/// `1 / (1 + (px / scale)²) · (1 − ambiguity)` (the second factor when the
+/// ambiguity counts), at least 0.01.
+#[must_use]
+pub fn judge(fit: &Fit, limits: &FitLimits) -> Verdict {
+    let px = fit.reprojection_px;
+    if px.is_nan() || px > limits.max_reprojection_px {
+        return Verdict::PoorFit;
+    }
+    if fit.ambiguity_counts && fit.ambiguity >= limits.max_ambiguity {
+        return Verdict::Ambiguous;
+    }
+    let scale = limits.scale_px.max(1e-9);
+    let mut weight = 1.0 / (1.0 + (px / scale).powi(2));
+    if fit.ambiguity_counts {
+        weight *= 1.0 - fit.ambiguity.clamp(0.0, 1.0);
+    }
+    Verdict::Use(weight.clamp(0.01, 1.0))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -128,6 +200,78 @@ mod tests {
         let (pose, used) = fuse(&all, &limits).expect("fused");
         assert_eq!(used, 3);
         assert!((pose.translation.vector.x - 0.1007).abs() < 1e-3);
+    }
+
+    #[test]
+    fn poor_fits_and_ambiguous_poses_are_refused_and_the_rest_weighted() {
+        let limits = FitLimits::default();
+        let fit = |px, ambiguity, counts| Fit {
+            reprojection_px: px,
+            ambiguity,
+            ambiguity_counts: counts,
+        };
+        assert_eq!(judge(&fit(0.0, 0.0, true), &limits), Verdict::Use(1.0));
+        assert_eq!(judge(&fit(1.0, 0.0, true), &limits), Verdict::Use(0.5));
+        assert_eq!(judge(&fit(3.5, 0.0, true), &limits), Verdict::PoorFit);
+        assert_eq!(judge(&fit(f64::NAN, 0.0, true), &limits), Verdict::PoorFit);
+        assert_eq!(judge(&fit(0.0, 0.9, true), &limits), Verdict::Ambiguous);
+        // With the table prior the ambiguity does not reach the pose.
+        assert_eq!(judge(&fit(0.0, 0.9, false), &limits), Verdict::Use(1.0));
+        let Verdict::Use(w) = judge(&fit(1.0, 0.5, true), &limits) else {
+            panic!("used");
+        };
+        assert!((w - 0.25).abs() < 1e-12);
+    }
+
+    /// Corners of a 2 cm tag, 1 m in front of a camera with f = 600 px (12
+    /// px across), turned `tilt` about x, the first moved by `noise` px
+    /// along both axes (what no pose explains).
+    fn tiny_tag(tilt: f64, noise: f64) -> crate::pose::Solutions {
+        use crate::pose::{solve, tag_corners, Correspondence};
+        let pose = Isometry3::from_parts(
+            Translation3::new(0.05, -0.03, 1.0),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI + tilt, 0.0, 0.3),
+        );
+        let f = 600.0;
+        let signs = [[1.0, 1.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]];
+        let points: Vec<Correspondence> = tag_corners(0.02)
+            .iter()
+            .zip(signs)
+            .map(|(c, [su, sv])| {
+                let p = pose * c;
+                Correspondence {
+                    object: *c,
+                    image: nalgebra::Vector2::new(
+                        p.x / p.z + su * noise / f,
+                        p.y / p.z + sv * noise / f,
+                    ),
+                }
+            })
+            .collect();
+        solve(&points, &[]).expect("solved")
+    }
+
+    #[test]
+    fn a_tiny_tag_facing_the_camera_is_flagged_ambiguous_and_a_tilted_one_is_not() {
+        let limits = FitLimits::default();
+        let facing = tiny_tag(0.0, 0.3);
+        assert!(facing.second.is_some());
+        let a = facing.ambiguity();
+        assert!(a >= limits.max_ambiguity, "ambiguity {a}");
+        let as_reported = Fit {
+            reprojection_px: 0.2,
+            ambiguity: a,
+            ambiguity_counts: true,
+        };
+        assert_eq!(judge(&as_reported, &limits), Verdict::Ambiguous);
+        // Tilted 50°, the same noise: the fit decides, and the pose is used.
+        let tilted = tiny_tag(50f64.to_radians(), 0.3).ambiguity();
+        assert!(tilted < limits.max_ambiguity / 2.0, "ambiguity {tilted}");
+        let reported = Fit {
+            ambiguity: tilted,
+            ..as_reported
+        };
+        assert!(matches!(judge(&reported, &limits), Verdict::Use(_)));
     }
 
     #[test]

@@ -20,7 +20,13 @@
 //!    ([`crate::rest::support_prior`]);
 //! 4. per frame and component: the consistent estimates fused
 //!    ([`crate::fusion::fuse`]) and fed to the component's α-β filter
-//!    ([`crate::filter`]);
+//!    ([`crate::filter`]), at the gains for the camera's own measured frame
+//!    interval, weighted by the estimates' fit and behind the outlier gate;
+//!    estimates that fit poorly or are ambiguous are refused first
+//!    ([`crate::fusion::judge`]), and in a frame tags below the decision
+//!    margin floor and tags of a bundle that disagree with the others
+//!    ([`crate::bundle::Consensus`]) are left out (docs/perception.md,
+//!    "Estimates that know when they are wrong");
 //! 5. every component seen so far, filtered, flagged stale when not seen for
 //!    the staleness limit.
 
@@ -31,12 +37,12 @@ use nalgebra::Isometry3;
 use world_state::{CameraSpec, ComponentId, Scenario};
 
 use crate::apriltag::{DetectError, Detector, DetectorConfig, Family, GreyView};
-use crate::bundle::{estimate, BundleError, TablePrior, TagModel};
+use crate::bundle::{estimate_with, BundleError, Consensus, Rules, TablePrior, TagModel};
 use crate::camera::{frame_camera_pose, Intrinsics};
 use crate::detect::reject_duplicates;
-use crate::filter::{AlphaBeta, Gains};
-use crate::fusion::{component_from_tag, fuse, Consistency};
-use crate::pose::Choice;
+use crate::filter::{AlphaBeta, Gains, Gate, Update};
+use crate::fusion::{component_from_tag, fuse, judge, Consistency, Fit, FitLimits, Verdict};
+use crate::pose::{Choice, Chosen};
 use crate::rest::{support_prior, Holds};
 use crate::track::{detect_in, merge, tag_regions, Schedule};
 
@@ -52,6 +58,10 @@ pub struct Settings {
     pub max_angle_error_deg: f64,
     /// Detector decimation for camera frames, ≥ 1 (`--decimate`).
     pub decimate: f32,
+    /// The AprilTag library's worker threads, 1 to 64 (`--threads`).
+    /// Measured here, two threads did not pay on two loaded cores
+    /// (`docs/benchmarks.md`, "Perception latency").
+    pub threads: u16,
     /// Detect only around the tags of components whose pose is known, and
     /// in whole frames now and then (`--track`).
     pub track: bool,
@@ -66,8 +76,32 @@ pub struct Settings {
     pub held_margin: f64,
     /// The nominal period of a camera's frames the filter's gains are meant
     /// for, s of wall-clock time (the scenario's camera rate at the cell's
-    /// speed).
+    /// speed), until a camera's own interval has been measured from its
+    /// stamps.
     pub frame_period_s: f64,
+    /// Tags detected in a frame with a lower decision margin are left out
+    /// (`--min-decision-margin`).
+    pub min_decision_margin: f64,
+    /// Estimates whose RMS reprojection error is larger are refused, pixels
+    /// (`--max-reprojection-px`).
+    pub max_reprojection_px: f64,
+    /// Estimates at least this ambiguous are refused when nothing but the
+    /// fit chose their planar solution (`--max-ambiguity`).
+    pub max_ambiguity: f64,
+    /// A bundle's tags whose centres' distance differs from the model's by
+    /// more are dropped before the joint solve, m
+    /// (`--bundle-max-distance-error`).
+    pub bundle_max_distance_error: f64,
+    /// The same for the angle between tags' rotations of their component,
+    /// degrees (`--bundle-max-angle-error-deg`).
+    pub bundle_max_angle_error_deg: f64,
+    /// The filter's outlier gate on position, m (`--gate-position`).
+    pub gate_position: f64,
+    /// The gate on yaw, degrees (`--gate-yaw-deg`).
+    pub gate_yaw_deg: f64,
+    /// Gate rejections in a row after which a component's filter starts
+    /// again at the measurement; 0: no gate (`--gate-reinit-after`).
+    pub gate_reinit_after: u32,
 }
 
 impl Default for Settings {
@@ -77,14 +111,30 @@ impl Default for Settings {
             max_position_error: 0.02,
             max_angle_error_deg: 5.0,
             decimate: 2.0,
+            threads: 1,
             track: false,
             full_frame_every: 5,
             track_margin: 0.03,
             held_margin: 0.12,
             frame_period_s: 1.0 / 30.0,
+            min_decision_margin: MIN_DECISION_MARGIN,
+            max_reprojection_px: FitLimits::default().max_reprojection_px,
+            max_ambiguity: FitLimits::default().max_ambiguity,
+            bundle_max_distance_error: Consensus::default().max_distance_error,
+            bundle_max_angle_error_deg: Consensus::default().max_angle_error.to_degrees(),
+            gate_position: Gate::default().max_position,
+            gate_yaw_deg: Gate::default().max_yaw.to_degrees(),
+            gate_reinit_after: Gate::default().reinit_after,
         }
     }
 }
+
+/// The default decision-margin floor (`--min-decision-margin`): the C
+/// library's margin is the mean distance of the decoded bits' grey from the
+/// threshold (grey levels); the tags of the renders and photographs
+/// measured in docs/perception.md decode far above it, a false decode of
+/// texture is near 0.
+pub const MIN_DECISION_MARGIN: f64 = 10.0;
 
 /// Why the filter cannot start: a bad flag, a camera or the detector.
 #[derive(Debug, thiserror::Error)]
@@ -164,6 +214,56 @@ impl Settings {
                 "is not a decimation (≥ 1, 1 = full resolution)",
             ));
         }
+        if !(1..=64).contains(&self.threads) {
+            return Err(flag(
+                "threads",
+                &self.threads,
+                "is not a worker thread count (1 to 64)",
+            ));
+        }
+        for (name, value, why) in [
+            (
+                "min-decision-margin",
+                self.min_decision_margin,
+                "is not a decision margin (≥ 0)",
+            ),
+            (
+                "max-reprojection-px",
+                self.max_reprojection_px,
+                "is not an error in pixels (≥ 0)",
+            ),
+            (
+                "bundle-max-distance-error",
+                self.bundle_max_distance_error,
+                "is not a distance in metres",
+            ),
+            (
+                "bundle-max-angle-error-deg",
+                self.bundle_max_angle_error_deg,
+                "is not an angle in degrees (≥ 0)",
+            ),
+            (
+                "gate-position",
+                self.gate_position,
+                "is not a distance in metres",
+            ),
+            (
+                "gate-yaw-deg",
+                self.gate_yaw_deg,
+                "is not an angle in degrees (≥ 0)",
+            ),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(flag(name, &value, why));
+            }
+        }
+        if !(self.max_ambiguity.is_finite() && (0.0..=1.0).contains(&self.max_ambiguity)) {
+            return Err(flag(
+                "max-ambiguity",
+                &self.max_ambiguity,
+                "is not an ambiguity ratio (0 to 1)",
+            ));
+        }
         if !(self.frame_period_s.is_finite() && self.frame_period_s > 0.0) {
             // From the scenario's camera rate and `--speed`, both checked
             // where they are read: not reached from the command line.
@@ -204,7 +304,12 @@ pub struct Output {
     /// `bad_frames` (a frame whose size is not its camera's, or whose pixels
     /// are not its size), `whole_frames`, `tracked_frames`,
     /// `duplicated_tag`, `frames_detected`, `tags_detected`,
-    /// `resting_estimates`, `unsolved_component`, `rejected_tag`.
+    /// `resting_estimates`, `unsolved_component`, `rejected_tag`, and the
+    /// estimates refused for their quality: `below_decision_margin` (tags
+    /// of a frame), `rejected_poor_fit`, `rejected_ambiguous`,
+    /// `bundle_tags_dropped` (tags of a bundle disagreeing with the others),
+    /// `gate_rejections` and `gate_reinitialised` (the filter's outlier
+    /// gate).
     pub counts: BTreeMap<&'static str, u64>,
     /// Errors of this step, oldest first (the status keeps the last).
     pub errors: Vec<String>,
@@ -251,8 +356,18 @@ struct Camera {
     intrinsics: Intrinsics,
 }
 
-/// One frame's estimates of each component's pose, weighted.
-type Estimates = BTreeMap<ComponentId, Vec<(Isometry3<f64>, f64)>>;
+/// One estimate of a component's pose: the pose, its weight among the
+/// frame's estimates of the component, and its quality weight ∈ (0, 1]
+/// ([`judge`]) for the filter.
+#[derive(Debug, Clone, Copy)]
+struct Measured {
+    pose: Isometry3<f64>,
+    weight: f64,
+    quality: f64,
+}
+
+/// One frame's estimates of each component's pose.
+type Estimates = BTreeMap<ComponentId, Vec<Measured>>;
 
 /// The tag filter: its settings, the scenario's cameras and tags, and what
 /// it has perceived so far.
@@ -267,13 +382,15 @@ pub struct Perception {
     tags: HashMap<u32, (ComponentId, Isometry3<f64>)>,
     limits: Consistency,
     gains: Gains,
+    fit: FitLimits,
+    rules: Rules,
+    gate: Option<Gate>,
     stale_us: u64,
-    choice: Choice,
     detector: Detector,
     holds: Holds,
     schedule: Schedule,
-    /// Per camera: its last frame's stamp and its smoothed frame interval,
-    /// µs.
+    /// Per camera: its last frame's (or detections') stamp and its smoothed
+    /// interval, µs.
     frame_interval_us: HashMap<String, (u64, f64)>,
     /// Per camera: the highest frame number seen.
     last_frame: HashMap<String, u64>,
@@ -348,6 +465,7 @@ impl Perception {
             &[Family::Tag36h11],
             DetectorConfig {
                 quad_decimate: settings.decimate,
+                threads: settings.threads,
                 ..DetectorConfig::default()
             },
         )?;
@@ -362,8 +480,24 @@ impl Perception {
                 period_s: settings.frame_period_s,
                 ..Gains::default()
             },
+            fit: FitLimits {
+                max_reprojection_px: settings.max_reprojection_px,
+                max_ambiguity: settings.max_ambiguity,
+                ..FitLimits::default()
+            },
+            rules: Rules {
+                choice: Choice::default(),
+                consensus: Consensus {
+                    max_distance_error: settings.bundle_max_distance_error,
+                    max_angle_error: settings.bundle_max_angle_error_deg.to_radians(),
+                },
+            },
+            gate: (settings.gate_reinit_after > 0).then(|| Gate {
+                max_position: settings.gate_position,
+                max_yaw: settings.gate_yaw_deg.to_radians(),
+                reinit_after: settings.gate_reinit_after,
+            }),
             stale_us: scenario.runtime.perception_stale_ms.saturating_mul(1000),
-            choice: Choice::default(),
             detector,
             holds: Holds::default(),
             schedule: Schedule::new(settings.full_frame_every),
@@ -397,12 +531,13 @@ impl Perception {
     /// their staleness are as of then, not of when the input arrived.
     pub fn step(&mut self, input: Input, now_us: impl FnOnce() -> u64) -> Output {
         let mut out = Output::default();
-        // Estimates per frame: (stamp, the camera when the filter detected
-        // the frame itself, per component [(pose, weight)]).
-        let mut frames: Vec<(u64, Option<String>, Estimates)> = Vec::new();
+        // Estimates per frame: (stamp, its camera, whether the filter
+        // detected the frame itself, per component its estimates).
+        let mut frames: Vec<(u64, String, bool, Estimates)> = Vec::new();
         for (camera, detections) in &input.detections {
             if let Some(estimates) = self.estimates_of_detections(camera, detections, &mut out) {
-                frames.push((detections.stamp_us, None, estimates));
+                self.note_interval(camera, detections.stamp_us);
+                frames.push((detections.stamp_us, camera.clone(), false, estimates));
             }
         }
         for snapshot in &input.snapshots {
@@ -417,11 +552,11 @@ impl Perception {
         }
         for (camera, frame) in latest {
             if let Some(estimates) = self.estimates_of_frame(&camera, &frame, &mut out) {
-                frames.push((frame.stamp_us, Some(camera), estimates));
+                frames.push((frame.stamp_us, camera, true, estimates));
             }
         }
-        for (stamp_us, camera, estimates) in frames {
-            self.filter(stamp_us, camera.as_ref(), &estimates, &mut out);
+        for (stamp_us, camera, detected, estimates) in frames {
+            self.filter(stamp_us, &camera, detected, &estimates, &mut out);
         }
         out.poses = self.poses(now_us());
         out
@@ -447,12 +582,73 @@ impl Perception {
             let Ok(in_camera) = tag.pose.to_isometry("tag") else {
                 continue;
             };
-            estimates.entry(*component).or_default().push((
-                component_from_tag(&camera.spec.pose, &in_camera, offset),
-                tag.quality.max(1e-3),
-            ));
+            // A detector's tag pose is one of its two planar solutions: the
+            // ambiguity counts.
+            let fit = Fit {
+                reprojection_px: tag.reprojection_px,
+                ambiguity: tag.ambiguity,
+                ambiguity_counts: true,
+            };
+            let Some(quality) = self.verdict(&fit, out) else {
+                continue;
+            };
+            estimates.entry(*component).or_default().push(Measured {
+                pose: component_from_tag(&camera.spec.pose, &in_camera, offset),
+                weight: tag.quality.max(1e-3) * quality,
+                quality,
+            });
         }
         Some(estimates)
+    }
+
+    /// An estimate's quality weight, or `None` (counted) when it is
+    /// refused.
+    fn verdict(&self, fit: &Fit, out: &mut Output) -> Option<f64> {
+        match judge(fit, &self.fit) {
+            Verdict::Use(w) => Some(w),
+            Verdict::PoorFit => {
+                out.add("rejected_poor_fit", 1);
+                None
+            }
+            Verdict::Ambiguous => {
+                out.add("rejected_ambiguous", 1);
+                None
+            }
+        }
+    }
+
+    /// A camera's smoothed interval between frames (or detections), from
+    /// their stamps.
+    fn note_interval(&mut self, name: &str, stamp_us: u64) {
+        let interval = self
+            .frame_interval_us
+            .entry(name.to_owned())
+            .or_insert((stamp_us, 0.0));
+        if stamp_us > interval.0 {
+            #[allow(clippy::cast_precision_loss)]
+            let dt = (stamp_us - interval.0) as f64;
+            interval.1 = if interval.1 > 0.0 {
+                0.8 * interval.1 + 0.2 * dt
+            } else {
+                dt
+            };
+            interval.0 = stamp_us;
+        }
+    }
+
+    /// The gains for a measurement of `camera`: for its measured frame
+    /// interval once it has one (clamped to 1 ms – 10 s), else the nominal
+    /// period.
+    fn gains_of(&self, camera: &str) -> Gains {
+        let measured = self
+            .frame_interval_us
+            .get(camera)
+            .map(|(_, dt)| *dt / 1e6)
+            .filter(|dt| *dt > 0.0);
+        Gains {
+            period_s: measured.map_or(self.gains.period_s, |dt| dt.clamp(1e-3, 10.0)),
+            ..self.gains
+        }
     }
 
     /// Estimates of the components from one camera frame: its tags
@@ -472,20 +668,7 @@ impl Perception {
         );
         *last = (*last).max(frame.seq);
         // The camera's frame interval (smoothed), from its stamps.
-        let interval = self
-            .frame_interval_us
-            .entry(name.to_owned())
-            .or_insert((frame.stamp_us, 0.0));
-        if frame.stamp_us > interval.0 {
-            #[allow(clippy::cast_precision_loss)]
-            let dt = (frame.stamp_us - interval.0) as f64;
-            interval.1 = if interval.1 > 0.0 {
-                0.8 * interval.1 + 0.2 * dt
-            } else {
-                dt
-            };
-            interval.0 = frame.stamp_us;
-        }
+        self.note_interval(name, frame.stamp_us);
         let Some(Camera { spec, intrinsics }) = self.cameras.get(name) else {
             out.add("unknown_camera", 1);
             return None;
@@ -577,6 +760,11 @@ impl Perception {
         out.add("duplicated_tag", rejected.len());
         out.add("frames_detected", 1);
         out.add("tags_detected", found.len());
+        let floor = self.settings.min_decision_margin;
+        let (found, doubtful): (Vec<_>, Vec<_>) = found
+            .into_iter()
+            .partition(|d| f64::from(d.decision_margin) >= floor);
+        out.add("below_decision_margin", doubtful.len());
         let mut estimates = Estimates::new();
         for (c, model) in self.models.iter().enumerate() {
             if model.is_empty() {
@@ -598,21 +786,36 @@ impl Perception {
             } else {
                 TablePrior::Flat
             };
-            match estimate(
+            let free = prior == TablePrior::Free;
+            match estimate_with(
                 model,
                 &found,
                 intrinsics,
                 &camera_in_table,
                 now_poses[c].as_ref(),
                 prior,
-                &self.choice,
+                &self.rules,
             ) {
                 Ok(e) => {
+                    out.add("bundle_tags_dropped", e.dropped.len());
+                    let fit = Fit {
+                        reprojection_px: e.reprojection_px,
+                        ambiguity: e.ambiguity,
+                        ambiguity_counts: free && e.chosen == Chosen::FitAmbiguous,
+                    };
+                    let Some(quality) = self.verdict(&fit, out) else {
+                        continue;
+                    };
                     let id = ComponentId(u16::try_from(c).unwrap_or(u16::MAX));
-                    // Weight: tags seen, less for a poor fit.
+                    // Weight among the frame's estimates: tags seen, times
+                    // the fit's.
                     #[allow(clippy::cast_precision_loss)]
-                    let weight = e.tags_seen as f64 / (1.0 + e.reprojection_px);
-                    estimates.entry(id).or_default().push((e.pose, weight));
+                    let weight = e.tags_seen as f64 * quality;
+                    estimates.entry(id).or_default().push(Measured {
+                        pose: e.pose,
+                        weight,
+                        quality,
+                    });
                 }
                 Err(BundleError::NotSeen) => {}
                 Err(_) => out.add("unsolved_component", 1),
@@ -624,33 +827,62 @@ impl Perception {
     /// One frame's estimates into the components' filters: per component
     /// (in id order: the filters' state must not depend on hash order) the
     /// consistent estimates fused, the fused pose filtered.
+    ///
+    /// The filter's gains are for `camera`'s measured interval; its weight
+    /// is the best quality among the estimates fused; a measurement outside
+    /// the outlier gate is refused (not seen) unless world-state said a hand
+    /// held the part since its last accepted one (a hand moves parts).
     fn filter(
         &mut self,
         stamp_us: u64,
-        camera: Option<&String>,
+        camera: &str,
+        detected: bool,
         estimates: &Estimates,
         out: &mut Output,
     ) {
+        let gains = self.gains_of(camera);
         for (id, estimates) in estimates {
-            let Some((pose, used)) = fuse(estimates, &self.limits) else {
+            let weighted: Vec<(Isometry3<f64>, f64)> =
+                estimates.iter().map(|m| (m.pose, m.weight)).collect();
+            let Some((pose, used)) = fuse(&weighted, &self.limits) else {
                 continue;
             };
             out.add("rejected_tag", estimates.len() - used);
+            let quality = estimates
+                .iter()
+                .filter(|m| {
+                    (m.pose.translation.vector - pose.translation.vector).norm()
+                        <= self.limits.max_position_error
+                        && m.pose.rotation.angle_to(&pose.rotation) <= self.limits.max_angle_error
+                })
+                .map(|m| m.quality)
+                .fold(0.0, f64::max);
             let i = usize::from(id.0);
             let Some(slot) = self.filters.get_mut(i) else {
                 continue;
             };
-            if let Some(by) = self.seen_by.get_mut(i) {
-                *by = camera.cloned();
-            }
             #[allow(clippy::cast_precision_loss)]
             let t = stamp_us as f64 / 1e6;
             match slot {
                 Some((f, seen)) => {
-                    f.update(&pose, t, &self.gains);
+                    let gate = self.gate.filter(|_| !self.holds.held_since(i, *seen));
+                    match f.update_gated(&pose, t, &gains, quality, gate.as_ref()) {
+                        Update::Rejected => {
+                            out.add("gate_rejections", 1);
+                            continue;
+                        }
+                        Update::Reinitialised => {
+                            out.add("gate_rejections", 1);
+                            out.add("gate_reinitialised", 1);
+                        }
+                        Update::Accepted | Update::Ignored => {}
+                    }
                     *seen = (*seen).max(stamp_us);
                 }
                 None => *slot = Some((AlphaBeta::new(&pose, t), stamp_us)),
+            }
+            if let Some(by) = self.seen_by.get_mut(i) {
+                *by = detected.then(|| camera.to_owned());
             }
         }
     }
@@ -702,6 +934,7 @@ impl Perception {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::apriltag::{Detector, DetectorConfig};
     use crate::images::Grey;
     use crate::render::{RenderOptions, Renderer, TableScene};
     use bus::{SnapshotComponent, TagDetection};
@@ -1006,6 +1239,8 @@ max = [1.6, 1.8, 0.6]
                 &(s.perception.cameras[camera].pose.inverse() * at * tag.offset),
             ),
             quality: 40.0,
+            reprojection_px: 0.0,
+            ambiguity: 0.0,
         };
         let off = table_pose(0.12, -0.01, 0.02, 0.3);
         let detections = |camera: &str, stamp_us, tags| {
@@ -1061,6 +1296,427 @@ max = [1.6, 1.8, 0.6]
             pose.translation.vector.x
         );
         assert_eq!(c.last_seen_us, T0 + 40_000);
+    }
+
+    /// What camera `camera` of `s` reports of the block at `at`, with its
+    /// fit.
+    fn seen_with(
+        s: &Scenario,
+        camera: usize,
+        at: &Isometry3<f64>,
+        reprojection_px: f64,
+        ambiguity: f64,
+    ) -> TagDetection {
+        let tag = &s.perception.tags[0];
+        TagDetection {
+            tag_id: tag.id,
+            pose: WirePose::from_isometry(
+                &(s.perception.cameras[camera].pose.inverse() * at * tag.offset),
+            ),
+            quality: 40.0,
+            reprojection_px,
+            ambiguity,
+        }
+    }
+
+    fn detected(camera: &str, stamp_us: u64, tags: Vec<TagDetection>) -> Input {
+        Input {
+            detections: vec![(
+                camera.to_owned(),
+                Detections {
+                    seq: 1,
+                    stamp_us,
+                    tags,
+                },
+            )],
+            ..Input::default()
+        }
+    }
+
+    fn x_of(out: &Output) -> f64 {
+        let (c, _, _) = only(out, &truth());
+        c.pose
+            .to_isometry("pose")
+            .expect("pose")
+            .translation
+            .vector
+            .x
+    }
+
+    #[test]
+    fn poorly_fitting_and_ambiguous_tag_poses_are_refused_and_counted() {
+        let s = scenario();
+        let mut p = perception(&s, settings());
+        let out = p.step(
+            detected(
+                "top",
+                T0,
+                vec![
+                    seen_with(&s, TOP, &truth(), 4.0, 0.0),
+                    seen_with(&s, TOP, &truth(), 0.2, 0.95),
+                ],
+            ),
+            || T0,
+        );
+        assert_eq!(out.count("rejected_poor_fit"), 1);
+        assert_eq!(out.count("rejected_ambiguous"), 1);
+        assert_eq!(out.poses, None, "nothing usable");
+        let out = p.step(
+            detected("top", T0 + 1, vec![seen_with(&s, TOP, &truth(), 0.2, 0.1)]),
+            || T0 + 1,
+        );
+        assert_eq!(
+            out.count("rejected_poor_fit") + out.count("rejected_ambiguous"),
+            0
+        );
+        assert!(out.poses.is_some());
+    }
+
+    #[test]
+    fn a_down_weighted_pose_moves_the_filter_less() {
+        let s = scenario();
+        let step_to = |px: f64| {
+            let mut p = perception(
+                &s,
+                Settings {
+                    frame_period_s: 0.04,
+                    ..settings()
+                },
+            );
+            p.step(
+                detected("top", T0, vec![seen_with(&s, TOP, &truth(), 0.0, 0.0)]),
+                || T0,
+            );
+            let moved = table_pose(0.03, -0.01, 0.02, 0.3);
+            x_of(&p.step(
+                detected(
+                    "side",
+                    T0 + 40_000,
+                    vec![seen_with(&s, SIDE, &moved, px, 0.0)],
+                ),
+                || T0 + 40_000,
+            ))
+        };
+        let x0 = truth().translation.vector.x;
+        assert!((step_to(0.0) - (x0 + 0.005)).abs() < 1e-6, "α = 0.5");
+        // 2 px: weight 1/5, 1 − 0.5^0.2 of the way.
+        let expected = x0 + 0.01 * (1.0 - 0.5f64.powf(0.2));
+        assert!((step_to(2.0) - expected).abs() < 1e-6, "{}", step_to(2.0));
+    }
+
+    #[test]
+    fn the_filter_smooths_at_the_cameras_measured_rate() {
+        // Detections twice a second while the nominal period is 1/30 s: the
+        // gains are for the camera's half second, so a 10 mm step moves the
+        // filter half way (with the nominal period, α(0.5 s) ≈ 1).
+        let s = scenario();
+        let mut p = perception(&s, settings());
+        for k in 0..3 {
+            let stamp = T0 + k * 500_000;
+            p.step(
+                detected("top", stamp, vec![seen_with(&s, TOP, &truth(), 0.0, 0.0)]),
+                || stamp,
+            );
+        }
+        let moved = table_pose(0.03, -0.01, 0.02, 0.3);
+        let stamp = T0 + 1_500_000;
+        let x = x_of(&p.step(
+            detected("top", stamp, vec![seen_with(&s, TOP, &moved, 0.0, 0.0)]),
+            || stamp,
+        ));
+        let expected = truth().translation.vector.x + 0.005;
+        assert!((x - expected).abs() < 1e-6, "x {x}, expected {expected}");
+    }
+
+    #[test]
+    fn the_gate_refuses_a_jump_re_initialises_after_three_and_lets_a_held_part_move() {
+        let s = scenario();
+        let settings = Settings {
+            frame_period_s: 0.04,
+            ..settings()
+        };
+        let mut p = perception(&s, settings);
+        let jumped = table_pose(0.12, -0.01, 0.02, 0.3);
+        let at = |k: u64| T0 + k * 40_000;
+        for k in 0..5 {
+            p.step(
+                detected("top", at(k), vec![seen_with(&s, TOP, &truth(), 0.0, 0.0)]),
+                || at(k),
+            );
+        }
+        let x0 = truth().translation.vector.x;
+        for k in 5..7 {
+            let out = p.step(
+                detected("top", at(k), vec![seen_with(&s, TOP, &jumped, 0.0, 0.0)]),
+                || at(k),
+            );
+            assert_eq!(out.count("gate_rejections"), 1);
+            assert!((x_of(&out) - x0).abs() < 1e-9, "unmoved");
+            let (c, _, _) = only(&out, &truth());
+            assert_eq!(c.last_seen_us, at(4), "a refused pose is not a sighting");
+        }
+        let out = p.step(
+            detected("top", at(7), vec![seen_with(&s, TOP, &jumped, 0.0, 0.0)]),
+            || at(7),
+        );
+        assert_eq!(out.count("gate_reinitialised"), 1);
+        assert!((x_of(&out) - 0.12).abs() < 1e-9, "started again there");
+        // A part a hand held since its last estimate is not gated.
+        let snapshot = WorldSnapshot {
+            seq: 1,
+            stamp_us: at(8),
+            components: vec![SnapshotComponent {
+                id: 0,
+                pose: WirePose::from_isometry(&jumped),
+                goal: WirePose::from_isometry(&s.components[0].goal),
+                goal_loss: 0.0,
+                placed: false,
+                held_by: Some(0),
+                stale: false,
+            }],
+        };
+        let mut input = detected("top", at(9), vec![seen_with(&s, TOP, &truth(), 0.0, 0.0)]);
+        input.snapshots.push(snapshot);
+        let out = p.step(input, || at(9));
+        assert_eq!(out.count("gate_rejections"), 0);
+        assert!(x_of(&out) < 0.12 - 0.01, "moved toward it: {}", x_of(&out));
+        // No gate at all with --gate-reinit-after 0.
+        let mut p = perception(
+            &s,
+            Settings {
+                gate_reinit_after: 0,
+                ..settings
+            },
+        );
+        p.step(
+            detected("top", at(0), vec![seen_with(&s, TOP, &truth(), 0.0, 0.0)]),
+            || at(0),
+        );
+        let out = p.step(
+            detected("top", at(1), vec![seen_with(&s, TOP, &jumped, 0.0, 0.0)]),
+            || at(1),
+        );
+        assert_eq!(out.count("gate_rejections"), 0);
+    }
+
+    #[test]
+    fn tags_below_the_decision_margin_floor_are_left_out_of_a_frame() {
+        let s = scenario();
+        let image = render(&s, TOP, &truth(), [0.0, 0.0]);
+        let solve = |floor| {
+            let mut p = perception(
+                &s,
+                Settings {
+                    min_decision_margin: floor,
+                    ..settings()
+                },
+            );
+            p.step(frames(vec![("top", frame(&image, 1, T0, None))]), || T0)
+        };
+        let out = solve(MIN_DECISION_MARGIN);
+        assert_eq!(out.count("below_decision_margin"), 0);
+        assert!(out.poses.is_some());
+        // A floor above any grey level's difference from the threshold.
+        let out = solve(256.0);
+        assert_eq!(out.count("tags_detected"), 1);
+        assert_eq!(out.count("below_decision_margin"), 1);
+        assert_eq!(out.poses, None);
+    }
+
+    /// A beam with three tags on its top face, seen by `top`; `render`ed
+    /// with its middle tag 4 cm off its place.
+    const BEAM: &str = r#"
+[scenario]
+name = "beam"
+steps = 1
+
+[[perception.camera]]
+name = "top"
+pose = [0.0, 0.0, 0.6, 180.0, 0.0, 0.0]
+width = 640
+height = 480
+hfov_deg = 60.0
+
+[[perception.tag]]
+id = 1
+component = "beam"
+offset = [-0.12, 0.0, 0.02, 0.0]
+size = 0.032
+
+[[perception.tag]]
+id = 2
+component = "beam"
+offset = [0.0, 0.0, 0.02, 0.0]
+size = 0.032
+
+[[perception.tag]]
+id = 3
+component = "beam"
+offset = [0.12, 0.0, 0.02, 0.0]
+size = 0.032
+
+[[component]]
+name = "beam"
+kind = "beam"
+size = [0.3, 0.04, 0.04]
+goal = [0.0, 0.0, 0.02, 0.0]
+
+[[arm]]
+name = "left"
+home = [-0.6, 0.0, 0.3, 0.0]
+[arm.workspace]
+min = [-1.6, -1.2, 0.0]
+max = [1.6, 1.8, 0.6]
+"#;
+
+    #[test]
+    fn a_tag_stuck_off_its_place_is_dropped_from_the_bundle_and_counted() {
+        let s = Scenario::parse(BEAM, "beam test").expect("scenario");
+        let at = table_pose(0.01, 0.02, 0.02, 0.2);
+        let render_with = |shift: f64| {
+            let spec = &s.perception.cameras[0];
+            let scene = TableScene {
+                parts: vec![(at, s.components[0].size)],
+                tags: s
+                    .perception
+                    .tags
+                    .iter()
+                    .map(|t| {
+                        let bitmap = Family::Tag36h11.bitmap(t.id).expect("bitmap");
+                        let off = if t.id == 2 { shift } else { 0.0 };
+                        (
+                            bitmap,
+                            t.size,
+                            at * Isometry3::translation(off, 0.0, 0.0) * t.offset,
+                        )
+                    })
+                    .collect(),
+                hands: Vec::new(),
+            };
+            let lens = Intrinsics::of_camera(spec).expect("intrinsics");
+            Renderer::new(&lens, 1).render(&scene.quads(&spec.pose), &RenderOptions::default())
+        };
+        let solve = |image: &Grey| {
+            let mut p = perception(&s, settings());
+            p.step(frames(vec![("top", frame(image, 1, T0, None))]), || T0)
+        };
+        let out = solve(&render_with(0.0));
+        assert_eq!(out.count("tags_detected"), 3);
+        assert_eq!(out.count("bundle_tags_dropped"), 0);
+        let out = solve(&render_with(0.04));
+        assert_eq!(out.count("tags_detected"), 3);
+        assert_eq!(out.count("bundle_tags_dropped"), 1);
+        let (_, dp, dyaw) = only(&out, &at);
+        assert!(dp < 0.003, "{dp} m off");
+        assert!(dyaw < 0.5, "{dyaw}° off");
+    }
+
+    /// The measurement docs/perception.md quotes ("Estimates that know when
+    /// they are wrong"): 24 renders of the three-tag beam at poses across
+    /// the view, the middle tag stuck 4 cm off its place in every other
+    /// one, each frame solved by a fresh filter with the default settings.
+    /// Run with `--nocapture` for the counts.
+    #[test]
+    fn over_24_renders_a_displaced_tag_is_dropped_every_time_and_no_good_one_is() {
+        let s = Scenario::parse(BEAM, "beam test").expect("scenario");
+        let spec = &s.perception.cameras[0];
+        let lens = Intrinsics::of_camera(spec).expect("intrinsics");
+        let mut detector = Detector::new(
+            &[Family::Tag36h11],
+            DetectorConfig {
+                quad_decimate: 1.0,
+                ..DetectorConfig::default()
+            },
+        )
+        .expect("detector");
+        let (mut dropped, mut kept_wrongly, mut refused) = (0, 0, 0);
+        let (mut loose_refused, mut loose_worst_mm) = (0, 0.0f64);
+        let (mut worst_mm, mut worst_deg, mut min_margin) = (0.0f64, 0.0f64, f32::INFINITY);
+        for k in 0..24u32 {
+            let t = f64::from(k);
+            let at = table_pose(
+                0.07 * (0.9 * t).sin(),
+                0.05 * (1.3 * t).cos(),
+                0.02,
+                0.45 * t,
+            );
+            let shift = if k % 2 == 1 { 0.04 } else { 0.0 };
+            let scene = TableScene {
+                parts: vec![(at, s.components[0].size)],
+                tags: s
+                    .perception
+                    .tags
+                    .iter()
+                    .map(|tag| {
+                        let bitmap = Family::Tag36h11.bitmap(tag.id).expect("bitmap");
+                        let off = if tag.id == 2 { shift } else { 0.0 };
+                        (
+                            bitmap,
+                            tag.size,
+                            at * Isometry3::translation(off, 0.0, 0.0) * tag.offset,
+                        )
+                    })
+                    .collect(),
+                hands: Vec::new(),
+            };
+            let image = Renderer::new(&lens, 2).render(
+                &scene.quads(&spec.pose),
+                &RenderOptions {
+                    seed: u64::from(k),
+                    ..RenderOptions::default()
+                },
+            );
+            let found = detector.detect(image.view()).expect("detect");
+            assert_eq!(found.len(), 3, "scene {k}");
+            for d in &found {
+                min_margin = min_margin.min(d.decision_margin);
+            }
+            let mut p = perception(&s, settings());
+            let out = p.step(frames(vec![("top", frame(&image, 1, T0, None))]), || T0);
+            let n = out.count("bundle_tags_dropped");
+            refused += out.count("rejected_poor_fit")
+                + out.count("rejected_ambiguous")
+                + out.count("below_decision_margin");
+            if shift > 0.0 {
+                dropped += n;
+                kept_wrongly += u64::from(n == 0);
+                // Without the consensus: the joint fit shows the tag.
+                let mut loose = perception(
+                    &s,
+                    Settings {
+                        bundle_max_distance_error: 1.0,
+                        bundle_max_angle_error_deg: 180.0,
+                        ..settings()
+                    },
+                );
+                let out = loose.step(frames(vec![("top", frame(&image, 1, T0, None))]), || T0);
+                loose_refused += out.count("rejected_poor_fit");
+                if let Some(poses) = &out.poses {
+                    let (_, dp, _) = only(&out, &at);
+                    assert_eq!(poses.components.len(), 1);
+                    loose_worst_mm = loose_worst_mm.max(dp * 1000.0);
+                }
+            } else {
+                assert_eq!(n, 0, "scene {k}: a good tag dropped");
+            }
+            let (_, dp, dyaw) = only(&out, &at);
+            worst_mm = worst_mm.max(dp * 1000.0);
+            worst_deg = worst_deg.max(dyaw);
+        }
+        println!(
+            "24 scenes, 12 with a tag 4 cm off: {dropped} tags dropped, {kept_wrongly} displaced \
+             tags kept, {refused} estimates refused; worst pose error {worst_mm:.2} mm, \
+             {worst_deg:.3}° yaw; smallest decision margin {min_margin:.1}; without the \
+             consensus {loose_refused} of the 12 refused as poor fits, the others off by up to \
+             {loose_worst_mm:.1} mm"
+        );
+        assert!(loose_refused > 0);
+        assert_eq!((dropped, kept_wrongly, refused), (12, 0, 0));
+        assert!(
+            worst_mm < 3.0 && worst_deg < 0.5,
+            "{worst_mm} mm {worst_deg}°"
+        );
+        assert!(f64::from(min_margin) > MIN_DECISION_MARGIN);
     }
 
     #[test]

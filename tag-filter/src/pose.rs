@@ -72,8 +72,18 @@ impl Solutions {
 }
 
 /// A tag36h11 print, its white border included, is this many times its
-/// black square's edge (10 cells of 8).
+/// black square's edge (10 cells of 8); other families differ
+/// ([`print_per_square`]).
 pub const PRINT_PER_SQUARE: f64 = 1.25;
+
+/// A print of `family`, its white border (and any outer data ring)
+/// included, over its black square's edge:
+/// [`crate::apriltag::Family::print_per_square`] (tag36h11 10/8 =
+/// [`PRINT_PER_SQUARE`], tagStandard41h12 9/5).
+#[must_use]
+pub fn print_per_square(family: crate::apriltag::Family) -> f64 {
+    family.print_per_square()
+}
 
 /// The corners of a tag of edge `size` (the black square), in the tag
 /// frame, in the detector's corner order.

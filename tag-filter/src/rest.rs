@@ -80,6 +80,19 @@ impl Holds {
         self.carried.get(id).copied().flatten()
     }
 
+    /// Whether a snapshot said part `id` was held at or after `since_us −
+    /// HELD_MARGIN_US`: a hand may have moved it since then, so the filter
+    /// does not gate its next estimate (`crate::filter::Gate`). `false`
+    /// without snapshots (nothing moves a part then but a push).
+    #[must_use]
+    pub fn held_since(&self, id: usize, since_us: u64) -> bool {
+        self.last_held_us
+            .get(id)
+            .copied()
+            .flatten()
+            .is_some_and(|held| held.saturating_add(HELD_MARGIN_US) >= since_us)
+    }
+
     /// Whether part `id` rested from shortly before `frame_us` until the
     /// newest snapshot: no snapshot since `frame_us − HELD_MARGIN_US` said
     /// it was held. Unknown (no snapshot yet, or none since the frame) is

@@ -35,6 +35,9 @@ pub struct Args {
     /// Detector decimation for camera frames (1 = full resolution).
     #[arg(long, default_value_t = 2.0)]
     pub decimate: f32,
+    /// The AprilTag library's worker threads for camera frames (1 to 64).
+    #[arg(long, default_value_t = 1)]
+    pub threads: u16,
     /// Track: detect in camera frames only around the tags of components
     /// whose pose is known (their last estimate; world-state's, from the
     /// hand, for a carried part), and in the whole frame every
@@ -54,6 +57,35 @@ pub struct Args {
     /// of it (its hand's, at the last snapshot), m.
     #[arg(long, default_value_t = 0.12)]
     pub held_margin: f64,
+    /// Tags detected in a frame with a lower decision margin (the C
+    /// library's, grey levels) are left out.
+    #[arg(long, default_value_t = crate::perception::MIN_DECISION_MARGIN)]
+    pub min_decision_margin: f64,
+    /// Estimates whose RMS reprojection error is larger are refused, pixels.
+    #[arg(long, default_value_t = 3.0)]
+    pub max_reprojection_px: f64,
+    /// Estimates at least this ambiguous (best / second planar solution's
+    /// error) are refused when nothing but the fit chose between the two.
+    #[arg(long, default_value_t = 0.8)]
+    pub max_ambiguity: f64,
+    /// A bundle's tags whose distance between centres differs from the
+    /// model's by more are dropped before the joint solve, m.
+    #[arg(long, default_value_t = 0.02)]
+    pub bundle_max_distance_error: f64,
+    /// The same for the angle between tags' rotations of their component,
+    /// degrees.
+    #[arg(long, default_value_t = 20.0)]
+    pub bundle_max_angle_error_deg: f64,
+    /// The filter's outlier gate on position, m.
+    #[arg(long, default_value_t = 0.05)]
+    pub gate_position: f64,
+    /// The filter's outlier gate on yaw, degrees.
+    #[arg(long, default_value_t = 20.0)]
+    pub gate_yaw_deg: f64,
+    /// Gate rejections in a row after which a component's filter starts
+    /// again at the measurement (the part moved); 0: no gate.
+    #[arg(long, default_value_t = 3)]
+    pub gate_reinit_after: u32,
     /// Bus options.
     #[command(flatten)]
     pub bus: BusArgs,
@@ -70,11 +102,20 @@ impl Args {
             max_position_error: self.max_position_error,
             max_angle_error_deg: self.max_angle_error_deg,
             decimate: self.decimate,
+            threads: self.threads,
             track: self.track,
             full_frame_every: self.full_frame_every,
             track_margin: self.track_margin,
             held_margin: self.held_margin,
             frame_period_s: self.bus.period(scenario.runtime.camera_hz).as_secs_f64(),
+            min_decision_margin: self.min_decision_margin,
+            max_reprojection_px: self.max_reprojection_px,
+            max_ambiguity: self.max_ambiguity,
+            bundle_max_distance_error: self.bundle_max_distance_error,
+            bundle_max_angle_error_deg: self.bundle_max_angle_error_deg,
+            gate_position: self.gate_position,
+            gate_yaw_deg: self.gate_yaw_deg,
+            gate_reinit_after: self.gate_reinit_after,
         };
         settings.validate()?;
         Ok(settings)
@@ -245,6 +286,24 @@ mod tests {
         assert_eq!(
             e.to_string(),
             "--held-margin: -1 is not a distance in metres"
+        );
+        // The quality flags' defaults are the settings' defaults.
+        let defaults = args(&[]).settings(&s).expect("settings");
+        let expected = Settings {
+            frame_period_s: defaults.frame_period_s,
+            ..Settings::default()
+        };
+        assert_eq!(defaults, expected);
+        let e = args(&["--max-ambiguity", "1.5"])
+            .settings(&s)
+            .expect_err("an ambiguity above 1");
+        assert!(e.to_string().starts_with("--max-ambiguity: 1.5"), "{e}");
+        let e = args(&["--min-decision-margin=-1"])
+            .settings(&s)
+            .expect_err("a negative floor");
+        assert!(
+            e.to_string().starts_with("--min-decision-margin: -1"),
+            "{e}"
         );
         let e = args(&["--max-position-error", "NaN"])
             .settings(&s)

@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
 use anyhow::{Context, Result};
-use bus::codec::{peek_kind, FORMAT_VERSION};
+use bus::codec::peek_header;
 use mcap::records::{MessageHeader, Metadata};
 use mcap::{Compression, WriteOptions};
 
@@ -24,7 +24,7 @@ pub struct Recording<W: Write + Seek> {
     writer: mcap::Writer<W>,
     channels: HashMap<String, u16>,
     json_channels: HashMap<String, u16>,
-    schemas: HashMap<u16, u16>,
+    schemas: HashMap<(u16, u8), u16>,
     sequence: u32,
 }
 
@@ -65,13 +65,13 @@ impl<W: Write + Seek> Recording<W> {
         log_time_ns: u64,
     ) -> Result<(), RecordError> {
         let decoded = decode_json(payload);
-        let kind = peek_kind(payload).filter(|_| decoded.is_some());
+        let header = peek_header(payload).filter(|_| decoded.is_some());
         let channel = match self.channels.get(key) {
             Some(&id) => id,
             None => {
-                let (schema, message_encoding) = match (kind, &decoded) {
-                    (Some(kind), Some(Ok((name, _)) | Err((name, _)))) => {
-                        (self.schema(kind, name)?, BGBG_ENCODING)
+                let (schema, message_encoding) = match (header, &decoded) {
+                    (Some((kind, version)), Some(Ok((name, _)) | Err((name, _)))) => {
+                        (self.schema(kind, version, name)?, BGBG_ENCODING)
                     }
                     _ => (0, encoding),
                 };
@@ -108,15 +108,17 @@ impl<W: Write + Seek> Recording<W> {
         Ok(())
     }
 
-    fn schema(&mut self, kind: u16, name: &str) -> Result<u16, RecordError> {
-        if let Some(&id) = self.schemas.get(&kind) {
+    /// The schema of a message type at one payload version (the header's
+    /// byte 2, which each type versions on its own: `docs/bus.md`).
+    fn schema(&mut self, kind: u16, version: u8, name: &str) -> Result<u16, RecordError> {
+        if let Some(&id) = self.schemas.get(&(kind, version)) {
             return Ok(id);
         }
-        let data = format!("kind={kind};header={FORMAT_VERSION}");
+        let data = format!("kind={kind};header={version}");
         let id = self
             .writer
             .add_schema(name, SCHEMA_ENCODING, data.as_bytes())?;
-        self.schemas.insert(kind, id);
+        self.schemas.insert((kind, version), id);
         Ok(id)
     }
 
