@@ -18,6 +18,8 @@
 //!   heights they can rest at, for the support prior;
 //! - [`fusion`], [`filter`]: consistency, averaging and the α-β filter;
 //! - [`perception`]: the step itself and its checked [`perception::Settings`].
+//! - [`calibrate`]: cameras, a pan/tilt head and arm bases located from
+//!   tags (the math of `bgbg calibrate`).
 //!
 //! Around it:
 //!
@@ -69,6 +71,7 @@ pub mod apriltag;
 pub mod bench;
 pub mod buffer;
 pub mod bundle;
+pub mod calibrate;
 pub mod camera;
 pub mod detect;
 pub mod filter;
@@ -78,6 +81,7 @@ pub mod perception;
 pub mod pose;
 pub mod render;
 pub mod rest;
+pub mod ros_image;
 pub mod service;
 pub mod source;
 pub mod track;
