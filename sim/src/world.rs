@@ -2,8 +2,10 @@
 //! they grasp) to the poses the bridges report, and publishes what its
 //! cameras see: simulated tag detections with noise, dropout and latency
 //! (`--camera detections`, the default), or rendered grey frames of the
-//! table, parts, tags and (optionally) hands (`--camera synthetic`,
-//! `docs/perception.md`), exactly where a camera would.
+//! table, parts, tags, the surveyed calibration tags, the tags on the
+//! grippers (where the arms' joints put them, [`tool_tags`]) and
+//! (optionally) hands (`--camera synthetic`, `docs/perception.md`), exactly
+//! where a camera would.
 //!
 //! The world itself is a pure step ([`SimWorld::tick`], `step.rs`); [`run`]
 //! only moves hand states from the bus into it and its detections, frames
@@ -14,15 +16,16 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{Detections, Frame, HandStateMsg, Node, Queue, Role};
+use bus::{Detections, Frame, HandStateMsg, JointStateMsg, Node, Queue, Role};
 use clap::{Parser, ValueEnum};
 use world_state::Scenario;
 
 use crate::sample_initial_poses;
 
 mod step;
+pub mod tool_tags;
 
-pub use step::{Clock, FrameDue, SimWorld, Tick, TickStatus, WorldError, WorldOptions};
+pub use step::{Clock, FrameDue, Scene, SimWorld, Tick, TickStatus, WorldError, WorldOptions};
 
 /// sim-world: the simulated table and camera of a cell.
 #[derive(Debug, Parser)]
@@ -91,6 +94,15 @@ pub async fn run(args: Args) -> Result<()> {
     let states = node
         .subscriber::<HandStateMsg>(keys.all_arm_states(), Queue::Fifo(1024))
         .await?;
+    // The joints of the arms with a tag on their gripper: the latest of
+    // each is where a synthetic frame draws the tag.
+    let mut joints = Vec::new();
+    for arm in world.tool_tag_arms() {
+        joints.push(
+            node.subscriber::<JointStateMsg>(keys.arm_joints(arm), Queue::Latest(1))
+                .await?,
+        );
+    }
     let mut detections_pub = Vec::new();
     for spec in world.detection_cameras() {
         detections_pub.push(
@@ -126,6 +138,9 @@ pub async fn run(args: Args) -> Result<()> {
             sim_s: start.elapsed().as_secs_f64() * k,
             stamp_us: bus::now_us(),
         };
+        for e in world.on_joints(clock.stamp_us, joints.iter().flat_map(|j| j.drain())) {
+            node.set_error(e);
+        }
         let tick = world.tick(clock, states.drain());
         report(&node, &tick.status);
         if let Some(scene) = &tick.scene {

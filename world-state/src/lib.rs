@@ -63,7 +63,8 @@ pub use model::{
 };
 pub use scenario::{
     CameraSpec, DetectionNoise, Disturbance, HeadSweep, PanTiltHead, Perception, PlannerParams,
-    Randomise, RuntimeParams, Scenario, ScenarioError, SimParams, TagSpec,
+    Randomise, RuntimeParams, Scenario, ScenarioError, SimParams, SurveyedTagSpec, TagSpec,
+    ToolTagSpec,
 };
 pub use support::{footprints_overlap, goal_supports, rests_on, uprights_overlap};
 pub use workspace::{Constraints, Reach, Slacks, Workspace, WorkspaceError, MAX_CONSTRAINTS};

@@ -91,6 +91,9 @@ pub struct ArmMount {
     pub model: String,
     /// Base pose in the table frame.
     pub base: Isometry3<f64>,
+    /// An AprilTag fixed to the gripper, for calibrating the base
+    /// (scenario `[arm.mount] tool_tag`); `None`: the arm carries none.
+    pub tool_tag: Option<crate::scenario::ToolTagSpec>,
 }
 
 /// An arm (one hand) of the cell.

@@ -9,16 +9,17 @@
 
 use std::collections::VecDeque;
 
-use bus::{Detections, Frame, HandStateMsg, TagDetection, WirePose};
+use bus::{Detections, Frame, HandStateMsg, JointStateMsg, TagDetection, WirePose};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use tag_filter::apriltag::{DetectError, TagBitmap};
 use tag_filter::camera::{CameraError, Intrinsics};
-use tag_filter::render::{RenderOptions, Renderer, TableScene};
+use tag_filter::render::{Quad, RenderOptions, Renderer, TableScene};
 use world_state::{ArmId, CameraSpec, Scenario};
 
+use super::tool_tags::{ToolTagError, ToolTagView, ToolTags};
 use super::CameraMode;
 use crate::{SimError, Table};
 
@@ -70,6 +71,9 @@ pub enum WorldError {
     /// The detection noise cannot be sampled.
     #[error("noise: {0}")]
     Noise(rand_distr::NormalError),
+    /// The tags on the grippers cannot be drawn.
+    #[error(transparent)]
+    ToolTags(#[from] ToolTagError),
     /// The synthetic frame rate is not a positive number.
     #[error("synthetic frame rate {0} Hz: must be positive and finite")]
     FrameRate(f64),
@@ -138,10 +142,41 @@ pub struct Tick {
     pub detections: Vec<(usize, Detections)>,
     /// Synthetic frames due now.
     pub frames: Vec<FrameDue>,
-    /// The table as the due frames see it (`Some` when a frame is due).
-    pub scene: Option<TableScene>,
+    /// The cell as the due frames see it (`Some` when a frame is due).
+    pub scene: Option<Scene>,
     /// Counts, errors and the goal loss.
     pub status: TickStatus,
+}
+
+/// What the synthetic cameras see at a tick: the table with its parts,
+/// their tags and the surveyed calibration tags (`[[calibration.tag]]`),
+/// and the tags on the grippers, each drawn only into the frames of the
+/// cameras its face looks at.
+#[derive(Debug, Clone, Default)]
+pub struct Scene {
+    /// The table, parts, component and calibration tags, hands.
+    pub table: TableScene,
+    /// The tool tags whose arm's joints are fresh.
+    pub tool_tags: Vec<ToolTagView>,
+}
+
+impl Scene {
+    /// The quads a camera at `camera_in_table` sees: the table's
+    /// ([`TableScene::quads`]), then the tool tags facing it.
+    #[must_use]
+    pub fn quads(&self, camera_in_table: &Isometry3<f64>) -> Vec<Quad> {
+        let mut quads = self.table.quads(camera_in_table);
+        let to_camera = camera_in_table.inverse();
+        for tag in self.tool_tags.iter().filter(|t| t.faces(camera_in_table)) {
+            // A hair off the gripper, as the table's tags are off their faces.
+            quads.push(Quad::tag(
+                to_camera * tag.pose * Isometry3::translation(0.0, 0.0, 1e-4),
+                tag.bitmap.clone(),
+                tag.size,
+            ));
+        }
+        quads
+    }
 }
 
 /// The simulated table and its cameras.
@@ -153,6 +188,10 @@ pub struct SimWorld {
     synthetic: Vec<SyntheticCamera>,
     /// Bitmaps of the scenario's tags, in its order.
     bitmaps: Vec<TagBitmap>,
+    /// Bitmaps of the scenario's calibration tags, in its order.
+    calibration_bitmaps: Vec<TagBitmap>,
+    /// The tags on the mounted arms' grippers, at the arms' true bases.
+    tool_tags: ToolTags,
     rng: ChaCha8Rng,
     position_noise: Normal<f64>,
     yaw_noise: Normal<f64>,
@@ -203,7 +242,7 @@ impl SimWorld {
                 }),
                 CameraMode::Synthetic => synthetic.push(SyntheticCamera {
                     spec: spec.clone(),
-                    renderer: Renderer::new(&intrinsics, 1),
+                    renderer: Renderer::new(&intrinsics, scenario.sim.render_supersample),
                     seq: 0,
                     next_s: 0.0,
                 }),
@@ -216,6 +255,13 @@ impl SimWorld {
             .map(|t| tag_filter::apriltag::Family::Tag36h11.bitmap(t.id))
             .collect::<Result<Vec<_>, _>>()
             .map_err(WorldError::TagId)?;
+        let calibration_bitmaps = scenario
+            .calibration
+            .iter()
+            .map(|t| tag_filter::apriltag::Family::Tag36h11.bitmap(t.id))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(WorldError::TagId)?;
+        let tool_tags = ToolTags::new(&scenario)?;
         let frame_period_s = 1.0 / options.frame_hz;
         // The cameras take turns through a frame period, not all at once:
         // each frame is rendered and published as soon as it is due,
@@ -244,6 +290,8 @@ impl SimWorld {
             cameras,
             synthetic,
             bitmaps,
+            calibration_bitmaps,
+            tool_tags,
             rng: ChaCha8Rng::seed_from_u64(options.seed ^ NOISE_SALT),
             position_noise,
             yaw_noise,
@@ -279,6 +327,28 @@ impl SimWorld {
     /// [`FrameDue::camera`] indexes them.
     pub fn synthetic_cameras(&self) -> impl Iterator<Item = &CameraSpec> {
         self.synthetic.iter().map(|c| &c.spec)
+    }
+
+    /// The names of the arms with a tag on their gripper: sim-world draws
+    /// it where their joints ([`Self::on_joints`]) put it.
+    pub fn tool_tag_arms(&self) -> impl Iterator<Item = &str> {
+        self.tool_tags.arm_names()
+    }
+
+    /// Joint states from the bridges of arms with a tool tag, received at
+    /// `stamp_us` (wall clock, µs): the next frames draw the tags where
+    /// they put them, until they are older than
+    /// [`super::tool_tags::JOINTS_STALE_US`]. Returns what was wrong with
+    /// those that could not be used (each is ignored).
+    pub fn on_joints(
+        &mut self,
+        stamp_us: u64,
+        joints: impl IntoIterator<Item = JointStateMsg>,
+    ) -> Vec<String> {
+        joints
+            .into_iter()
+            .filter_map(|msg| self.tool_tags.on_joints(&msg, stamp_us).err())
+            .collect()
     }
 
     /// One tick: hands move to the poses the bridges measured (carrying
@@ -318,7 +388,7 @@ impl SimWorld {
                 detections.push((c, msg));
             }
         }
-        let (frames, scene) = self.frames_due(clock.sim_s);
+        let (frames, scene) = self.frames_due(clock);
         status.total_goal_loss = self.table.total_goal_loss();
         Tick {
             detections,
@@ -389,10 +459,20 @@ impl SimWorld {
                         self.yaw_noise.sample(&mut self.rng),
                     ) * in_table.rotation,
                 );
+                let in_camera = camera_inv * in_table;
                 tags.push(TagDetection {
                     tag_id: tag.id,
-                    pose: WirePose::from_isometry(&(camera_inv * in_table)),
+                    pose: WirePose::from_isometry(&in_camera),
                     quality: 1.0,
+                    reprojection_px: noise_px(
+                        &cam.intrinsics,
+                        &(camera_inv * component * tag.offset),
+                        &in_camera,
+                        tag.size,
+                    ),
+                    // The simulator reports one pose, the truth with
+                    // noise: no second planar solution.
+                    ambiguity: 0.0,
                 });
             }
             cam.seq += 1;
@@ -408,9 +488,10 @@ impl SimWorld {
         }
     }
 
-    /// The synthetic frames due at `sim_s` (each camera's next frame then
+    /// The synthetic frames due at `clock` (each camera's next frame then
     /// one frame period later) and the scene they see.
-    fn frames_due(&mut self, sim_s: f64) -> (Vec<FrameDue>, Option<TableScene>) {
+    fn frames_due(&mut self, clock: Clock) -> (Vec<FrameDue>, Option<Scene>) {
+        let sim_s = clock.sim_s;
         if !self.synthetic.iter().any(|c| sim_s >= c.next_s) {
             return (Vec::new(), None);
         }
@@ -432,6 +513,13 @@ impl SimWorld {
                     let pose = table.poses().get(usize::from(t.component.0))? * t.offset;
                     Some((b.clone(), t.size, pose))
                 })
+                .chain(
+                    self.scenario
+                        .calibration
+                        .iter()
+                        .zip(&self.calibration_bitmaps)
+                        .map(|(t, b)| (b.clone(), t.size, t.pose)),
+                )
                 .collect(),
             hands: if self.occlude_hands {
                 table
@@ -468,13 +556,17 @@ impl SimWorld {
                 noise_seed,
             });
         }
+        let scene = Scene {
+            table: scene,
+            tool_tags: self.tool_tags.views(clock.stamp_us),
+        };
         (due, Some(scene))
     }
 
     /// Render a due frame of `scene`, stamped `stamp_us`; `None` for a
     /// camera this world does not have.
     #[must_use]
-    pub fn render(&self, scene: &TableScene, due: &FrameDue, stamp_us: u64) -> Option<Frame> {
+    pub fn render(&self, scene: &Scene, due: &FrameDue, stamp_us: u64) -> Option<Frame> {
         let cam = self.synthetic.get(due.camera)?;
         let options = RenderOptions {
             seed: due.noise_seed,
@@ -492,6 +584,33 @@ impl SimWorld {
             pixels: image.pixels,
         })
     }
+}
+
+/// The reprojection error a simulated detection carries: the RMS distance,
+/// pixels, between the tag's corners where it is (`truth`, camera frame)
+/// and where its noisy reported pose puts them, the error a camera would
+/// measure of that pose against the corners it saw. 0 (not known) where a
+/// corner does not project (a tag reported by the nearest camera though
+/// none sees it).
+fn noise_px(
+    intrinsics: &Intrinsics,
+    truth: &Isometry3<f64>,
+    reported: &Isometry3<f64>,
+    size: f64,
+) -> f64 {
+    let corners = tag_filter::pose::tag_corners(size);
+    let seen: Option<Vec<nalgebra::Vector2<f64>>> = corners
+        .iter()
+        .map(|c| intrinsics.project(&(truth * c)))
+        .collect();
+    seen.map_or(0.0, |pixels| {
+        let px = tag_filter::bundle::reprojection_px(intrinsics, reported, &corners, &pixels);
+        if px.is_finite() {
+            px
+        } else {
+            0.0
+        }
+    })
 }
 
 /// For each tag of the scenario, the cameras that report it: those that see
@@ -647,6 +766,23 @@ latency_ms = 40
         let tag = d.tags.iter().find(|t| t.tag_id == id)?;
         let in_camera = tag.pose.to_isometry("tag").ok()?;
         Some((camera * in_camera).translation.vector)
+    }
+
+    #[test]
+    fn a_simulated_detection_fits_its_corners_as_far_as_its_noise_moved_it() {
+        let k = Intrinsics::ideal(640, 480, 60.0);
+        let truth = Isometry3::from_parts(
+            Translation3::new(0.05, 0.0, 1.0),
+            UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.0, 0.2),
+        );
+        assert!(noise_px(&k, &truth, &truth, 0.04) < 1e-9, "no noise");
+        // 1 mm sideways at 1 m: every corner f · 1 mm away.
+        let moved = Isometry3::translation(0.001, 0.0, 0.0) * truth;
+        let px = noise_px(&k, &truth, &moved, 0.04);
+        assert!((px - k.fx * 0.001).abs() < 0.01 * k.fx * 0.001, "{px} px");
+        // Behind the camera: not known.
+        let behind = Isometry3::translation(0.0, 0.0, -2.0) * truth;
+        assert_eq!(noise_px(&k, &behind, &truth, 0.04), 0.0);
     }
 
     #[test]

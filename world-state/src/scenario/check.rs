@@ -27,7 +27,11 @@ pub(super) struct Checker<'a> {
 }
 
 impl Checker<'_> {
-    fn fail(&self, field: impl Into<String>, reason: impl Into<String>) -> ScenarioError {
+    pub(super) fn fail(
+        &self,
+        field: impl Into<String>,
+        reason: impl Into<String>,
+    ) -> ScenarioError {
         ScenarioError::Invalid {
             origin: self.origin.to_owned(),
             field: field.into(),
@@ -35,7 +39,7 @@ impl Checker<'_> {
         }
     }
 
-    fn finite(&self, field: &str, values: &[f64]) -> Result<(), ScenarioError> {
+    pub(super) fn finite(&self, field: &str, values: &[f64]) -> Result<(), ScenarioError> {
         if values.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
@@ -43,7 +47,7 @@ impl Checker<'_> {
         }
     }
 
-    fn positive(&self, field: &str, value: f64) -> Result<(), ScenarioError> {
+    pub(super) fn positive(&self, field: &str, value: f64) -> Result<(), ScenarioError> {
         if value.is_finite() && value > 0.0 {
             Ok(())
         } else {
@@ -70,7 +74,11 @@ impl Checker<'_> {
     /// `[x, y, z, yaw]` (a base standing upright) or `[x, y, z, roll,
     /// pitch, yaw]` (fixed axes, `Rz(yaw) Ry(pitch) Rx(roll)`, as URDF
     /// writes an origin), angles in degrees.
-    fn mount_base(&self, field: &str, p: &[f64]) -> Result<Isometry3<f64>, ScenarioError> {
+    pub(super) fn mount_base(
+        &self,
+        field: &str,
+        p: &[f64],
+    ) -> Result<Isometry3<f64>, ScenarioError> {
         self.finite(field, p)?;
         match *p {
             [x, y, z, yaw] => Ok(table_pose(x, y, z, yaw.to_radians())),
@@ -163,6 +171,9 @@ impl Checker<'_> {
             ));
         }
         self.positive("sim.slip_distance", s.slip_distance)?;
+        if !(1..=4).contains(&s.render_supersample) {
+            return Err(self.fail("sim.render_supersample", "must be 1 to 4"));
+        }
         if !s.hand_size.iter().all(|v| v.is_finite() && *v > 0.0) {
             return Err(self.fail("sim.hand_size", "must be three positive numbers"));
         }
@@ -558,6 +569,8 @@ pub(super) fn resolve(raw: RawFile, origin: &str) -> Result<Scenario, ScenarioEr
                 Some(ArmMount {
                     model: m.model.clone(),
                     base: ck.mount_base(&field("mount.base"), &m.base)?,
+                    // Resolved with the calibration, after the tags.
+                    tool_tag: None,
                 })
             }
         };
@@ -594,6 +607,22 @@ pub(super) fn resolve(raw: RawFile, origin: &str) -> Result<Scenario, ScenarioEr
     ck.together(&raw.planner, &raw.sim, &raw.runtime)?;
     ck.goals_supported(&raw.sim, &components)?;
     let perception = ck.perception(&raw.perception, &components, &raw.randomise)?;
+    for (i, (arm, raw_arm)) in arms.iter_mut().zip(&raw.arm).enumerate() {
+        let (Some(mount), Some(tool)) = (
+            arm.mount.as_mut(),
+            raw_arm.mount.as_ref().and_then(|m| m.tool_tag.as_ref()),
+        ) else {
+            continue;
+        };
+        mount.tool_tag =
+            Some(ck.tool_tag(&format!("arm[{i}].mount.tool_tag"), tool, &perception.tags)?);
+    }
+    let calibration = ck.calibration(
+        &raw.calibration,
+        &perception.tags,
+        &arms,
+        raw.sim.table_height,
+    )?;
 
     Ok(Scenario {
         name: raw.scenario.name,
@@ -607,6 +636,7 @@ pub(super) fn resolve(raw: RawFile, origin: &str) -> Result<Scenario, ScenarioEr
         disturbances,
         runtime: raw.runtime,
         perception,
+        calibration,
     })
 }
 

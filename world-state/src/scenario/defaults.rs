@@ -48,6 +48,7 @@ impl Default for SimParams {
             hand_collider: false,
             hand_size: [0.06, 0.14, 0.075],
             hand_clearance: 0.045,
+            render_supersample: 1,
         }
     }
 }

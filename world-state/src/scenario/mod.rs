@@ -8,7 +8,10 @@
 //! e.g. `component[2].size`. What a file leaves out is filled in from
 //! `defaults.rs`: parameter values, the camera rig, the tags. The resolved
 //! types are here, in `params.rs` (the parameter tables) and in
-//! `perception.rs` (cameras, heads and tags).
+//! `perception.rs` (cameras, heads and tags); the calibration tags
+//! (`[calibration]`, `[arm.mount] tool_tag`) are checked in
+//! `calibration.rs`, and [`write_calibrated`] (`write.rs`) writes calibrated
+//! poses back into a file's text.
 
 use std::path::{Path, PathBuf};
 
@@ -16,12 +19,15 @@ use nalgebra::Isometry3;
 
 use crate::model::{ArmSpec, ComponentId, ComponentSpec};
 
+mod calibration;
 mod check;
 mod defaults;
 mod params;
 mod perception;
 mod raw;
+mod write;
 
+pub use calibration::{SurveyedTagSpec, ToolTagSpec, MAX_BOARD_TAGS};
 pub use check::ARM_MODELS;
 pub use defaults::{
     default_cameras, default_tag_size, DEFAULT_CAMERA, DEFAULT_CAMERA_HEIGHT,
@@ -29,6 +35,7 @@ pub use defaults::{
 };
 pub use params::{DetectionNoise, PlannerParams, Randomise, RuntimeParams, SimParams};
 pub use perception::{CameraSpec, HeadSweep, PanTiltHead, Perception, TagSpec, MAX_FRAME_PIXELS};
+pub use write::{write_calibrated, CalibrationUpdates, CameraUpdate, HeadUpdate, MountUpdate};
 
 /// Why a scenario could not be loaded.
 #[derive(Debug, thiserror::Error)]
@@ -58,6 +65,13 @@ pub enum ScenarioError {
         arm: String,
         /// The scenario's arm names, comma-separated.
         known: String,
+    },
+    /// A calibration cannot be written back into the scenario text
+    /// ([`write_calibrated`]).
+    #[error("scenario write-back: {reason}")]
+    WriteBack {
+        /// What is missing or wrong.
+        reason: String,
     },
     /// A value is out of range or inconsistent.
     #[error("scenario {origin}: field `{field}` {reason}")]
@@ -118,6 +132,9 @@ pub struct Scenario {
     pub runtime: RuntimeParams,
     /// Cameras and tags.
     pub perception: Perception,
+    /// Tags fixed on the table at surveyed poses (`[[calibration.tag]]`,
+    /// then the `[calibration.board]`'s), for calibrating the cameras.
+    pub calibration: Vec<SurveyedTagSpec>,
 }
 
 impl Scenario {

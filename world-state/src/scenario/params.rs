@@ -113,6 +113,13 @@ pub struct SimParams {
     pub hand_size: [f64; 3],
     /// Height of the gripper body's bottom face above the grasp point, m.
     pub hand_clearance: f64,
+    /// Samples per pixel side of the synthetic camera (1 to 4; n² rays a
+    /// pixel). One ray a pixel aliases a tag's edges: its corners come out
+    /// 0.1-0.4 px off, the same way in every frame of a still scene, which
+    /// no averaging removes; a real sensor integrates light over each
+    /// pixel's area. Calibration needs 3 (`docs/calibration.md`); 1, the
+    /// default, is what a cell's real-time render affords.
+    pub render_supersample: u32,
 }
 
 /// Rates, limits and timeouts of a running cell (multi-process runtime).

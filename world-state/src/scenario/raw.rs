@@ -107,6 +107,39 @@ pub(super) struct RawFile {
     pub(super) runtime: RuntimeParams,
     #[serde(default)]
     pub(super) perception: RawPerception,
+    #[serde(default)]
+    pub(super) calibration: RawCalibration,
+}
+
+/// `[calibration]`: tags fixed on the table at surveyed poses.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawCalibration {
+    #[serde(default)]
+    pub(super) tag: Vec<RawSurveyedTag>,
+    pub(super) board: Option<RawBoard>,
+}
+
+/// `[[calibration.tag]]`: `pose` is `[x, y, z, roll_deg, pitch_deg,
+/// yaw_deg]`, or `[x, y, yaw_deg]` lying flat on the table.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawSurveyedTag {
+    pub(super) id: u32,
+    pub(super) size: Option<f64>,
+    pub(super) pose: Vec<f64>,
+}
+
+/// `[calibration.board]`: a printed grid of tags, `origin` as a tag's `pose`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawBoard {
+    pub(super) origin: Vec<f64>,
+    pub(super) rows: u32,
+    pub(super) cols: u32,
+    pub(super) size: Option<f64>,
+    pub(super) spacing: f64,
+    pub(super) first_id: u32,
 }
 
 /// `[scenario]`.
@@ -147,6 +180,17 @@ pub(super) struct RawArm {
 pub(super) struct RawMount {
     pub(super) model: String,
     pub(super) base: Vec<f64>,
+    pub(super) tool_tag: Option<RawToolTag>,
+}
+
+/// `[arm.mount] tool_tag`: `offset` is `[x, y, z, roll_deg, pitch_deg,
+/// yaw_deg]` of the tag frame in the arm model's tool frame.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawToolTag {
+    pub(super) id: u32,
+    pub(super) size: Option<f64>,
+    pub(super) offset: [f64; 6],
 }
 
 /// `[arm.workspace]` or `[arm.reachable]`: a box, optionally cut by a reach sphere.
