@@ -46,6 +46,10 @@ pub enum Command {
     /// Goal sets: record the current component poses as goals.
     #[command(subcommand)]
     Goals(GoalsCommand),
+    /// Calibrate a running cell from AprilTags: cameras, arm bases, pan/tilt heads
+    /// (`docs/calibration.md`).
+    #[command(subcommand)]
+    Calibrate(crate::calibrate::CalibrateCommand),
     // Recording.
     /// Record a cell's bus to an MCAP file until SIGINT or SIGTERM (`docs/recording.md`).
     Record(recording::record::RecordArgs),
@@ -138,6 +142,7 @@ pub fn execute(cli: Cli) -> Result<ExitCode> {
             block_on(cell::goals::record(&args)).map(|()| ExitCode::SUCCESS)
         }
         Command::Launch(args) => block_on(cell::launch::launch(&args)),
+        Command::Calibrate(command) => block_on(crate::calibrate::execute(&command)),
         Command::Spy(args) => block_on(cell::spy::spy(&args)).map(|()| ExitCode::SUCCESS),
         Command::Status(args) => block_on(cell::status::status(&args)).map(|()| ExitCode::SUCCESS),
         Command::EStop(args) => block_on(cell::estop::estop(&args)),

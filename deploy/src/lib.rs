@@ -41,6 +41,7 @@ macro_rules! out {
     }};
 }
 
+pub mod calibrate;
 pub mod cell;
 pub mod cli;
 pub mod experiments;

@@ -10,6 +10,7 @@ use std::pin::Pin;
 use nalgebra::{Isometry3, Vector4};
 use world_state::pose_is_finite;
 
+use crate::gen3::{ArmModel, Joints};
 use crate::gen3_arm::PeerArm;
 use crate::holds::Holds;
 use crate::joint_motion::JointState;
@@ -36,6 +37,10 @@ pub enum BackendError {
     /// A service call ended without an answer (its task went away).
     #[error("the call was dropped")]
     CallDropped,
+    /// A joint target was sent to a backend that does not drive its arm in
+    /// joint space (`sim-point`).
+    #[error("this bridge's backend has no joints: joint targets need a joint-space backend (sim-gen3 or ros2)")]
+    NoJointSpace,
 }
 
 /// What a backend sees of its arm's controllers this cycle, for the holds
@@ -115,6 +120,26 @@ pub trait ArmBackend {
         close_gripper: bool,
         dt: f64,
     ) -> Result<(), BackendError>;
+    /// Move toward the joints `q` this cycle (a joint target, `bus::JointTarget`)
+    /// instead of a set point's inverse kinematics, through the same joint
+    /// limits and clearance; `q` is in range (the bridge checked it).
+    ///
+    /// # Errors
+    /// [`BackendError::NoJointSpace`] by default: only a joint-space
+    /// backend takes joints.
+    fn command_joints(
+        &mut self,
+        _q: &Joints,
+        _close_gripper: bool,
+        _dt: f64,
+    ) -> Result<(), BackendError> {
+        Err(BackendError::NoJointSpace)
+    }
+    /// The arm model of a joint-space backend (its ranges, for checking
+    /// joint targets); `None` for an arm without joints.
+    fn joint_model(&self) -> Option<&ArmModel> {
+        None
+    }
     /// Measured hand pose and gripper state.
     fn measured(&self) -> (Isometry3<f64>, bool);
     /// Brake to rest at the arm's deceleration limit this cycle of `dt`
@@ -290,6 +315,13 @@ impl Bridge {
             close_gripper: false,
             last_set_point: rest,
         }
+    }
+
+    /// How long the bridge goes on without a target before it stops the
+    /// hand, s (simulated time): joint targets have the same watchdog.
+    #[must_use]
+    pub fn watchdog_s(&self) -> f64 {
+        self.watchdog_s
     }
 
     /// Whether the bridge is holding still (no target yet, or watchdog).

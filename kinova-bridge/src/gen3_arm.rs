@@ -250,12 +250,11 @@ impl Gen3Arm {
     }
 }
 
-impl ArmBackend for Gen3Arm {
-    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), BackendError> {
-        if !sp.q.iter().all(|v| v.is_finite()) {
-            return Err(BackendError::NonFiniteSetPoint);
-        }
-        self.gripper_closed = close_gripper;
+impl Gen3Arm {
+    /// Take in the measurement before a command: `false` when the arm must
+    /// hold instead (a real arm's joints missing or stale; the plan then
+    /// restarts at rest from the next fresh measurement).
+    fn begin_command(&mut self) -> bool {
         if let Some(m) = &mut self.measured {
             let stale =
                 m.state.is_none() || !(m.age.is_finite() && m.age <= self.measurement_stale_after);
@@ -265,7 +264,7 @@ impl ArmBackend for Gen3Arm {
                 self.command_out = None;
                 self.tracking = None;
                 m.restart = true;
-                return Ok(());
+                return false;
             }
             if let Some(measured) = m.state {
                 if m.restart {
@@ -292,12 +291,14 @@ impl ArmBackend for Gen3Arm {
                 );
             }
         }
-        let target = hand_target_in_base(&self.base, sp.q[0], sp.q[1], sp.q[2], sp.q[3]);
-        self.ik.max_null_step = self.self_motion_speed * dt.max(0.0);
-        let s = solve(&self.model, &target, &self.state.q, &self.posture, &self.ik);
-        // Unreachable: the nearest joints the solver found, still moved
-        // within the limits; the bridge reports it.
-        let next = step(&self.model, &self.state, &s.q, dt);
+        true
+    }
+
+    /// One cycle of `dt` toward `desired` within the joint limits, braking
+    /// instead when the motion would come too close to the table or another
+    /// arm ([`Self::violation`]).
+    fn move_toward(&mut self, desired: &Joints, dt: f64) {
+        let next = step(&self.model, &self.state, desired, dt);
         self.violation = self.motion_violation(&next);
         self.state = if self.violation.is_some() {
             // Too close to the table or another arm: brake to rest instead.
@@ -305,9 +306,50 @@ impl ArmBackend for Gen3Arm {
         } else {
             next
         };
-        self.last = Some(s);
         self.command_out = Some(self.state);
+    }
+}
+
+impl ArmBackend for Gen3Arm {
+    fn command(&mut self, sp: &SetPoint, close_gripper: bool, dt: f64) -> Result<(), BackendError> {
+        if !sp.q.iter().all(|v| v.is_finite()) {
+            return Err(BackendError::NonFiniteSetPoint);
+        }
+        self.gripper_closed = close_gripper;
+        if !self.begin_command() {
+            return Ok(());
+        }
+        let target = hand_target_in_base(&self.base, sp.q[0], sp.q[1], sp.q[2], sp.q[3]);
+        self.ik.max_null_step = self.self_motion_speed * dt.max(0.0);
+        let s = solve(&self.model, &target, &self.state.q, &self.posture, &self.ik);
+        // Unreachable: the nearest joints the solver found, still moved
+        // within the limits; the bridge reports it.
+        self.move_toward(&s.q, dt);
+        self.last = Some(s);
         Ok(())
+    }
+
+    /// No inverse kinematics: the joints themselves, within the same joint
+    /// limits and clearance as a hand target's.
+    fn command_joints(
+        &mut self,
+        q: &Joints,
+        close_gripper: bool,
+        dt: f64,
+    ) -> Result<(), BackendError> {
+        if !q.iter().all(|v| v.is_finite()) {
+            return Err(BackendError::NonFiniteSetPoint);
+        }
+        self.gripper_closed = close_gripper;
+        if !self.begin_command() {
+            return Ok(());
+        }
+        self.move_toward(q, dt);
+        Ok(())
+    }
+
+    fn joint_model(&self) -> Option<&ArmModel> {
+        Some(&self.model)
     }
 
     /// Nothing is sent to a real arm's controller from here: the bridge

@@ -78,6 +78,19 @@ impl ArmBackend for Ros2Arm {
         self.gen3.command(set_point, close_gripper, dt)
     }
 
+    fn command_joints(
+        &mut self,
+        q: &crate::gen3::Joints,
+        close_gripper: bool,
+        dt: f64,
+    ) -> Result<(), BackendError> {
+        self.gen3.command_joints(q, close_gripper, dt)
+    }
+
+    fn joint_model(&self) -> Option<&ArmModel> {
+        Some(&self.model)
+    }
+
     fn measured(&self) -> (Isometry3<f64>, bool) {
         self.gen3.measured()
     }

@@ -9,7 +9,7 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use bus::cli::{launcher_gone, BusArgs};
-use bus::{HandStateMsg, HandTarget, JointStateMsg, Node, Queue, Role};
+use bus::{HandStateMsg, HandTarget, JointStateMsg, JointTarget, Node, Queue, Role};
 use clap::{Parser, ValueEnum};
 use world_state::{ArmSpec, Scenario};
 use zenoh::handlers::FifoChannel;
@@ -244,6 +244,11 @@ pub async fn run(args: Args) -> Result<()> {
     let targets = node
         .subscriber::<HandTarget>(keys.arm_target(&arm.name), Queue::Latest(1))
         .await?;
+    // Joint targets (`bgbg calibrate arm`): followed by a joint-space
+    // backend while fresher than the hand targets (`crate::step`).
+    let joint_targets = node
+        .subscriber::<JointTarget>(keys.arm_joint_target(&arm.name), Queue::Latest(1))
+        .await?;
     let state_pub = node
         .publisher::<HandStateMsg>(keys.arm_state(&arm.name))
         .await?;
@@ -333,6 +338,7 @@ pub async fn run(args: Args) -> Result<()> {
             inputs.agent_alive = Some(token.kind() == SampleKind::Put);
         }
         inputs.targets.extend(targets.drain());
+        inputs.joint_targets.extend(joint_targets.drain());
         inputs.peer_joints.extend(peer_joints.drain());
         let mut queries = Vec::new();
         while let Ok(Some(query)) = fault_resets.try_recv() {

@@ -1,6 +1,6 @@
 //! One control cycle of a bridge as a pure, synchronous step over plain
-//! data: what the bus brought this cycle ([`Inputs`]: hand targets, the
-//! other arms' joints, the agent's liveliness, the e-stop, fault-reset
+//! data: what the bus brought this cycle ([`Inputs`]: hand targets, joint
+//! targets, the other arms' joints, the agent's liveliness, the e-stop, fault-reset
 //! requests, and the clock as a value) goes in; what to put on the bus
 //! ([`Outputs`]: the measured hand state and joints, whether the ready token
 //! should be declared, the answers to the fault-reset requests, counters,
@@ -10,9 +10,24 @@
 //! ([`Holds`]) and, inside a joint-space backend, the joint limits and the
 //! clearance. The `kinova-bridge` process ([`crate::service`]) only moves
 //! messages between zenoh and this step.
+//!
+//! **Joint targets** ([`JointTarget`], `bgbg calibrate arm`): a joint-space
+//! backend follows the newest joint target instead of the inverse
+//! kinematics of the hand target while it is fresher (by stamp) than the
+//! last hand target taken; the next hand target takes over again, its
+//! plan starting at rest where the arm is. A joint target is checked
+//! against the arm model's ranges (continuous joints taken at the turn
+//! nearest the current joints; a limited joint out of range refuses the
+//! target, counted and named); it then moves within the same joint
+//! speed and acceleration limits, table and arm-arm clearance and holds
+//! (e-stop, fault, stale joints) as a hand target's joints; joint targets
+//! that stop arriving for the bridge's watchdog brake the arm to rest
+//! (`joint_target_watchdog`). A backend without joints (`sim-point`)
+//! refuses every joint target (`refused_joint_target`).
 
 use bus::{
-    EStopState, FaultResetReply, Gripper, HandStateMsg, HandTarget, JointStateMsg, WirePose,
+    EStopState, FaultResetReply, Gripper, HandStateMsg, HandTarget, JointStateMsg, JointTarget,
+    WirePose,
 };
 use nalgebra::Isometry3;
 
@@ -63,6 +78,9 @@ pub struct Inputs {
     pub agent_alive: Option<bool>,
     /// Hand targets received, oldest first.
     pub targets: Vec<HandTarget>,
+    /// Joint targets received, oldest first (taken with the hand targets
+    /// in the order of their stamps).
+    pub joint_targets: Vec<JointTarget>,
     /// The arms' joint states received (this arm's own included).
     pub peer_joints: Vec<JointStateMsg>,
     /// The e-stop as the latch holds it.
@@ -129,6 +147,24 @@ pub struct EstopTimes {
     pub last_moving_us: Option<u64>,
 }
 
+/// A joint target in force: the joints to go to, its stamp, and when it
+/// was taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct JointGoal {
+    q: Joints,
+    stamp_us: u64,
+    /// Simulated s.
+    at: f64,
+    /// No joint target for the watchdog's time: the arm brakes to rest.
+    expired: bool,
+}
+
+/// A hand or a joint target, to be taken in the order of their stamps.
+enum Incoming<'a> {
+    Hand(&'a HandTarget),
+    Joints(&'a JointTarget),
+}
+
 /// The bridge of one arm, a cycle at a time.
 pub struct BridgeCore {
     config: CoreConfig,
@@ -142,6 +178,10 @@ pub struct BridgeCore {
     /// The other arms' joints as last heard, by arm id, with when (wall s).
     heard: Vec<Option<(JointState, f64)>>,
     agent_lost_at: Option<f64>,
+    /// The joint target followed instead of the hand target's IK, if any.
+    joint_goal: Option<JointGoal>,
+    /// The stamp of the last hand target taken.
+    last_hand_stamp_us: Option<u64>,
     last: f64,
     seq: u64,
 }
@@ -181,6 +221,8 @@ impl BridgeCore {
             fault_before: false,
             heard,
             agent_lost_at: None,
+            joint_goal: None,
+            last_hand_stamp_us: None,
             last: 0.0,
             seq: 0,
         }
@@ -190,6 +232,13 @@ impl BridgeCore {
     #[must_use]
     pub fn backend(&self) -> &dyn ArmBackend {
         self.backend.as_ref()
+    }
+
+    /// Whether a joint target is being followed (fresher than the last hand
+    /// target, and not stopped by its watchdog).
+    #[must_use]
+    pub fn joint_target_active(&self) -> bool {
+        self.joint_goal.is_some_and(|g| !g.expired)
     }
 
     /// The reason the arm is held, if it is.
@@ -217,8 +266,24 @@ impl BridgeCore {
             counts.push("released_on_agent_loss");
         }
 
-        for target in &inputs.targets {
-            if let Some(counter) = self.take_target(now, now_us, target, &mut errors) {
+        let mut incoming: Vec<(u64, Incoming<'_>)> = inputs
+            .targets
+            .iter()
+            .map(|t| (t.stamp_us, Incoming::Hand(t)))
+            .chain(
+                inputs
+                    .joint_targets
+                    .iter()
+                    .map(|t| (t.stamp_us, Incoming::Joints(t))),
+            )
+            .collect();
+        incoming.sort_by_key(|(stamp, _)| *stamp);
+        for (_, target) in incoming {
+            let counter = match target {
+                Incoming::Hand(t) => self.take_target(now, now_us, t, &mut errors),
+                Incoming::Joints(t) => self.take_joint_target(now, now_us, t, &mut errors),
+            };
+            if let Some(counter) = counter {
                 counts.push(counter);
             }
         }
@@ -293,6 +358,8 @@ impl BridgeCore {
                 let (pose, _) = self.backend.measured();
                 self.bridge.restart(now, &pose);
                 self.backend.rejoin();
+                // Nor on a joint target from before the hold.
+                self.joint_goal = None;
             }
             Transition::Driving | Transition::Holding(_) => {}
         }
@@ -306,8 +373,23 @@ impl BridgeCore {
             .collect();
 
         let dt = (now - self.last).max(self.config.nominal_dt);
-        if held {
+        let watchdog = self.bridge.watchdog_s();
+        if let Some(goal) = &mut self.joint_goal {
+            if !goal.expired && now - goal.at > watchdog {
+                goal.expired = true;
+                counts.push("joint_target_watchdog");
+            }
+        }
+        let joint_idle = self.joint_goal.is_some_and(|g| g.expired);
+        if held || joint_idle {
             self.backend.brake(now - self.last);
+        } else if let Some(goal) = self.joint_goal {
+            if let Err(e) =
+                self.backend
+                    .command_joints(&goal.q, self.bridge.close_gripper(), now - self.last)
+            {
+                errors.push(format!("backend: {e}"));
+            }
         } else {
             let sp = self.bridge.set_point(now + dt);
             if let Err(e) = self
@@ -319,7 +401,9 @@ impl BridgeCore {
         }
         self.last = now;
         let flushed = self.backend.flush(&Cycle {
-            held,
+            // A joint target that stopped arriving holds the arm as a hold
+            // does (a real arm is sent a stop).
+            held: held || joint_idle,
             close_gripper: self.bridge.close_gripper(),
             wall,
             now_us,
@@ -348,7 +432,10 @@ impl BridgeCore {
             velocity: j.dq.iter().copied().collect(),
         });
         self.seq += 1;
-        let halted = self.bridge.halted() || held;
+        let halted = self
+            .joint_goal
+            .map_or_else(|| self.bridge.halted(), |g| g.expired)
+            || held;
         let hand = HandStateMsg {
             arm: self.config.arm,
             seq: self.seq,
@@ -367,6 +454,10 @@ impl BridgeCore {
             ),
             ("hold", serde_json::json!(self.holds.reason())),
             ("estop_times", serde_json::json!(self.estop_times)),
+            (
+                "joint_target_active",
+                serde_json::json!(self.joint_target_active()),
+            ),
             (
                 "agent_alive",
                 serde_json::json!(self.agent_lost_at.is_none()),
@@ -409,7 +500,21 @@ impl BridgeCore {
             // the arm rejoins on fresh ones after the hold.
             return Some("target_while_held");
         }
+        if let Some(goal) = self.joint_goal {
+            if target.stamp_us < goal.stamp_us {
+                // Older than the joint target in force: it does not take
+                // over.
+                return Some("target_older_than_joint_target");
+            }
+        }
         let pose = target.pose.to_isometry("target").ok()?;
+        if self.joint_goal.take().is_some() {
+            // The hand target takes over: its plan starts at rest where
+            // the joint target left the arm, not on the old hand plan.
+            let (here, _) = self.backend.measured();
+            self.bridge.restart(now, &here);
+        }
+        self.last_hand_stamp_us = Some(target.stamp_us);
         match self
             .bridge
             .on_target(now, &pose, target.gripper == Gripper::Closed)
@@ -417,6 +522,82 @@ impl BridgeCore {
             Ok(()) => Some("target"),
             Err(_) => Some("refused_target"),
         }
+    }
+
+    /// Take one joint target, or say why not; returns the counter to bump.
+    fn take_joint_target(
+        &mut self,
+        now: f64,
+        now_us: u64,
+        target: &JointTarget,
+        errors: &mut Vec<String>,
+    ) -> Option<&'static str> {
+        if target.arm != self.config.arm {
+            errors.push(format!(
+                "joint target for arm {} on {}'s key",
+                target.arm, self.config.name
+            ));
+            return None;
+        }
+        let age_ms = now_us.saturating_sub(target.stamp_us) / 1000;
+        if age_ms > self.config.input_stale_ms {
+            return Some("stale_joint_target");
+        }
+        if self.holds.reason().is_some() {
+            return Some("joint_target_while_held");
+        }
+        if self
+            .last_hand_stamp_us
+            .is_some_and(|hand| target.stamp_us < hand)
+        {
+            // A hand target newer than it is in force.
+            return Some("joint_target_older_than_target");
+        }
+        match self.checked_joints(&target.position) {
+            Ok(q) => {
+                self.joint_goal = Some(JointGoal {
+                    q,
+                    stamp_us: target.stamp_us,
+                    at: now,
+                    expired: false,
+                });
+                Some("joint_target")
+            }
+            Err(e) => {
+                errors.push(format!("joint target refused: {e}"));
+                Some("refused_joint_target")
+            }
+        }
+    }
+
+    /// The joints of a joint target as the backend will be commanded them:
+    /// seven, continuous joints at the turn nearest the current joints,
+    /// every limited joint inside its range.
+    fn checked_joints(&self, position: &[f64]) -> Result<Joints, String> {
+        let Some(model) = self.backend.joint_model() else {
+            return Err(BackendError::NoJointSpace.to_string());
+        };
+        let q = <[f64; DOF]>::try_from(position)
+            .map_err(|_| format!("{} joints, not {DOF}", position.len()))?;
+        if let Some(v) = q.iter().find(|v| !v.is_finite()) {
+            return Err(format!("a joint is {v}"));
+        }
+        let here = self
+            .backend
+            .joint_state()
+            .map_or_else(|| Joints::from(HOME), |j| j.q);
+        let q = model.unwrap_near(&Joints::from(q), &here);
+        for (i, joint) in model.joints.iter().enumerate() {
+            if let Some((lo, hi)) = joint.range {
+                if !(lo..=hi).contains(&q[i]) {
+                    return Err(format!(
+                        "{} at {:.3} rad is outside its range [{lo:.3}, {hi:.3}]",
+                        joint.name, q[i]
+                    ));
+                }
+            }
+        }
+        Ok(q)
     }
 
     /// A fault holds until the controller clears it *and* the operator has
@@ -899,5 +1080,323 @@ mod tests {
             ]
         );
         assert!(out.hand.halted, "never took the target");
+    }
+
+    fn joint_target(arm: u16, stamp_us: u64, q: &Joints) -> JointTarget {
+        JointTarget {
+            arm,
+            seq: 0,
+            stamp_us,
+            position: q.iter().copied().collect(),
+        }
+    }
+
+    /// A bridge driving a simulated Gen3 at `base`, at rest at Home.
+    fn gen3_core(base: Isometry3<f64>) -> (BridgeCore, ArmModel) {
+        let model = ArmModel::gen3().expect("shipped model");
+        let gen3 = Gen3Arm::new(model.clone(), base, &Joints::from(HOME));
+        let start = gen3.measured().0;
+        let core = BridgeCore::new(
+            config(),
+            Bridge::new(&start, limits(), 0.2, 0.05),
+            Box::new(gen3),
+        );
+        (core, model)
+    }
+
+    fn joints_of(out: &Outputs) -> Joints {
+        let j = out.joints.as_ref().expect("a joint-space arm");
+        Joints::from_iterator(j.position.iter().copied())
+    }
+
+    #[test]
+    fn a_joint_target_is_followed_within_the_joint_limits_and_a_hand_target_takes_over() {
+        let (mut core, model) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        let mut goal = Joints::from(HOME);
+        goal[0] += 0.4;
+        goal[1] -= 0.2;
+        goal[5] += 0.3;
+        let mut t = 0.0;
+        let mut before = Joints::from(HOME);
+        let mut last_out = None;
+        while t < 3.0 {
+            let c = clock(t);
+            let out = core.step(
+                c,
+                Inputs {
+                    joint_targets: vec![joint_target(1, c.now_us, &goal)],
+                    ..Inputs::default()
+                },
+            );
+            assert_eq!(out.counts, ["joint_target"], "at {t} s: {:?}", out.errors);
+            assert_eq!(field(&out, "joint_target_active"), true);
+            let q = joints_of(&out);
+            assert!(model.within_limits(&q));
+            for (i, j) in model.joints.iter().enumerate() {
+                assert!(
+                    (q[i] - before[i]).abs() <= j.planning_speed * DT + 1e-9,
+                    "joint {i} too fast at {t} s"
+                );
+            }
+            before = q;
+            t += DT;
+            last_out = Some(out);
+        }
+        let out = last_out.expect("cycles");
+        assert!(
+            (joints_of(&out) - goal).amax() < 1e-3,
+            "{:?}",
+            joints_of(&out)
+        );
+        assert!(!out.hand.halted, "following its joint target");
+        // A hand target takes over, from where the arm is: no jump.
+        let here = position(&out);
+        // Half a metre in front of the base, gripper down: within reach.
+        let hand_goal = table_pose(0.1, 0.0, 0.2, 0.0);
+        let c = clock(t);
+        let out = core.step(
+            c,
+            Inputs {
+                targets: vec![target(1, c.now_us, &hand_goal, Gripper::Open)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["target"]);
+        assert_eq!(field(&out, "joint_target_active"), false);
+        assert!((position(&out) - here).norm() < 0.01, "jumped");
+        // A joint target stamped before that hand target does not take over.
+        let out = core.step(
+            clock(t + DT),
+            Inputs {
+                joint_targets: vec![joint_target(1, c.now_us - 1, &goal)],
+                targets: vec![target(1, clock(t + DT).now_us, &hand_goal, Gripper::Open)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["joint_target_older_than_target", "target"]);
+        assert_eq!(field(&out, "joint_target_active"), false);
+        t += 2.0 * DT;
+        while t < 9.0 {
+            let c = clock(t);
+            core.step(
+                c,
+                Inputs {
+                    targets: vec![target(1, c.now_us, &hand_goal, Gripper::Open)],
+                    ..Inputs::default()
+                },
+            );
+            t += DT;
+        }
+        let out = core.step(clock(t), Inputs::default());
+        let err = (position(&out) - hand_goal.translation.vector).norm();
+        assert!(
+            err < 0.005,
+            "the hand target was not reached: {err} m, at {:?} for {:?}, {:?}",
+            position(&out),
+            hand_goal.translation.vector,
+            out.status
+        );
+    }
+
+    #[test]
+    fn a_joint_target_out_of_range_is_refused_and_a_point_arm_refuses_every_one() {
+        let (mut gen3, _) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        let mut bad = Joints::from(HOME);
+        bad[1] = 2.5; // joint_2's range is ±2.24 rad
+        let c = clock(0.0);
+        let out = gen3.step(
+            c,
+            Inputs {
+                joint_targets: vec![joint_target(1, c.now_us, &bad)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["refused_joint_target"]);
+        assert!(
+            out.errors[0].contains("joint_2 at 2.500 rad is outside its range"),
+            "{:?}",
+            out.errors
+        );
+        assert_eq!(field(&out, "joint_target_active"), false);
+        assert!((joints_of(&out) - Joints::from(HOME)).amax() < 1e-12);
+        // Wrong length: refused, named.
+        let out = gen3.step(
+            clock(DT),
+            Inputs {
+                joint_targets: vec![JointTarget {
+                    position: vec![0.0; 6],
+                    ..joint_target(1, clock(DT).now_us, &bad)
+                }],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["refused_joint_target"]);
+        assert!(
+            out.errors[0].contains("6 joints, not 7"),
+            "{:?}",
+            out.errors
+        );
+        // A continuous joint a turn away is the same angle: no motion.
+        let mut turned = Joints::from(HOME);
+        turned[0] += std::f64::consts::TAU;
+        let mut t = 2.0 * DT;
+        for _ in 0..50 {
+            let c = clock(t);
+            let out = gen3.step(
+                c,
+                Inputs {
+                    joint_targets: vec![joint_target(1, c.now_us, &turned)],
+                    ..Inputs::default()
+                },
+            );
+            assert_eq!(out.counts, ["joint_target"]);
+            // Not a turn: only the posture's slow drift of the first cycles.
+            assert!((joints_of(&out) - Joints::from(HOME)).amax() < 0.01);
+            t += DT;
+        }
+
+        let mut point = core(Box::new(SimArm::new(&home(), limits())));
+        let c = clock(0.0);
+        let out = point.step(
+            c,
+            Inputs {
+                joint_targets: vec![joint_target(1, c.now_us, &Joints::from(HOME))],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["refused_joint_target"]);
+        assert_eq!(
+            out.errors,
+            [format!(
+                "joint target refused: {}",
+                BackendError::NoJointSpace
+            )]
+        );
+        assert_eq!(field(&out, "joint_target_active"), false);
+    }
+
+    #[test]
+    fn a_joint_target_through_the_table_is_held_with_the_reason() {
+        let (mut core, model) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        // The shoulder folded forward: the tool far below the table.
+        let folded = |j2: f64| {
+            let mut q = Joints::from(HOME);
+            q[1] = j2;
+            q[3] = 0.0;
+            q
+        };
+        let z = |q: &Joints| model.fk(q).translation.z;
+        let through = [folded(2.0), folded(-2.0)]
+            .into_iter()
+            .min_by(|a, b| z(a).total_cmp(&z(b)))
+            .expect("two");
+        let tool_z = z(&through);
+        assert!(tool_z < -0.2, "the target is under the table: z = {tool_z}");
+        let mut t = 0.0;
+        let mut out = None;
+        while t < 4.0 {
+            let c = clock(t);
+            let o = core.step(
+                c,
+                Inputs {
+                    joint_targets: vec![joint_target(1, c.now_us, &through)],
+                    ..Inputs::default()
+                },
+            );
+            // Never a frame under the table on the way.
+            let frames = model.frames(&joints_of(&o));
+            assert!(
+                frames.iter().all(|f| f.translation.z > 0.0),
+                "under the table at {t} s"
+            );
+            out = Some(o);
+            t += DT;
+        }
+        let out = out.expect("cycles");
+        let reason = field(&out, "clearance")
+            .as_str()
+            .unwrap_or_default()
+            .to_owned();
+        assert!(
+            reason.contains("table") || reason.contains("floor"),
+            "held for: {reason:?}"
+        );
+        // Stopped at the table, well short of its joints under it.
+        let end_z = z(&joints_of(&out));
+        assert!(
+            end_z > -1e-3 && end_z > tool_z + 0.15,
+            "the tool at z = {end_z}"
+        );
+        assert!((joints_of(&out) - through).amax() > 0.05, "reached it");
+        let j = out.joints.as_ref().expect("joints");
+        assert!(j.velocity.iter().all(|v| v.abs() < 1e-6), "still moving");
+    }
+
+    #[test]
+    fn a_stale_joint_target_is_dropped_and_one_that_stops_arriving_brakes_the_arm() {
+        let (mut core, _) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        let mut far = Joints::from(HOME);
+        far[0] += 1.5;
+        // Half a second old: never followed.
+        let c = clock(0.0);
+        let out = core.step(
+            c,
+            Inputs {
+                joint_targets: vec![joint_target(1, c.now_us - 500_000, &far)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["stale_joint_target"]);
+        assert_eq!(field(&out, "joint_target_active"), false);
+        // Fresh ones for 0.3 s, then none: the watchdog (0.2 s) brakes it.
+        let mut t = DT;
+        while t < 0.3 {
+            let c = clock(t);
+            core.step(
+                c,
+                Inputs {
+                    joint_targets: vec![joint_target(1, c.now_us, &far)],
+                    ..Inputs::default()
+                },
+            );
+            t += DT;
+        }
+        let mut tripped = None;
+        let mut last = Joints::zeros();
+        while t < 3.0 {
+            let out = core.step(clock(t), Inputs::default());
+            if out.counts.contains(&"joint_target_watchdog") {
+                tripped = Some(t);
+            }
+            last = joints_of(&out);
+            t += DT;
+        }
+        let tripped = tripped.expect("the watchdog never tripped");
+        assert!(tripped <= 0.3 + 0.2 + 2.0 * DT, "tripped at {tripped} s");
+        let out = core.step(clock(t), Inputs::default());
+        assert!(out.hand.halted);
+        assert_eq!(field(&out, "joint_target_active"), false);
+        assert!((joints_of(&out) - last).amax() < 1e-12, "still moving");
+        assert!((last[0] - far[0]).abs() > 0.5, "went on to the far joints");
+        // E-stopped: a joint target is not taken, the arm stays.
+        let out = core.step(
+            clock(t + DT),
+            Inputs {
+                estop: estop(true, true),
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["holds"]);
+        let c = clock(t + 2.0 * DT);
+        let out = core.step(
+            c,
+            Inputs {
+                joint_targets: vec![joint_target(1, c.now_us, &far)],
+                estop: estop(true, false),
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["joint_target_while_held"]);
+        assert!((joints_of(&out) - last).amax() < 1e-12);
     }
 }

@@ -96,6 +96,18 @@ pub struct LaunchArgs {
     /// before the cell and finished after it; `docs/recording.md`).
     #[arg(long)]
     pub record: Option<PathBuf>,
+    /// Simulation only: sim-world runs on this scenario, the world as it
+    /// really is (where the cameras and the arm bases truly are), while
+    /// every other process runs on `--scenario`, what the cell believes.
+    /// For testing calibration against a known truth (docs/calibration.md).
+    #[arg(long)]
+    pub sim_scenario: Option<PathBuf>,
+    /// A cell for calibration (`bgbg calibrate`): sim-world and the arms'
+    /// bridges only, no agents (nothing moves the arms but joint targets),
+    /// no tag-filter or world-state; needs `--camera synthetic`. It runs
+    /// until the timeout or a signal, and exits 0 unless a process died.
+    #[arg(long, visible_alias = "no-agents")]
+    pub calibration: bool,
 }
 
 /// `bgbg launch --arm-backend`.
@@ -293,10 +305,15 @@ fn ros2_home_joints(arm: &world_state::ArmSpec) -> Result<String> {
 
 fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
     let scenario_path = args.scenario.display().to_string();
-    let common = |extra: &[&str]| {
+    // The simulated world's truth, when it is not what the cell believes.
+    let truth_path = args
+        .sim_scenario
+        .as_ref()
+        .map_or_else(|| scenario_path.clone(), |p| p.display().to_string());
+    let on = |path: &str, extra: &[&str]| {
         let mut v: Vec<String> = vec![
             "--scenario".into(),
-            scenario_path.clone(),
+            path.to_owned(),
             "--prefix".into(),
             args.prefix.clone(),
             "--hub".into(),
@@ -308,6 +325,7 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
         v.extend(extra.iter().map(|s| (*s).to_owned()));
         v
     };
+    let common = |extra: &[&str]| on(&scenario_path, extra);
     let seed = args.seed.to_string();
     let frame_hz = args.frame_hz(scenario.perception.cameras.len()).to_string();
     let mut world = vec!["--seed", &seed];
@@ -347,12 +365,41 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
             ],
         });
     }
-    out.extend([
-        Spec {
-            name: "sim-world".into(),
-            program: binary("sim-world")?,
-            args: common(&world),
-        },
+    out.extend([Spec {
+        name: "sim-world".into(),
+        program: binary("sim-world")?,
+        args: on(&truth_path, &world),
+    }]);
+    if !args.calibration {
+        out.extend(perception_specs(args, &common)?);
+    }
+    for arm in &scenario.arms {
+        let bridge = match args.arm_backend {
+            ArmBackendChoice::Sim => common(&["--arm", &arm.name, "--backend", "sim"]),
+            ArmBackendChoice::Ros2 => ros2_bridge(args, arm, &common, &mut out)?,
+        };
+        out.push(Spec {
+            name: format!("kinova-bridge-{}", arm.name),
+            program: binary("kinova-bridge")?,
+            args: bridge,
+        });
+        if !args.calibration {
+            out.push(Spec {
+                name: format!("agent-arm-{}", arm.name),
+                program: binary("agent-arm")?,
+                args: common(&["--arm", &arm.name]),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// tag-filter and world-state.
+fn perception_specs(
+    args: &LaunchArgs,
+    common: &dyn Fn(&[&str]) -> Vec<String>,
+) -> Result<Vec<Spec>> {
+    Ok(vec![
         Spec {
             name: "tag-filter".into(),
             program: binary("tag-filter")?,
@@ -371,81 +418,73 @@ fn specs(args: &LaunchArgs, scenario: &Scenario) -> Result<Vec<Spec>> {
             program: binary("world-state")?,
             args: common(&[]),
         },
-    ]);
-    for arm in &scenario.arms {
-        let bridge = match args.arm_backend {
-            ArmBackendChoice::Sim => common(&["--arm", &arm.name, "--backend", "sim"]),
-            ArmBackendChoice::Ros2 => {
-                if (args.speed() - 1.0).abs() > 1e-9 {
-                    bail!(
-                        "--arm-backend ros2 drives arms that move in real time: run it at \
-                         --speed 1 (its default), not {}",
-                        args.speed()
-                    );
-                }
-                if arm.mount.is_none() {
-                    bail!(
-                        "--arm-backend ros2: arm `{}` has no [arm.mount] in {}",
-                        arm.name,
-                        args.scenario.display()
-                    );
-                }
-                let port = std::net::TcpListener::bind("127.0.0.1:0")
-                    .and_then(|l| l.local_addr())
-                    .context("a free port for a ros2_kortex stand-in")?
-                    .port();
-                let router = format!("tcp/127.0.0.1:{port}");
-                let (python, script) = ros2_standin(args)?;
-                let home = ros2_home_joints(arm)?;
-                let domain = arm.id.0.to_string();
-                out.push(Spec {
-                    name: format!("ros2-kortex-standin-{}", arm.name),
-                    program: python,
-                    args: vec![
-                        "-u".into(),
-                        script.display().to_string(),
-                        "--listen".into(),
-                        router.clone(),
-                        "--domain".into(),
-                        domain.clone(),
-                        // One argument: a value starting with '-' would
-                        // read as an option.
-                        format!("--initial-joints={home}"),
-                        "--control".into(),
-                        format!("{}/standin/{}", args.prefix, arm.name),
-                        // What it saw (trajectories accepted and refused),
-                        // written when the cell ends.
-                        "--report".into(),
-                        args.run_dir
-                            .join(format!("ros2-kortex-standin-{}.json", arm.name))
-                            .display()
-                            .to_string(),
-                    ],
-                });
-                common(&[
-                    "--arm",
-                    &arm.name,
-                    "--backend",
-                    "ros2",
-                    "--ros-router",
-                    &router,
-                    "--ros-domain",
-                    &domain,
-                ])
-            }
-        };
-        out.push(Spec {
-            name: format!("kinova-bridge-{}", arm.name),
-            program: binary("kinova-bridge")?,
-            args: bridge,
-        });
-        out.push(Spec {
-            name: format!("agent-arm-{}", arm.name),
-            program: binary("agent-arm")?,
-            args: common(&["--arm", &arm.name]),
-        });
+    ])
+}
+
+/// The ros2_kortex stand-in of `arm` (pushed onto `out`) and the
+/// arguments of its bridge.
+fn ros2_bridge(
+    args: &LaunchArgs,
+    arm: &world_state::ArmSpec,
+    common: &dyn Fn(&[&str]) -> Vec<String>,
+    out: &mut Vec<Spec>,
+) -> Result<Vec<String>> {
+    if (args.speed() - 1.0).abs() > 1e-9 {
+        bail!(
+            "--arm-backend ros2 drives arms that move in real time: run it at \
+             --speed 1 (its default), not {}",
+            args.speed()
+        );
     }
-    Ok(out)
+    if arm.mount.is_none() {
+        bail!(
+            "--arm-backend ros2: arm `{}` has no [arm.mount] in {}",
+            arm.name,
+            args.scenario.display()
+        );
+    }
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .context("a free port for a ros2_kortex stand-in")?
+        .port();
+    let router = format!("tcp/127.0.0.1:{port}");
+    let (python, script) = ros2_standin(args)?;
+    let home = ros2_home_joints(arm)?;
+    let domain = arm.id.0.to_string();
+    out.push(Spec {
+        name: format!("ros2-kortex-standin-{}", arm.name),
+        program: python,
+        args: vec![
+            "-u".into(),
+            script.display().to_string(),
+            "--listen".into(),
+            router.clone(),
+            "--domain".into(),
+            domain.clone(),
+            // One argument: a value starting with '-' would
+            // read as an option.
+            format!("--initial-joints={home}"),
+            "--control".into(),
+            format!("{}/standin/{}", args.prefix, arm.name),
+            // What it saw (trajectories accepted and refused),
+            // written when the cell ends.
+            "--report".into(),
+            args.run_dir
+                .join(format!("ros2-kortex-standin-{}.json", arm.name))
+                .display()
+                .to_string(),
+        ],
+    });
+    Ok(common(&[
+        "--arm",
+        &arm.name,
+        "--backend",
+        "ros2",
+        "--ros-router",
+        &router,
+        "--ros-domain",
+        &domain,
+    ]))
 }
 
 fn spawn(spec: &Spec, run_dir: &Path) -> Result<Child> {
@@ -530,6 +569,7 @@ fn terminate(children: &mut BTreeMap<String, Child>) {
 #[allow(clippy::too_many_lines)]
 pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
     let scenario = Scenario::load(&args.scenario)?;
+    check_calibration_options(args, &scenario)?;
     // Fail fast on a scenario the simulation cannot start.
     let starts = sim::sample_initial_poses(&scenario, args.seed).context("initial poses")?;
     if args.camera == sim::world::CameraMode::Synthetic {
@@ -722,24 +762,32 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             p.max_yaw_deg
         );
     }
-    out!(
-        "{} after {:.1} s: placed {}/{}, normalised loss {}",
-        if result.assembled {
-            "assembled"
-        } else {
-            "not assembled"
-        },
-        result.elapsed_s,
-        result.placed.map_or("?".into(), |p| p.to_string()),
-        result.components,
-        result
-            .final_normalised_loss
-            .map_or("?".into(), |l| format!("{l:.4}")),
-    );
+    if args.calibration {
+        out!(
+            "calibration cell ended ({}) after {:.1} s",
+            result.ended_by,
+            result.elapsed_s
+        );
+    } else {
+        out!(
+            "{} after {:.1} s: placed {}/{}, normalised loss {}",
+            if result.assembled {
+                "assembled"
+            } else {
+                "not assembled"
+            },
+            result.elapsed_s,
+            result.placed.map_or("?".into(), |p| p.to_string()),
+            result.components,
+            result
+                .final_normalised_loss
+                .map_or("?".into(), |l| format!("{l:.4}")),
+        );
+    }
     for d in &result.died {
         out!("died: {} ({}) at {:.1} s", d.name, d.status, d.at_s);
     }
-    if !result.assembled {
+    if !result.assembled && !args.calibration {
         // An arm that ended holding says why (its status `hold_reason`).
         for arm in &scenario.arms {
             let status = statuses.get(&keys.status(Role::Arm, &arm.name));
@@ -751,11 +799,55 @@ pub async fn launch(args: &LaunchArgs) -> Result<std::process::ExitCode> {
             }
         }
     }
-    Ok(if result.assembled {
+    // A calibration cell assembles nothing: it ends well unless a process
+    // died.
+    let ok = if args.calibration {
+        result.died.is_empty()
+    } else {
+        result.assembled
+    };
+    Ok(if ok {
         std::process::ExitCode::SUCCESS
     } else {
         std::process::ExitCode::FAILURE
     })
+}
+
+/// `--sim-scenario` must be the same cell (its arms and cameras by name),
+/// only placed differently; `--calibration` needs frames.
+///
+/// # Errors
+/// A truth that does not load or is another cell; `--calibration` without
+/// `--camera synthetic`.
+fn check_calibration_options(args: &LaunchArgs, scenario: &Scenario) -> Result<()> {
+    if args.calibration && args.camera != sim::world::CameraMode::Synthetic {
+        bail!(
+            "--calibration runs a cell for `bgbg calibrate`, which reads camera frames: add              --camera synthetic"
+        );
+    }
+    if let Some(path) = &args.sim_scenario {
+        let truth =
+            Scenario::load(path).with_context(|| format!("--sim-scenario {}", path.display()))?;
+        let names = |s: &Scenario| {
+            (
+                s.arms.iter().map(|a| a.name.clone()).collect::<Vec<_>>(),
+                s.perception
+                    .cameras
+                    .iter()
+                    .map(|c| c.name.clone())
+                    .collect::<Vec<_>>(),
+            )
+        };
+        if names(&truth) != names(scenario) {
+            bail!(
+                "--sim-scenario {} is another cell: its arms and cameras {:?} are not --scenario's                  {:?} (the truth may place them differently, not change them)",
+                path.display(),
+                names(&truth),
+                names(scenario)
+            );
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -850,6 +942,46 @@ mod tests {
         assert_eq!(after(world, "--speed"), Some("2"));
         assert_eq!(after(world, "--frame-hz"), Some("3"));
         assert_eq!(after(world, "--grasp-yaw-tolerance-deg"), Some("0"));
+    }
+
+    #[test]
+    fn a_calibration_cell_runs_the_truth_in_sim_world_and_no_agents() {
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../tests/data/");
+        let truth = format!("{dir}calibration-truth.toml");
+        let scenario = Scenario::load(Path::new(&truth)).expect("fixture");
+        let args = parsed(&[
+            "--scenario",
+            "believed.toml",
+            "--sim-scenario",
+            &truth,
+            "--calibration",
+            "--camera",
+            "synthetic",
+        ]);
+        check_calibration_options(&args, &scenario).expect("the same cell");
+        let Ok(cell) = specs(&args, &scenario) else {
+            eprintln!("skipped: the cell's programs are not built");
+            return;
+        };
+        let names: Vec<&str> = cell.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(
+            names,
+            ["sim-world", "kinova-bridge-left", "kinova-bridge-right"]
+        );
+        assert_eq!(
+            after(args_of(&cell, "sim-world"), "--scenario"),
+            Some(truth.as_str())
+        );
+        assert_eq!(
+            after(args_of(&cell, "kinova-bridge-left"), "--scenario"),
+            Some("believed.toml")
+        );
+        // Frames are needed; another cell is refused.
+        let detections = parsed(&["--calibration"]);
+        assert!(check_calibration_options(&detections, &scenario).is_err());
+        let other = parsed(&["--sim-scenario", &format!("{dir}square-in-view.toml")]);
+        let err = check_calibration_options(&other, &scenario).expect_err("another cell");
+        assert!(err.to_string().contains("is another cell"), "{err}");
     }
 
     #[test]

@@ -9,6 +9,7 @@ mod harness;
 
 mod backends;
 mod basics;
+mod calibration;
 mod faults;
 mod perception;
 mod recording;
