@@ -8,6 +8,9 @@
 //! Rendered with blur and sensor noise ([`crate::render`]), detected with
 //! the library's default settings, then solved one tag at a time and as a
 //! bundle, with and without the table prior.
+//!
+//! `tag-filter bench latency` ([`latency`]): the time a frame takes from
+//! its bus message to the poses published, by stage.
 
 use std::time::Instant;
 
@@ -22,6 +25,8 @@ use crate::detect::reject_duplicates;
 use crate::pose::{tag_corners, Choice};
 use crate::render::{RenderOptions, Renderer, TableScene};
 use world_state::{wrap_angle, yaw_of};
+
+pub mod latency;
 
 /// What to measure.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,13 +124,29 @@ pub struct BenchArgs {
     /// Detector decimation.
     #[arg(long, default_value_t = 2.0)]
     pub decimate: f32,
+    /// Another bench than accuracy and cost on rendered scenes.
+    #[command(subcommand)]
+    pub mode: Option<BenchMode>,
 }
 
-/// Run the bench at 640×480 and 1280×720, frontal and oblique, and print.
+/// The benches other than accuracy (`tag-filter bench SUBCOMMAND`).
+#[derive(Debug, clap::Subcommand)]
+pub enum BenchMode {
+    /// Frame to published pose, by stage (decode, detect, pose + fusion +
+    /// filter, encode), p50/p90/p99/max/mean in ms, on renders (whole and
+    /// tracked) and on the AprilTag library's test photographs.
+    Latency(latency::LatencyArgs),
+}
+
+/// Run the bench at 640×480 and 1280×720, frontal and oblique, and print
+/// (or the subcommand's bench, [`BenchMode`]).
 ///
 /// # Errors
 /// Bad options or a detector failure.
 pub fn run_all(args: &BenchArgs) -> anyhow::Result<()> {
+    if let Some(BenchMode::Latency(latency)) = &args.mode {
+        return latency::run(latency);
+    }
     if !(args.tag_size.is_finite() && args.tag_size > 0.0) {
         anyhow::bail!(
             "--tag-size {}: must be a positive length in metres",
