@@ -91,7 +91,10 @@ impl Frames {
 
 /// The calibration fields of a ROS `sensor_msgs/msg/CameraInfo` (and of the
 /// ROS calibration YAML that stores one): one path from a message or a
-/// file to [`Intrinsics`] ([`Intrinsics::from_camera_info`]).
+/// file to [`Intrinsics`] ([`Intrinsics::from_camera_info`]). A message's
+/// fields are of the full calibrated resolution; [`Self::of_readout`]
+/// turns them into the fields of the image a binned or cropped camera
+/// actually sends.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraInfoFields {
     /// Image width, pixels.
@@ -110,16 +113,132 @@ pub struct CameraInfoFields {
     pub p: [f64; 12],
 }
 
+/// How a camera reads its sensor out: a `CameraInfo`'s `binning_x`,
+/// `binning_y` and `roi` (ros2/common_interfaces,
+/// `sensor_msgs/msg/CameraInfo.msg`). Binning 0 is the same as 1 (none);
+/// an all-zero region is the full image; the region is in pixels of the
+/// full calibrated resolution.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Readout {
+    /// Horizontal binning: full-resolution columns summed into one.
+    pub binning_x: u32,
+    /// Vertical binning: full-resolution rows summed into one.
+    pub binning_y: u32,
+    /// The region's leftmost column, full-resolution pixels.
+    pub x_offset: u32,
+    /// The region's topmost row, full-resolution pixels.
+    pub y_offset: u32,
+    /// The region's columns, full-resolution pixels.
+    pub width: u32,
+    /// The region's rows, full-resolution pixels.
+    pub height: u32,
+}
+
 /// The 3×3 identity, row-major.
 const IDENTITY: [f64; 9] = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
 
+/// A number as a YAML float that every YAML reader takes for a float:
+/// Rust's `Display` of `f64` (exact, shortest round-trip digits, never an
+/// exponent, which PyYAML reads as a string unless it has a dot) with a
+/// `.0` where it has no dot; YAML's `.nan`, `.inf`, `-.inf` for the rest.
+fn yaml_float(v: f64) -> String {
+    if v.is_nan() {
+        ".nan".into()
+    } else if v.is_infinite() {
+        if v > 0.0 { ".inf" } else { "-.inf" }.into()
+    } else {
+        let text = v.to_string();
+        if text.contains('.') {
+            text
+        } else {
+            text + ".0"
+        }
+    }
+}
+
 impl CameraInfoFields {
+    /// The fields of the image a camera reading its sensor out by
+    /// `readout` sends, after image_geometry's `PinholeCameraModel`
+    /// (ros-perception/vision_opencv, `pinhole_camera_model.cpp`,
+    /// `fromCameraInfo`): the size is the region's divided by the binning
+    /// (rounded down); the principal points of `K` and `P` move by the
+    /// region's offset, then `K` and `P`'s first row is divided by
+    /// `binning_x` and their second by `binning_y` (`fx`, `cx`, `P`'s `Tx`;
+    /// `fy`, `cy`, `Ty`; the skew too, which image_geometry leaves). `D`
+    /// and `R` do not depend on pixels. An all-zero `K` or `P` (no
+    /// calibration, no projection) stays zero.
+    ///
+    /// # Errors
+    /// A region outside the calibrated image, or one the binning leaves
+    /// without pixels.
+    pub fn of_readout(&self, readout: &Readout) -> Result<Self, CameraError> {
+        let bx = readout.binning_x.max(1);
+        let by = readout.binning_y.max(1);
+        let (x, y, w, h) = match *readout {
+            Readout {
+                x_offset: 0,
+                y_offset: 0,
+                width: 0,
+                height: 0,
+                ..
+            } => (0, 0, self.width, self.height),
+            r => (r.x_offset, r.y_offset, r.width, r.height),
+        };
+        let inside = |offset: u32, len: u32, full: u32| {
+            len > 0 && offset.checked_add(len).is_some_and(|end| end <= full)
+        };
+        if !inside(x, w, self.width) || !inside(y, h, self.height) {
+            return Err(CameraError::Invalid(format!(
+                "region of interest {w}×{h} at ({x}, {y}) is not inside the calibrated {}×{} image",
+                self.width, self.height
+            )));
+        }
+        let (width, height) = (w / bx, h / by);
+        if width == 0 || height == 0 {
+            return Err(CameraError::Invalid(format!(
+                "binning {bx}×{by} of a {w}×{h} region leaves no pixels"
+            )));
+        }
+        let (sx, sy) = (1.0 / f64::from(bx), 1.0 / f64::from(by));
+        let (dx, dy) = (f64::from(x), f64::from(y));
+        let zero = |m: &[f64]| m.iter().all(|v| *v == 0.0);
+        let mut k = self.k;
+        if !zero(&k) {
+            k[2] -= dx;
+            k[5] -= dy;
+            for v in &mut k[0..3] {
+                *v *= sx;
+            }
+            for v in &mut k[3..6] {
+                *v *= sy;
+            }
+        }
+        let mut p = self.p;
+        if !zero(&p) {
+            p[2] -= dx;
+            p[6] -= dy;
+            for v in &mut p[0..4] {
+                *v *= sx;
+            }
+            for v in &mut p[4..8] {
+                *v *= sy;
+            }
+        }
+        Ok(Self {
+            width,
+            height,
+            k,
+            p,
+            ..self.clone()
+        })
+    }
+
     /// The ROS calibration YAML of these fields, laid out line for line as
     /// ROS's camera calibrator writes `ost.yaml` (ros-perception/
     /// image_pipeline, `camera_calibration/src/camera_calibration/
     /// calibrator.py`, `lryaml`), with every number written exactly
-    /// (shortest round-trip form) instead of rounded, then bgbg's `frames`
-    /// line.
+    /// (shortest round-trip digits, never in exponent form: PyYAML reads
+    /// `1e-05` as a string) instead of rounded, then bgbg's `frames` line.
     #[must_use]
     pub fn to_ros_yaml(&self, camera_name: &str, frames: Frames) -> String {
         let mat = |m: &[f64], cols: usize| {
@@ -127,14 +246,14 @@ impl CameraInfoFields {
                 .chunks(cols)
                 .map(|r| {
                     r.iter()
-                        .map(|v| format!("{v:?}"))
+                        .map(|v| yaml_float(*v))
                         .collect::<Vec<_>>()
                         .join(", ")
                 })
                 .collect();
             format!("[{}]", rows.join(",\n         "))
         };
-        let d: Vec<String> = self.d.iter().map(|v| format!("{v:?}")).collect();
+        let d: Vec<String> = self.d.iter().map(|v| yaml_float(*v)).collect();
         let model = if self.distortion_model.is_empty() {
             "plumb_bob"
         } else {
@@ -1161,6 +1280,19 @@ p: [600.0, 0.0, 320.0, 0.0, 0.0, 600.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0]
             fish.distortion,
             Distortion::Equidistant([-0.0071, 0.0431, -0.0408, 0.0076])
         );
+        // The calibrator's fisheye P (calibrator.py, `set_alpha`): K's left
+        // 3×3 with both focal lengths divided by 1 + alpha, alpha 0 here.
+        let fish_rect =
+            Intrinsics::parse(&(fixture("ost-equidistant.yaml") + "frames: rectified\n"))
+                .expect("equidistant rectified");
+        assert_eq!(
+            (fish_rect.fx, fish_rect.fy, fish_rect.cx, fish_rect.cy),
+            (fish.fx, fish.fy, fish.cx, fish.cy)
+        );
+        assert_eq!(
+            (fish_rect.fx, fish_rect.fy, fish_rect.cx, fish_rect.cy),
+            (285.72, 286.11, 418.54, 404.02)
+        );
 
         let left = Intrinsics::parse(&fixture("ost-stereo-left.yaml")).expect("rational");
         assert_eq!(
@@ -1393,5 +1525,178 @@ p: [600.0, 0.0, 320.0, 0.0, 0.0, 600.0, 240.0, 0.0, 0.0, 0.0, 1.0, 0.0]
         // Rectified frames without a P take K's pinhole.
         let k = Intrinsics::parse(&format!("{base}frames: rectified\n")).expect("K as P");
         assert_eq!((k.fx, k.cx, k.frames), (500.0, 320.0, Frames::Rectified));
+    }
+
+    #[test]
+    fn numbers_are_written_without_exponents_and_read_back_exactly() {
+        assert_eq!(yaml_float(1e-5), "0.00001");
+        assert_eq!(yaml_float(1.0), "1.0");
+        assert_eq!(yaml_float(-0.0009), "-0.0009");
+        assert_eq!(yaml_float(1.234_5e20), "123450000000000000000.0");
+        assert_eq!(
+            (
+                yaml_float(f64::NAN),
+                yaml_float(f64::INFINITY),
+                yaml_float(f64::NEG_INFINITY)
+            ),
+            (".nan".to_owned(), ".inf".to_owned(), "-.inf".to_owned())
+        );
+        let fields = CameraInfoFields {
+            width: 640,
+            height: 480,
+            distortion_model: "plumb_bob".into(),
+            d: vec![1e-5, -2.5e-7, 3e-12, 0.0, 1e-300],
+            k: [615.12, 0.0, 322.51, 0.0, 615.93, 241.22, 0.0, 0.0, 1.0],
+            r: IDENTITY,
+            p: [
+                600.0,
+                0.0,
+                318.0,
+                -1.234_5e20,
+                0.0,
+                600.0,
+                244.0,
+                7e19,
+                0.0,
+                0.0,
+                1.0,
+                0.0,
+            ],
+        };
+        let text = fields.to_ros_yaml("c", Frames::Raw);
+        let numbers: Vec<&str> = text
+            .lines()
+            .filter(|l| l.contains("data:") || l.starts_with("         "))
+            .collect();
+        assert_eq!(numbers.len(), 10, "{text}");
+        assert!(numbers.iter().all(|l| !l.contains(['e', 'E'])), "{text}");
+        assert!(text.contains("[0.00001, -0.00000025, "), "{text}");
+        assert!(text.contains("-123450000000000000000.0,"), "{text}");
+        let value: serde_yaml::Value = serde_yaml::from_str(&text).expect("yaml");
+        let d = &value["distortion_coefficients"]["data"];
+        assert!(d[0].is_f64() && d[1].is_f64(), "{d:?}");
+        let p = &value["projection_matrix"]["data"];
+        assert_eq!(p[3].as_f64(), Some(-1.234_5e20));
+        for frames in [Frames::Raw, Frames::Rectified] {
+            let back = Intrinsics::parse(&fields.to_ros_yaml("c", frames)).expect("parse");
+            assert_eq!(
+                back,
+                Intrinsics::from_camera_info(&fields, frames).expect("fields")
+            );
+        }
+        let raw = Intrinsics::parse(&text).expect("parse");
+        assert_eq!(
+            raw.distortion,
+            Distortion::PlumbBob([1e-5, -2.5e-7, 3e-12, 0.0, 1e-300, 0.0, 0.0, 0.0])
+        );
+    }
+
+    #[test]
+    fn binning_and_a_region_of_interest_give_the_sent_image_s_intrinsics() {
+        // Calibrated at 1280×720; the camera sends a 640×400 region at (100, 60), binned 2×2.
+        let full = CameraInfoFields {
+            width: 1280,
+            height: 720,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.1, -0.2, 0.001, 0.002, 0.03],
+            k: [900.0, 0.0, 640.0, 0.0, 902.0, 360.0, 0.0, 0.0, 1.0],
+            r: IDENTITY,
+            p: [
+                910.0, 0.0, 642.0, -60.0, 0.0, 912.0, 358.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+        };
+        let readout = Readout {
+            binning_x: 2,
+            binning_y: 2,
+            x_offset: 100,
+            y_offset: 60,
+            width: 640,
+            height: 400,
+        };
+        let sent = full.of_readout(&readout).expect("inside");
+        assert_eq!((sent.width, sent.height), (320, 200));
+        assert_eq!(
+            sent.k,
+            [450.0, 0.0, 270.0, 0.0, 451.0, 150.0, 0.0, 0.0, 1.0]
+        );
+        assert_eq!(
+            sent.p,
+            [455.0, 0.0, 271.0, -30.0, 0.0, 456.0, 149.0, 0.0, 0.0, 0.0, 1.0, 0.0]
+        );
+        assert_eq!((&sent.d, sent.r), (&full.d, full.r));
+        // A point projects to the same place of the sensor either way.
+        let p = Point3::new(0.2, -0.1, 1.5);
+        for frames in [Frames::Raw, Frames::Rectified] {
+            let a = Intrinsics::from_camera_info(&full, frames).expect("full");
+            let b = Intrinsics::from_camera_info(&sent, frames).expect("sent");
+            let (pa, pb) = (a.project(&p).expect("a"), b.project(&p).expect("b"));
+            let back = Vector2::new(pb.x * 2.0 + 100.0, pb.y * 2.0 + 60.0);
+            assert!((back - pa).norm() < 1e-9, "{frames:?}: {pa:?} {back:?}");
+        }
+        // Binning 0 is none, an all-zero region the full image: unchanged.
+        assert_eq!(full.of_readout(&Readout::default()).expect("none"), full);
+        // Binning alone: half the size, K and P halved along that axis.
+        let binned = full
+            .of_readout(&Readout {
+                binning_x: 2,
+                ..Readout::default()
+            })
+            .expect("binned");
+        assert_eq!((binned.width, binned.height), (640, 720));
+        assert_eq!(
+            (binned.k[0], binned.k[2], binned.k[4]),
+            (450.0, 320.0, 902.0)
+        );
+        // It is what the scenario camera is compared with.
+        let expected = Intrinsics::from_camera_info(&sent, Frames::Raw).expect("expected");
+        assert_eq!(sent.mismatch(&expected), None);
+        assert!(full.mismatch(&expected).is_some());
+        // Outside the image, or binned to nothing: errors that say so.
+        for (bad, needle) in [
+            (
+                Readout {
+                    x_offset: 1000,
+                    width: 640,
+                    height: 400,
+                    ..readout
+                },
+                "not inside",
+            ),
+            (
+                Readout {
+                    x_offset: 5,
+                    y_offset: 0,
+                    width: 0,
+                    height: 0,
+                    ..readout
+                },
+                "not inside",
+            ),
+            (
+                Readout {
+                    x_offset: u32::MAX,
+                    ..readout
+                },
+                "not inside",
+            ),
+            (
+                Readout {
+                    binning_x: 1000,
+                    ..readout
+                },
+                "no pixels",
+            ),
+        ] {
+            let e = full.of_readout(&bad).expect_err(needle).to_string();
+            assert!(e.contains(needle), "{bad:?}: {e}");
+        }
+        // No calibration stays no calibration.
+        let uncalibrated = CameraInfoFields {
+            k: [0.0; 9],
+            p: [0.0; 12],
+            ..full
+        };
+        let u = uncalibrated.of_readout(&readout).expect("zero");
+        assert_eq!((u.k, u.p), ([0.0; 9], [0.0; 12]));
     }
 }

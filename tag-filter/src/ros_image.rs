@@ -27,7 +27,7 @@ use bus::Frame;
 use serde::{Deserialize, Serialize};
 
 use crate::buffer::{to_grey, BufferError, Layout, PixelFormat};
-use crate::camera::{CameraInfoFields, Frames, Intrinsics};
+use crate::camera::{CameraError, CameraInfoFields, Frames, Intrinsics, Readout};
 use crate::images::Grey;
 use crate::source::{sigterm, CameraArgs, Out};
 
@@ -175,6 +175,28 @@ pub enum ImageError {
     /// The pixels do not fit the image's size and step.
     #[error("{0}")]
     Buffer(#[from] BufferError),
+    /// A four-byte encoding's rows shorter than their pixels.
+    #[error("{step} bytes a row is less than the {need} that {width} {encoding} pixels (4 bytes each) need")]
+    Stride {
+        /// `rgba8`, `bgra8`, `8UC4`.
+        encoding: String,
+        /// Pixels a row.
+        width: usize,
+        /// The image's `step`.
+        step: usize,
+        /// Bytes the row's pixels take.
+        need: usize,
+    },
+    /// A four-byte encoding's pixels fewer than its rows need.
+    #[error("{got} bytes, a {encoding} image of this size and step needs {need}")]
+    Short {
+        /// `rgba8`, `bgra8`, `8UC4`.
+        encoding: String,
+        /// Bytes needed.
+        need: usize,
+        /// Bytes given.
+        got: usize,
+    },
 }
 
 /// How an encoding's pixels become grey.
@@ -235,8 +257,6 @@ pub fn grey_of(image: &Image) -> Result<Grey, ImageError> {
             &image.data,
         )?),
         Packing::FourBytes { red } => {
-            // Checked as 24-bit RGB of the same stride would be, then read
-            // four bytes a pixel.
             let row = width
                 .checked_mul(4)
                 .ok_or(BufferError::Empty { width, height })?;
@@ -244,21 +264,20 @@ pub fn grey_of(image: &Image) -> Result<Grey, ImageError> {
                 return Err(BufferError::Empty { width, height }.into());
             }
             if step < row {
-                return Err(BufferError::Stride {
-                    format: PixelFormat::Rgb24,
+                return Err(ImageError::Stride {
+                    encoding: image.encoding.clone(),
                     width,
-                    bytes_per_line: step,
-                }
-                .into());
+                    step,
+                    need: row,
+                });
             }
-            let need = step * (height - 1) + row;
+            let need = step.saturating_mul(height - 1).saturating_add(row);
             if image.data.len() < need {
-                return Err(BufferError::Short {
-                    format: PixelFormat::Rgb24,
+                return Err(ImageError::Short {
+                    encoding: image.encoding.clone(),
                     need,
                     got: image.data.len(),
-                }
-                .into());
+                });
             }
             let mut pixels = Vec::with_capacity(width * height);
             for y in 0..height {
@@ -277,10 +296,17 @@ pub fn grey_of(image: &Image) -> Result<Grey, ImageError> {
     }
 }
 
-/// The calibration fields of a `CameraInfo`.
-#[must_use]
-pub fn fields_of(info: &CameraInfo) -> CameraInfoFields {
-    CameraInfoFields {
+/// The calibration fields of the images a `CameraInfo` describes: its
+/// `height`, `width`, `K` and `P` are of the full calibrated resolution,
+/// adjusted here for its `binning_x`, `binning_y` and `roi` to the image
+/// the camera sends ([`CameraInfoFields::of_readout`], as image_geometry's
+/// `PinholeCameraModel` does).
+///
+/// # Errors
+/// A region of interest outside the calibrated image, or binning that
+/// leaves it no pixels.
+pub fn fields_of(info: &CameraInfo) -> Result<CameraInfoFields, CameraError> {
+    let full = CameraInfoFields {
         width: info.width,
         height: info.height,
         distortion_model: info.distortion_model.clone(),
@@ -288,7 +314,15 @@ pub fn fields_of(info: &CameraInfo) -> CameraInfoFields {
         k: info.k,
         r: info.r,
         p: info.p,
-    }
+    };
+    full.of_readout(&Readout {
+        binning_x: info.binning_x,
+        binning_y: info.binning_y,
+        x_offset: info.roi.x_offset,
+        y_offset: info.roi.y_offset,
+        width: info.roi.width,
+        height: info.roi.height,
+    })
 }
 
 /// The `camera_info` topic of an image topic, by the ROS convention (the
@@ -349,7 +383,14 @@ impl Calibration<'_> {
                 return;
             }
         };
-        let fields = fields_of(&info);
+        let fields = match fields_of(&info) {
+            Ok(fields) => fields,
+            Err(e) => {
+                out.node.count("bad_camera_info");
+                out.node.set_error(format!("camera_info: {e}"));
+                return;
+            }
+        };
         if self.last.as_ref() == Some(&fields) {
             return;
         }
@@ -360,6 +401,8 @@ impl Calibration<'_> {
                 "height": fields.height,
                 "distortion_model": fields.distortion_model,
                 "k": fields.k,
+                "binning": [info.binning_x, info.binning_y],
+                "roi": [info.roi.x_offset, info.roi.y_offset, info.roi.width, info.roi.height],
                 "frame_id": info.header.frame_id,
             }),
         );
@@ -393,6 +436,20 @@ impl Calibration<'_> {
         }
         self.last = Some(fields);
     }
+}
+
+/// The ROS node name of camera `camera`: `bgbg_camera_` and the name with
+/// every character but ASCII letters, digits and underscores made an
+/// underscore, so it is a valid ROS name (letters, digits, underscores,
+/// not starting with a digit: the prefix sees to that) whatever the
+/// camera is called.
+#[must_use]
+pub fn node_name(camera: &str) -> String {
+    let tail: String = camera
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    format!("bgbg_camera_{tail}")
 }
 
 /// Images kept between the subscriber and the loop: the latest two (a slow
@@ -477,7 +534,7 @@ pub async fn run(args: &CameraArgs, topic: &str) -> Result<()> {
         node: 0,
         enclave: "/".into(),
         namespace: "/".into(),
-        name: format!("bgbg_camera_{}", args.camera.replace('-', "_")),
+        name: node_name(&args.camera),
     };
     // Sensor-data QoS: best effort takes a reliable publisher's samples too.
     let qos = Qos {
@@ -673,8 +730,14 @@ mod tests {
             (image("bayer_rggb8", 2, 2, 2, vec![0; 4]), "bayer_rggb8"),
             (image("rgb8", 4, 2, 8, vec![0; 32]), "bytes a row"),
             (image("rgb8", 4, 2, 12, vec![0; 20]), "needs 24"),
-            (image("rgba8", 4, 2, 12, vec![0; 32]), "bytes a row"),
-            (image("bgra8", 4, 2, 16, vec![0; 20]), "needs 32"),
+            (
+                image("rgba8", 4, 2, 12, vec![0; 32]),
+                "12 bytes a row is less than the 16 that 4 rgba8 pixels (4 bytes each) need",
+            ),
+            (
+                image("bgra8", 4, 2, 16, vec![0; 20]),
+                "20 bytes, a bgra8 image of this size and step needs 32",
+            ),
             (image("mono8", 0, 2, 0, vec![]), "empty"),
             (image("rgba8", 0, 2, 0, vec![]), "empty"),
         ];
@@ -730,12 +793,89 @@ mod tests {
         };
         let back: CameraInfo = decode(&encode(&info).expect("encode")).expect("decode");
         assert_eq!(back, info);
-        let raw = Intrinsics::from_camera_info(&fields_of(&info), Frames::Raw).expect("raw");
-        let rect =
-            Intrinsics::from_camera_info(&fields_of(&info), Frames::Rectified).expect("rect");
+        let fields = fields_of(&info).expect("fields");
+        let raw = Intrinsics::from_camera_info(&fields, Frames::Raw).expect("raw");
+        let rect = Intrinsics::from_camera_info(&fields, Frames::Rectified).expect("rect");
         assert_eq!((raw.fx, raw.cy), (900.0, 360.0));
         assert_eq!((rect.fx, rect.cy), (905.0, 359.0));
         assert_eq!(rect.distortion, crate::camera::Distortion::None);
+    }
+
+    #[test]
+    fn a_binned_cropped_camera_info_gives_the_sent_image_s_fields() {
+        // 1280×720 calibrated; the driver sends the 640×400 region at
+        // (100, 60), binned 2×2: a 320×200 image.
+        let info = CameraInfo {
+            height: 720,
+            width: 1280,
+            distortion_model: "plumb_bob".into(),
+            d: vec![0.1, -0.2, 0.0, 0.0, 0.05],
+            k: [900.0, 0.0, 640.0, 0.0, 902.0, 360.0, 0.0, 0.0, 1.0],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [
+                910.0, 0.0, 642.0, 0.0, 0.0, 912.0, 358.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            binning_x: 2,
+            binning_y: 2,
+            roi: RegionOfInterest {
+                x_offset: 100,
+                y_offset: 60,
+                height: 400,
+                width: 640,
+                do_rectify: false,
+            },
+            ..CameraInfo::default()
+        };
+        let back: CameraInfo = decode(&encode(&info).expect("encode")).expect("decode");
+        let fields = fields_of(&back).expect("fields");
+        assert_eq!((fields.width, fields.height), (320, 200));
+        let raw = Intrinsics::from_camera_info(&fields, Frames::Raw).expect("raw");
+        assert_eq!(
+            (raw.fx, raw.fy, raw.cx, raw.cy),
+            (450.0, 451.0, 270.0, 150.0)
+        );
+        let rect = Intrinsics::from_camera_info(&fields, Frames::Rectified).expect("rect");
+        assert_eq!(
+            (rect.fx, rect.fy, rect.cx, rect.cy),
+            (455.0, 456.0, 271.0, 149.0)
+        );
+        // What is written is the sent image's calibration.
+        let written = Intrinsics::parse(&fields.to_ros_yaml("cam", Frames::Raw)).expect("written");
+        assert_eq!(written, raw);
+        // Binning 0 and an all-zero region: the message's own fields.
+        let plain = CameraInfo {
+            binning_x: 0,
+            binning_y: 0,
+            roi: RegionOfInterest::default(),
+            ..info.clone()
+        };
+        let f = fields_of(&plain).expect("plain");
+        assert_eq!((f.width, f.height, f.k, f.p), (1280, 720, info.k, info.p));
+        // A region outside the calibrated image is an error, not a guess.
+        let outside = CameraInfo {
+            roi: RegionOfInterest {
+                x_offset: 1000,
+                ..info.roi
+            },
+            ..info
+        };
+        let e = fields_of(&outside).expect_err("outside").to_string();
+        assert!(e.contains("not inside the calibrated 1280×720"), "{e}");
+    }
+
+    #[test]
+    fn node_names_are_valid_ros_names() {
+        assert_eq!(node_name("cam-1"), "bgbg_camera_cam_1");
+        assert_eq!(node_name("0.front cam/é"), "bgbg_camera_0_front_cam__");
+        for camera in ["cam-1", "0.front cam/é", "", "9"] {
+            let name = node_name(camera);
+            let first = name.chars().next().expect("not empty");
+            assert!(first.is_ascii_alphabetic(), "{name}");
+            assert!(
+                name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
+                "{name}"
+            );
+        }
     }
 
     #[test]

@@ -10,6 +10,10 @@ Driven by tag-filter/tests/ros_image.rs. argv[1] is a JSON object:
   domain     the ROS domain id
   topic      the image topic, fully qualified (e.g. "/cam/image_raw")
   k          the CameraInfo's K (9 numbers), published on the sibling camera_info
+  size       optional: the CameraInfo's [width, height] (the full calibrated
+             resolution; default [1280, 720])
+  binning    optional: its [binning_x, binning_y] (default [0, 0])
+  roi        optional: its roi [x_offset, y_offset, width, height] (default zeros)
   seconds    how long to publish
 It prints one JSON line first: the hashes rosbags computes for Image and
 CameraInfo, then publishes, every 0.15 s, one frame of each kind:
@@ -96,14 +100,18 @@ def frames():
     return out
 
 
+size = cfg.get("size", [1280, 720])
+binning = cfg.get("binning", [0, 0])
+roi = cfg.get("roi", [0, 0, 0, 0])
 info = CameraInfo(
-    header=header(0), height=720, width=1280, distortion_model="plumb_bob",
+    header=header(0), height=size[1], width=size[0], distortion_model="plumb_bob",
     d=np.array([0.1, -0.2, 0.001, -0.002, 0.05]), k=np.array(cfg["k"], dtype=np.float64),
     r=np.eye(3).reshape(-1),
     p=np.array([cfg["k"][0], 0.0, cfg["k"][2], 0.0, 0.0, cfg["k"][4], cfg["k"][5], 0.0,
                 0.0, 0.0, 1.0, 0.0]),
-    binning_x=0, binning_y=0,
-    roi=RegionOfInterest(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    binning_x=binning[0], binning_y=binning[1],
+    roi=RegionOfInterest(x_offset=roi[0], y_offset=roi[1], height=roi[3], width=roi[2],
+                         do_rectify=False))
 
 conf = zenoh.Config()
 conf.insert_json5("mode", '"peer"')

@@ -70,6 +70,9 @@ fn a_ros_camera_s_images_become_frames_with_their_stamps_and_its_camera_info_a_c
     let dir = tempfile::tempdir().expect("dir");
     let calibration = dir.path().join("driver.yaml");
     // The scenario camera `top`; the driver's K is 10 % off in fx: a mismatch.
+    // The driver calibrated a 2600×1500 sensor and sends its 2560×1440
+    // region at (20, 30) binned 2×2: 1280×720 images, the CameraInfo's K of
+    // the full resolution (sensor_msgs/msg/CameraInfo.msg).
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/two-arrows.toml");
     let s = world_state::Scenario::load(&scenario).expect("scenario");
     let top = s
@@ -90,8 +93,20 @@ fn a_ros_camera_s_images_become_frames_with_their_stamps_and_its_camera_info_a_c
         0.0,
         1.0,
     ];
+    let full_k = [
+        k[0] * 2.0,
+        0.0,
+        k[2] * 2.0 + 20.0,
+        0.0,
+        k[4] * 2.0,
+        k[5] * 2.0 + 30.0,
+        0.0,
+        0.0,
+        1.0,
+    ];
     let config = serde_json::json!({
-        "listen": ros, "domain": 7, "topic": "/cam/image_raw", "k": k, "seconds": 60,
+        "listen": ros, "domain": 7, "topic": "/cam/image_raw", "k": full_k, "seconds": 60,
+        "size": [2600, 1500], "binning": [2, 2], "roi": [20, 30, 2560, 1440],
     });
     let mut publisher = Command::new(&py)
         .arg(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/ros_camera.py"))
@@ -179,16 +194,28 @@ fn a_ros_camera_s_images_become_frames_with_their_stamps_and_its_camera_info_a_c
         );
         assert_eq!(f.pan_tilt, None);
     }
-    // The driver's calibration, saved and read back; it disagrees with the scenario's.
+    // The driver's calibration of the images it sends, saved and read back;
+    // it disagrees with the scenario's in fx alone (not in size).
     let saved = Intrinsics::load(&calibration).expect("the written calibration");
     assert_eq!((saved.width, saved.height), (1280, 720));
-    assert!((saved.fx - k[0]).abs() < 1e-9 && (saved.cy - k[5]).abs() < 1e-9);
+    for (got, want) in [
+        (saved.fx, k[0]),
+        (saved.fy, k[4]),
+        (saved.cx, k[2]),
+        (saved.cy, k[5]),
+    ] {
+        assert!((got - want).abs() < 1e-9, "{saved:?}");
+    }
     assert_eq!(
         saved.distortion,
         Distortion::PlumbBob([0.1, -0.2, 0.001, -0.002, 0.05, 0.0, 0.0, 0.0])
     );
     assert!(
         stderr.contains("disagrees with the scenario camera") && stderr.contains("fx"),
+        "{stderr}"
+    );
+    assert!(
+        !stderr.contains("2600") && !stderr.contains("cx ") && !stderr.contains("fy "),
         "{stderr}"
     );
 }
