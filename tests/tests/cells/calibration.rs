@@ -56,15 +56,16 @@ fn calibrate(cell: &Cell, args: &[&str]) {
     );
 }
 
-/// Recovered within what was measured, with margin. Measured 2026-12-22 at 4fac97f plus the
-/// working tree (`BGBG_CALIBRATION_SEED=N cargo test -p tests --test cells calibration --
-/// --nocapture`, seeds 1-3, 2 cores shared with other builds): cameras at most 2.33 mm and
-/// 0.085° off (`top` 2.30-2.33 mm every seed, a bias; `side` 0.13-0.23 mm), bases at most 1.37 mm
-/// and 0.142°. The target is 2 mm and 0.2°: the bases meet it, the top camera does not.
-const CAMERA_MM: f64 = 4.0;
+/// The target, which is what is asserted. Measured 2026-12-22 at c6f89ee
+/// (`BGBG_CALIBRATION_SEED=N cargo test -p tests --locked --test cells calibration --
+/// --nocapture`, seeds 1-3, with `sim.render_supersample = 3` in the fixture): cameras at most
+/// 1.11 mm and 0.040° off (`top` 1.10-1.11 mm every seed, `side` 0.13-0.20 mm), bases at most
+/// 0.41 mm and 0.045°. With one ray a pixel (`render_supersample = 1`) the `top` camera came out
+/// 2.30-2.33 mm off on every seed: the render's aliasing, a bias no number of frames removes.
+const CAMERA_MM: f64 = 2.0;
 const CAMERA_DEG: f64 = 0.2;
-const BASE_MM: f64 = 3.0;
-const BASE_DEG: f64 = 0.3;
+const BASE_MM: f64 = 2.0;
+const BASE_DEG: f64 = 0.2;
 
 /// The perturbed copy, the calibration of its cameras and both arms, and
 /// the poses recovered compared with the truth.
@@ -210,6 +211,16 @@ fn a_perturbed_cell_is_calibrated_back_to_the_simulators_truth() {
     let (ok, result, _dir) = cell.finish();
     assert!(ok, "the calibration cell ended badly: {result}");
 
+    // `BGBG_CALIBRATION_KEEP=DIR` keeps the perturbed and the calibrated
+    // files, for running cells on them (docs/calibration.md).
+    if let Ok(keep) = std::env::var("BGBG_CALIBRATION_KEEP") {
+        std::fs::create_dir_all(&keep).expect("the directory to keep the files in");
+        for (from, to) in [("believed.toml", "believed"), ("both.toml", "calibrated")] {
+            let to = Path::new(&keep).join(format!("{to}-seed{seed}.toml"));
+            std::fs::copy(path(from), &to).expect("copy");
+            println!("kept {}", to.display());
+        }
+    }
     let calibrated =
         Scenario::load(Path::new(&path("both.toml"))).expect("the calibrated copy loads");
     let (cameras, bases) = at(&calibrated);
@@ -238,4 +249,122 @@ fn a_perturbed_cell_is_calibrated_back_to_the_simulators_truth() {
         worst.2,
         worst.3
     );
+
+    // What the calibration is for: tag-filter solving with the calibrated
+    // file puts the parts where it would with the truth, not centimetres
+    // off as with the perturbed file.
+    let mut seen = Vec::new();
+    for (label, file) in [
+        ("the truth", &truth),
+        ("the perturbed file", &believed_scenario),
+        ("the calibrated file", &calibrated),
+    ] {
+        let (mean, max, n) = perceived_against_truth(&truth, file);
+        println!(
+            "seed {seed}: parts at rest perceived with {label}: mean {mean:.2} mm, max {max:.2} mm from the truth ({n} parts)"
+        );
+        assert_eq!(
+            n,
+            truth.components.len(),
+            "every part perceived with {label}"
+        );
+        seen.push((mean, max));
+    }
+    assert!(
+        seen[1].0 > 10.0,
+        "the perturbation moves what is perceived: {seen:?}"
+    );
+    assert!(
+        seen[2].0 <= seen[0].0 + 1.0 && seen[2].1 <= seen[0].1 + 2.0,
+        "perceived with the calibrated file as with the truth: {seen:?}"
+    );
+}
+
+/// Where tag-filter, solving with `believed`'s cameras, puts the parts of
+/// `truth` resting at their goals, seen by `truth`'s cameras (frames
+/// rendered at nine rays a pixel): the mean and largest distance from the
+/// truth over the parts it perceived, mm, and how many.
+fn perceived_against_truth(truth: &Scenario, believed: &Scenario) -> (f64, f64, usize) {
+    use tag_filter::apriltag::Family;
+    use tag_filter::perception::{Input, Perception, Settings};
+    use tag_filter::render::{RenderOptions, Renderer, TableScene};
+
+    let scene = TableScene {
+        parts: truth.components.iter().map(|c| (c.goal, c.size)).collect(),
+        tags: truth
+            .perception
+            .tags
+            .iter()
+            .map(|t| {
+                let bitmap = Family::Tag36h11.bitmap(t.id).expect("a tag36h11 id");
+                (
+                    bitmap,
+                    t.size,
+                    truth.components[usize::from(t.component.0)].goal * t.offset,
+                )
+            })
+            .collect(),
+        hands: Vec::new(),
+    };
+    let lenses = tag_filter::service::intrinsics(believed).expect("intrinsics");
+    let settings = Settings {
+        decimate: 1.0,
+        ..Settings::default()
+    };
+    let mut perception =
+        Perception::new(believed.clone(), lenses.clone(), settings).expect("perception");
+    let mut poses = None;
+    for k in 0..4u64 {
+        let stamp_us = 1_700_000_000_000_000 + k * 200_000;
+        let frames = truth
+            .perception
+            .cameras
+            .iter()
+            .zip(&lenses)
+            .map(|(spec, lens)| {
+                let (camera_in_table, pan_tilt) = spec.at(0.0);
+                let image = Renderer::new(lens, 3).render(
+                    &scene.quads(&camera_in_table),
+                    &RenderOptions {
+                        seed: k,
+                        ..RenderOptions::default()
+                    },
+                );
+                let frame = bus::Frame {
+                    seq: k + 1,
+                    stamp_us,
+                    width: u32::try_from(image.width).expect("width"),
+                    height: u32::try_from(image.height).expect("height"),
+                    pan_tilt,
+                    pixels: image.pixels,
+                };
+                (spec.name.clone(), frame)
+            })
+            .collect();
+        let out = perception.step(
+            Input {
+                frames,
+                ..Input::default()
+            },
+            || stamp_us,
+        );
+        poses = out.poses.or(poses);
+    }
+    let poses = poses.expect("poses perceived");
+    let errors: Vec<f64> = poses
+        .components
+        .iter()
+        .filter_map(|c| {
+            let p = c.pose.to_isometry("pose").ok()?;
+            let goal = truth.components.get(usize::from(c.id))?.goal;
+            Some((p.translation.vector - goal.translation.vector).norm() * 1e3)
+        })
+        .collect();
+    #[allow(clippy::cast_precision_loss)]
+    let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
+    (
+        mean,
+        errors.iter().copied().fold(0.0, f64::max),
+        errors.len(),
+    )
 }
