@@ -122,7 +122,9 @@ pub trait ArmBackend {
     ) -> Result<(), BackendError>;
     /// Move toward the joints `q` this cycle (a joint target, `bus::JointTarget`)
     /// instead of a set point's inverse kinematics, through the same joint
-    /// limits and clearance; `q` is in range (the bridge checked it).
+    /// limits and clearance, the tool point no faster than `max_tool_speed`
+    /// (m/s: the hand path's [`Limits::max_speed`]); `q` is in range (the
+    /// bridge checked it).
     ///
     /// # Errors
     /// [`BackendError::NoJointSpace`] by default: only a joint-space
@@ -131,6 +133,7 @@ pub trait ArmBackend {
         &mut self,
         _q: &Joints,
         _close_gripper: bool,
+        _max_tool_speed: f64,
         _dt: f64,
     ) -> Result<(), BackendError> {
         Err(BackendError::NoJointSpace)
@@ -324,6 +327,12 @@ impl Bridge {
         self.watchdog_s
     }
 
+    /// The hand path's speed, acceleration and workspace limits.
+    #[must_use]
+    pub fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
     /// Whether the bridge is holding still (no target yet, or watchdog).
     #[must_use]
     pub fn halted(&self) -> bool {
@@ -409,10 +418,15 @@ impl Bridge {
     /// closed. A moving hand (targets still arriving) is left alone: its
     /// agent is commanding it.
     pub fn release_abandoned(&mut self) -> bool {
-        let was_closed = self.halted && self.close_gripper;
-        if was_closed {
-            self.close_gripper = false;
-        }
+        self.halted && self.open_gripper()
+    }
+
+    /// Open the gripper whatever the hand does (a hand stopped by a joint
+    /// target's watchdog, whose agent is gone). Returns whether it was
+    /// closed.
+    pub fn open_gripper(&mut self) -> bool {
+        let was_closed = self.close_gripper;
+        self.close_gripper = false;
         was_closed
     }
 }

@@ -294,11 +294,15 @@ impl Gen3Arm {
         true
     }
 
-    /// One cycle of `dt` toward `desired` within the joint limits, braking
-    /// instead when the motion would come too close to the table or another
-    /// arm ([`Self::violation`]).
-    fn move_toward(&mut self, desired: &Joints, dt: f64) {
-        let next = step(&self.model, &self.state, desired, dt);
+    /// One cycle of `dt` toward `desired` within the joint limits (and, with
+    /// `max_tool_speed`, with the tool point no faster than that:
+    /// [`Self::within_tool_speed`]), braking instead when the motion would
+    /// come too close to the table or another arm ([`Self::violation`]).
+    fn move_toward(&mut self, desired: &Joints, max_tool_speed: Option<f64>, dt: f64) {
+        let mut next = step(&self.model, &self.state, desired, dt);
+        if let Some(cap) = max_tool_speed {
+            next = self.within_tool_speed(next, cap, dt);
+        }
         self.violation = self.motion_violation(&next);
         self.state = if self.violation.is_some() {
             // Too close to the table or another arm: brake to rest instead.
@@ -307,6 +311,48 @@ impl Gen3Arm {
             next
         };
         self.command_out = Some(self.state);
+    }
+}
+
+impl Gen3Arm {
+    /// `next` (one joint step of `dt` from the current state), scaled down
+    /// so that the tool point (the forward kinematics) moves no faster than
+    /// `max_tool_speed`, m/s, over the cycle: the next state is taken on the
+    /// line from braking this cycle ([`brake`]) to `next`, as far toward
+    /// `next` as the cap allows. Both ends keep the joint ranges, speeds and
+    /// accelerations, and so does every state between them. When even
+    /// braking moves the tool faster, the arm brakes (the most it can do).
+    /// A cap that is not a positive finite speed caps nothing.
+    fn within_tool_speed(&self, next: JointState, max_tool_speed: f64, dt: f64) -> JointState {
+        if !(dt.is_finite() && dt > 0.0 && max_tool_speed.is_finite() && max_tool_speed > 0.0) {
+            return next;
+        }
+        let m = &self.model;
+        let from = m.fk(&self.state.q).translation.vector;
+        let speed = |s: &JointState| (m.fk(&s.q).translation.vector - from).norm() / dt;
+        if speed(&next) <= max_tool_speed {
+            return next;
+        }
+        let slowest = brake(m, &self.state, dt);
+        if speed(&slowest) >= max_tool_speed {
+            return slowest;
+        }
+        let between = |k: f64| JointState {
+            q: slowest.q + (next.q - slowest.q) * k,
+            dq: slowest.dq + (next.dq - slowest.dq) * k,
+        };
+        // Bisection: the tool speed is continuous along the line; 30 halvings
+        // leave under 1e-9 of the step.
+        let (mut lo, mut hi) = (0.0, 1.0);
+        for _ in 0..30 {
+            let mid = 0.5 * (lo + hi);
+            if speed(&between(mid)) <= max_tool_speed {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        between(lo)
     }
 }
 
@@ -324,17 +370,20 @@ impl ArmBackend for Gen3Arm {
         let s = solve(&self.model, &target, &self.state.q, &self.posture, &self.ik);
         // Unreachable: the nearest joints the solver found, still moved
         // within the limits; the bridge reports it.
-        self.move_toward(&s.q, dt);
+        self.move_toward(&s.q, None, dt);
         self.last = Some(s);
         Ok(())
     }
 
     /// No inverse kinematics: the joints themselves, within the same joint
-    /// limits and clearance as a hand target's.
+    /// limits and clearance as a hand target's, the tool point no faster
+    /// than `max_tool_speed` over each cycle (the joint step scaled down
+    /// toward braking where it would be faster).
     fn command_joints(
         &mut self,
         q: &Joints,
         close_gripper: bool,
+        max_tool_speed: f64,
         dt: f64,
     ) -> Result<(), BackendError> {
         if !q.iter().all(|v| v.is_finite()) {
@@ -344,7 +393,7 @@ impl ArmBackend for Gen3Arm {
         if !self.begin_command() {
             return Ok(());
         }
-        self.move_toward(q, dt);
+        self.move_toward(q, Some(max_tool_speed), dt);
         Ok(())
     }
 
@@ -479,6 +528,48 @@ mod tests {
             max_yaw_rate: 1.0,
             workspace: ws,
         }
+    }
+
+    #[test]
+    fn joint_commands_keep_the_tool_point_under_its_speed_cap_within_the_joint_limits() {
+        let m = model();
+        let mut goal = Joints::from(HOME);
+        goal[0] += 2.0;
+        goal[3] += 0.3;
+        let dt = 0.01;
+        // The peak tool speed and the cycles to arrive, under `cap`.
+        let run = |cap: f64| {
+            let mut arm = Gen3Arm::new(m.clone(), Isometry3::identity(), &Joints::from(HOME));
+            let (mut peak, mut cycles): (f64, u32) = (0.0, 0);
+            while (arm.joints().q - goal).amax() > 1e-4 && cycles < 5000 {
+                let before = *arm.joints();
+                arm.command_joints(&goal, false, cap, dt).expect("finite");
+                let j = *arm.joints();
+                assert!(m.within_limits(&j.q));
+                for (i, joint) in m.joints.iter().enumerate() {
+                    assert!(j.dq[i].abs() <= joint.planning_speed * (1.0 + 1e-9));
+                    let accel = (j.dq[i] - before.dq[i]).abs() / dt;
+                    assert!(accel <= joint.planning_accel * (1.0 + 1e-6), "joint {i}");
+                }
+                let moved = m.fk(&j.q).translation.vector - m.fk(&before.q).translation.vector;
+                peak = peak.max(moved.norm() / dt);
+                cycles += 1;
+            }
+            (peak, cycles)
+        };
+        let (free, free_cycles) = run(f64::INFINITY);
+        assert!(free > 0.5, "uncapped, the tool reaches only {free} m/s");
+        let (capped, capped_cycles) = run(0.3);
+        println!(
+            "tool point peak: {free:.3} m/s uncapped ({free_cycles} cycles), \
+             {capped:.3} m/s capped at 0.3 ({capped_cycles} cycles)"
+        );
+        assert!(capped <= 0.3 * (1.0 + 1e-6), "{capped} m/s");
+        assert!(capped_cycles < 5000, "never arrived");
+        assert!(
+            capped_cycles > free_cycles,
+            "{capped_cycles} vs {free_cycles}"
+        );
     }
 
     #[test]

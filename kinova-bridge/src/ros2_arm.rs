@@ -48,7 +48,39 @@ pub struct Ros2Arm {
     options: StreamOptions,
     fault: Option<bool>,
     last_sent: Option<f64>,
-    last_stop: Option<f64>,
+    stops: StopSchedule,
+}
+
+/// When a held arm is sent a stop: at once on the cycle it becomes held
+/// (the not-held → held edge of [`Cycle::held`]: a hold, or a joint
+/// target's watchdog, which is not a hold), then every [`STOP_EVERY_S`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct StopSchedule {
+    /// When the last stop went out (wall s).
+    last: Option<f64>,
+    /// Whether the previous cycle was held.
+    held_before: bool,
+}
+
+impl StopSchedule {
+    /// Take in this cycle's `held`; whether a stop is due at `wall`.
+    fn due(&mut self, held: bool, wall: f64) -> bool {
+        if held && !self.held_before {
+            self.last = None;
+        }
+        self.held_before = held;
+        held && self.last.is_none_or(|t| wall - t >= STOP_EVERY_S)
+    }
+
+    /// A stop went out at `wall`.
+    fn sent(&mut self, wall: f64) {
+        self.last = Some(wall);
+    }
+
+    /// A hold was entered: the next held cycle sends a stop at once.
+    fn hold_entered(&mut self) {
+        self.last = None;
+    }
 }
 
 impl Ros2Arm {
@@ -63,7 +95,7 @@ impl Ros2Arm {
             options,
             fault: None,
             last_sent: None,
-            last_stop: None,
+            stops: StopSchedule::default(),
         }
     }
 }
@@ -82,9 +114,11 @@ impl ArmBackend for Ros2Arm {
         &mut self,
         q: &crate::gen3::Joints,
         close_gripper: bool,
+        max_tool_speed: f64,
         dt: f64,
     ) -> Result<(), BackendError> {
-        self.gen3.command_joints(q, close_gripper, dt)
+        self.gen3
+            .command_joints(q, close_gripper, max_tool_speed, dt)
     }
 
     fn joint_model(&self) -> Option<&ArmModel> {
@@ -129,7 +163,7 @@ impl ArmBackend for Ros2Arm {
     }
 
     fn hold_entered(&mut self) {
-        self.last_stop = None;
+        self.stops.hold_entered();
     }
 
     fn rejoin(&mut self) {
@@ -137,7 +171,8 @@ impl ArmBackend for Ros2Arm {
     }
 
     /// The gripper goal (none while held or while the driver is not heard),
-    /// then either a stop (held: once on entering the hold, then every
+    /// then either a stop (held: once on becoming held, a hold or a joint
+    /// target's watchdog, then every
     /// second; never from stale joints) or the cycle's joints as a window
     /// (only when planned from fresh measurements, at most once per stream
     /// period).
@@ -151,12 +186,10 @@ impl ArmBackend for Ros2Arm {
         self.gen3
             .set_gripper_measured(self.link.gripper.reported_closed().unwrap_or(false));
         let period = self.options.send_period;
+        let due = self.stops.due(cycle.held, cycle.wall);
         if cycle.held {
-            let due = self
-                .last_stop
-                .is_none_or(|t| cycle.wall - t >= STOP_EVERY_S);
             if let (true, Some(measured), false) = (due, self.gen3.measured_state(), stale) {
-                self.last_stop = Some(cycle.wall);
+                self.stops.sent(cycle.wall);
                 match self.link.stop(&self.model, &measured, 2.0 * period) {
                     Ok(()) => out.stop_sent_us = Some(bus::now_us()),
                     Err(e) => out.error = Some(BackendError::Ros2(e)),
@@ -242,5 +275,32 @@ impl ArmBackend for Ros2Arm {
                 Err(_) => Err(BackendError::CallDropped),
             }
         }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stop_is_due_at_once_on_each_held_edge_then_every_second() {
+        let mut stops = StopSchedule::default();
+        assert!(!stops.due(false, 0.0), "driving: no stop");
+        assert!(stops.due(true, 0.1), "held: at once");
+        stops.sent(0.1);
+        assert!(!stops.due(true, 0.5));
+        assert!(stops.due(true, 1.1), "again a second later");
+        stops.sent(1.1);
+        // Driven again briefly, then held again (a joint target's watchdog,
+        // which is no hold): the stop goes out at once, not a second after
+        // the last one.
+        assert!(!stops.due(false, 1.2));
+        assert!(stops.due(true, 1.3));
+        stops.sent(1.3);
+        assert!(!stops.due(true, 1.4));
+        // A hold entered while already held (the watchdog's stop, then an
+        // e-stop) sends one at once too.
+        stops.hold_entered();
+        assert!(stops.due(true, 1.5));
     }
 }

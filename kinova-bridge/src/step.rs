@@ -20,10 +20,15 @@
 //! nearest the current joints; a limited joint out of range refuses the
 //! target, counted and named); it then moves within the same joint
 //! speed and acceleration limits, table and arm-arm clearance and holds
-//! (e-stop, fault, stale joints) as a hand target's joints; joint targets
+//! (e-stop, fault, stale joints) as a hand target's joints, with the tool
+//! point no faster than the hand's speed cap (`Limits::max_speed`), but it
+//! is not confined to the hand's workspace set (a calibration pose is
+//! chosen for its rotation, not for where the tool point is); joint targets
 //! that stop arriving for the bridge's watchdog brake the arm to rest
 //! (`joint_target_watchdog`). A backend without joints (`sim-point`)
-//! refuses every joint target (`refused_joint_target`).
+//! refuses every joint target (`refused_joint_target`). While a joint
+//! target is in force the gripper of an abandoned hand is not opened: the
+//! hand is moving; once its watchdog has stopped the arm, it is.
 
 use bus::{
     EStopState, FaultResetReply, Gripper, HandStateMsg, HandTarget, JointStateMsg, JointTarget,
@@ -261,7 +266,14 @@ impl BridgeCore {
             .agent_lost_at
             .zip(self.config.release_after)
             .is_some_and(|(at, after)| wall - at >= after);
-        let released_gripper = abandoned && self.bridge.release_abandoned();
+        // Halted as the status says: a joint target in force (`bgbg
+        // calibrate arm` runs with no agent) moves the hand, whatever the
+        // hand path says, until its watchdog stops it.
+        let released_gripper = abandoned
+            && match self.joint_goal {
+                Some(goal) => goal.expired && self.bridge.open_gripper(),
+                None => self.bridge.release_abandoned(),
+            };
         if released_gripper {
             counts.push("released_on_agent_loss");
         }
@@ -384,10 +396,12 @@ impl BridgeCore {
         if held || joint_idle {
             self.backend.brake(now - self.last);
         } else if let Some(goal) = self.joint_goal {
-            if let Err(e) =
-                self.backend
-                    .command_joints(&goal.q, self.bridge.close_gripper(), now - self.last)
-            {
+            if let Err(e) = self.backend.command_joints(
+                &goal.q,
+                self.bridge.close_gripper(),
+                self.bridge.limits().max_speed,
+                now - self.last,
+            ) {
                 errors.push(format!("backend: {e}"));
             }
         } else {
@@ -507,20 +521,39 @@ impl BridgeCore {
                 return Some("target_older_than_joint_target");
             }
         }
-        let pose = target.pose.to_isometry("target").ok()?;
-        if self.joint_goal.take().is_some() {
+        let pose = match target.pose.to_isometry("target") {
+            Ok(pose) => pose,
+            Err(e) => {
+                errors.push(format!("target refused: {e}"));
+                return Some("refused_target");
+            }
+        };
+        let close = target.gripper == Gripper::Closed;
+        let taken = if self.joint_goal.is_some() {
             // The hand target takes over: its plan starts at rest where
-            // the joint target left the arm, not on the old hand plan.
+            // the joint target left the arm, not on the old hand plan; a
+            // target the bridge refuses leaves the joint target in force.
             let (here, _) = self.backend.measured();
-            self.bridge.restart(now, &here);
-        }
-        self.last_hand_stamp_us = Some(target.stamp_us);
-        match self
-            .bridge
-            .on_target(now, &pose, target.gripper == Gripper::Closed)
-        {
-            Ok(()) => Some("target"),
-            Err(_) => Some("refused_target"),
+            let mut bridge = self.bridge.clone();
+            bridge.restart(now, &here);
+            let taken = bridge.on_target(now, &pose, close);
+            if taken.is_ok() {
+                self.bridge = bridge;
+                self.joint_goal = None;
+            }
+            taken
+        } else {
+            self.bridge.on_target(now, &pose, close)
+        };
+        match taken {
+            Ok(()) => {
+                self.last_hand_stamp_us = Some(target.stamp_us);
+                Some("target")
+            }
+            Err(e) => {
+                errors.push(format!("target refused: {e}"));
+                Some("refused_target")
+            }
         }
     }
 
@@ -1199,6 +1232,145 @@ mod tests {
     }
 
     #[test]
+    fn a_joint_target_moves_the_tool_no_faster_than_the_hand_speed_cap() {
+        let (mut core, model) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        // A long swing of the first joint: at its planning speed the tool
+        // point would pass the hand's 0.5 m/s.
+        let mut goal = Joints::from(HOME);
+        goal[0] += 2.0;
+        goal[3] += 0.3;
+        let tool = |q: &Joints| model.fk(q).translation.vector;
+        let (mut t, mut before) = (0.0, Joints::from(HOME));
+        let mut peak: f64 = 0.0;
+        let mut last_out = None;
+        while t < 8.0 {
+            let c = clock(t);
+            let out = core.step(
+                c,
+                Inputs {
+                    joint_targets: vec![joint_target(1, c.now_us, &goal)],
+                    ..Inputs::default()
+                },
+            );
+            assert_eq!(out.counts, ["joint_target"], "at {t} s: {:?}", out.errors);
+            let q = joints_of(&out);
+            peak = peak.max((tool(&q) - tool(&before)).norm() / DT);
+            before = q;
+            t += DT;
+            last_out = Some(out);
+        }
+        let max_speed = limits().max_speed;
+        assert!(peak <= max_speed * (1.0 + 1e-6), "tool at {peak} m/s");
+        // The cap binds (the joints alone would go faster) and slows, not
+        // stops, the motion.
+        assert!(peak > 0.9 * max_speed, "peak {peak} m/s");
+        let out = last_out.expect("cycles");
+        assert!(
+            (joints_of(&out) - goal).amax() < 1e-3,
+            "{:?}",
+            joints_of(&out)
+        );
+    }
+
+    #[test]
+    fn a_joint_target_keeps_the_gripper_closed_after_the_agent_is_gone() {
+        let (mut core, _) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        // The gripper closed by a hand target, the agent then gone.
+        let c = clock(0.0);
+        let here = core.backend().measured().0;
+        let out = core.step(
+            c,
+            Inputs {
+                agent_alive: Some(false),
+                targets: vec![target(1, c.now_us, &here, Gripper::Closed)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["target"]);
+        let mut goal = Joints::from(HOME);
+        goal[0] += 1.0;
+        // Joint targets drive the arm well past the release time (0.5 s):
+        // the hand is moving, so its gripper stays closed.
+        let mut t = DT;
+        while t < 2.0 {
+            let c = clock(t);
+            let out = core.step(
+                c,
+                Inputs {
+                    joint_targets: vec![joint_target(1, c.now_us, &goal)],
+                    ..Inputs::default()
+                },
+            );
+            assert!(!out.released_gripper, "released mid-motion at {t} s");
+            assert!(out.hand.gripper_closed, "at {t} s");
+            t += DT;
+        }
+        // They stop: the watchdog brakes the arm, the hand is halted, and
+        // the abandoned gripper opens.
+        let mut released = None;
+        while t < 3.0 && released.is_none() {
+            let out = core.step(clock(t), Inputs::default());
+            if out.released_gripper {
+                assert_eq!(field(&out, "joint_target_active"), false);
+                assert!(out.hand.halted);
+                released = Some(t);
+            }
+            t += DT;
+        }
+        let at = released.expect("released once the joint targets stopped");
+        assert!(at - 2.0 <= 0.2 + 2.0 * DT, "released at {at} s");
+    }
+
+    #[test]
+    fn a_refused_hand_target_leaves_the_joint_target_in_force() {
+        let (mut core, _) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
+        let mut goal = Joints::from(HOME);
+        goal[0] += 0.3;
+        let c = clock(0.0);
+        let out = core.step(
+            c,
+            Inputs {
+                joint_targets: vec![joint_target(1, c.now_us, &goal)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["joint_target"]);
+        // A hand target with a NaN pose, stamped after a joint target that
+        // comes in the same cycle.
+        let c = clock(DT);
+        let mut bad = target(1, c.now_us, &home(), Gripper::Open);
+        bad.pose.x = f64::NAN;
+        let out = core.step(
+            c,
+            Inputs {
+                targets: vec![bad],
+                joint_targets: vec![joint_target(1, c.now_us - 1, &goal)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["joint_target", "refused_target"]);
+        assert!(
+            out.errors[0].starts_with("target refused"),
+            "{:?}",
+            out.errors
+        );
+        assert_eq!(field(&out, "joint_target_active"), true);
+        // It did not count as a hand target taken: a joint target stamped
+        // between the two is still taken, and the arm goes on moving.
+        let c = clock(2.0 * DT);
+        let out = core.step(
+            c,
+            Inputs {
+                joint_targets: vec![joint_target(1, clock(DT).now_us, &goal)],
+                ..Inputs::default()
+            },
+        );
+        assert_eq!(out.counts, ["joint_target"]);
+        assert_eq!(field(&out, "joint_target_active"), true);
+        assert!(!out.hand.halted);
+    }
+
+    #[test]
     fn a_joint_target_out_of_range_is_refused_and_a_point_arm_refuses_every_one() {
         let (mut gen3, _) = gen3_core(Isometry3::translation(-0.4, 0.0, 0.0));
         let mut bad = Joints::from(HOME);
@@ -1294,7 +1466,7 @@ mod tests {
         assert!(tool_z < -0.2, "the target is under the table: z = {tool_z}");
         let mut t = 0.0;
         let mut out = None;
-        while t < 4.0 {
+        while t < 8.0 {
             let c = clock(t);
             let o = core.step(
                 c,
