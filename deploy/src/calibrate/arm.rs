@@ -24,7 +24,7 @@ use world_state::{ArmSpec, CameraSpec, Scenario, ToolTagSpec};
 
 use super::frames::FrameFeed;
 use super::poses::{choose_poses, PoseOptions, PoseProblem};
-use super::{change, show_pose, OutputArgs};
+use super::{change, show_pose, show_sigma, OutputArgs};
 use crate::cell::join_as_tool;
 
 /// Options of `bgbg calibrate arm`.
@@ -282,15 +282,7 @@ fn report(arm: &ArmSpec, tag: &ToolTagSpec, base: &Isometry3<f64>, fit: &HandEye
         fit.samples.len(),
         fit.dropped.len()
     );
-    out!(
-        "  sigma base: translation [{:.2}, {:.2}, {:.2}] mm, rotation [{:.3}, {:.3}, {:.3}] deg",
-        s.x * 1e3,
-        s.y * 1e3,
-        s.z * 1e3,
-        r.x,
-        r.y,
-        r.z
-    );
+    out!("  sigma base: {}", show_sigma(s, r));
     for (i, p) in fit.samples.iter().enumerate() {
         out!(
             "  pose {}: rms {:.3} px, tag {:.2} mm / {:.3} deg from Z·B·X",

@@ -16,7 +16,7 @@ use world_state::scenario::{CalibrationUpdates, CameraUpdate};
 use world_state::CameraSpec;
 
 use super::frames::FrameFeed;
-use super::{change, show_pose, surveyed_tags, OutputArgs};
+use super::{change, show_pose, show_sigma, surveyed_tags, OutputArgs};
 use crate::cell::join_as_tool;
 
 /// Options of `bgbg calibrate camera`.
@@ -79,15 +79,7 @@ fn report(camera: &CameraSpec, fit: &CameraFit) {
         fit.frames_used,
         fit.dropped.len()
     );
-    out!(
-        "  sigma: translation [{:.2}, {:.2}, {:.2}] mm, rotation [{:.3}, {:.3}, {:.3}] deg",
-        s.x * 1e3,
-        s.y * 1e3,
-        s.z * 1e3,
-        r.x,
-        r.y,
-        r.z
-    );
+    out!("  sigma: {}", show_sigma(s, r));
     let per_tag: Vec<String> = fit
         .per_tag
         .iter()

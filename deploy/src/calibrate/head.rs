@@ -15,7 +15,7 @@ use tag_filter::camera::Intrinsics;
 use world_state::scenario::{CalibrationUpdates, HeadUpdate};
 
 use super::frames::FrameFeed;
-use super::{change, show_pose, surveyed_tags, OutputArgs};
+use super::{change, show_pose, show_sigma, surveyed_tags, OutputArgs};
 use crate::cell::join_as_tool;
 
 /// Options of `bgbg calibrate head`.
@@ -128,15 +128,7 @@ pub async fn calibrate_head(args: &HeadArgs) -> Result<ExitCode> {
         fit.views_used,
         fit.dropped.len()
     );
-    out!(
-        "  sigma: translation [{:.2}, {:.2}, {:.2}] mm, rotation [{:.3}, {:.3}, {:.3}] deg",
-        s.x * 1e3,
-        s.y * 1e3,
-        s.z * 1e3,
-        r.x,
-        r.y,
-        r.z
-    );
+    out!("  sigma: {}", show_sigma(s, r));
     out!("  change from the scenario's camera_in_tilt: {mm:.1} mm, {deg:.2} deg");
     if fit.base_solved {
         let (bmm, bdeg) = change(&head.base, &fit.base);

@@ -151,6 +151,20 @@ pub fn change(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     (m * 1000.0, rad.to_degrees())
 }
 
+/// A fit's standard deviations, translation (m, printed in mm) and
+/// rotation (deg), as one line's text.
+#[must_use]
+pub fn show_sigma(
+    translation_m: &nalgebra::Vector3<f64>,
+    rotation_deg: &nalgebra::Vector3<f64>,
+) -> String {
+    let (s, r) = (translation_m * 1e3, rotation_deg);
+    format!(
+        "translation [{:.2}, {:.2}, {:.2}] mm, rotation [{:.3}, {:.3}, {:.3}] deg",
+        s.x, s.y, s.z, r.x, r.y, r.z
+    )
+}
+
 /// A pose as `[x, y, z] m, rpy [r, p, y] deg` (fixed axes, as the scenario
 /// writes it).
 #[must_use]
