@@ -100,7 +100,8 @@ pub struct Settings {
     /// The gate on yaw, degrees (`--gate-yaw-deg`).
     pub gate_yaw_deg: f64,
     /// Gate rejections in a row after which a component's filter starts
-    /// again at the measurement; 0: no gate (`--gate-reinit-after`).
+    /// again at the measurement; 0 (the default): no gate
+    /// (`--gate-reinit-after`).
     pub gate_reinit_after: u32,
 }
 
@@ -124,7 +125,10 @@ impl Default for Settings {
             bundle_max_angle_error_deg: Consensus::default().max_angle_error.to_degrees(),
             gate_position: Gate::default().max_position,
             gate_yaw_deg: Gate::default().max_yaw.to_degrees(),
-            gate_reinit_after: Gate::default().reinit_after,
+            // Off by default: in the pixel cell test it refused 178 poses and
+            // re-initialised 56 times in 120 s (parts pushed, settling after a
+            // release), and that run placed 3 of 8 (docs/perception.md).
+            gate_reinit_after: 0,
         }
     }
 }
@@ -1433,6 +1437,7 @@ max = [1.6, 1.8, 0.6]
         let s = scenario();
         let settings = Settings {
             frame_period_s: 0.04,
+            gate_reinit_after: 3,
             ..settings()
         };
         let mut p = perception(&s, settings);

@@ -83,8 +83,9 @@ pub struct Args {
     #[arg(long, default_value_t = 20.0)]
     pub gate_yaw_deg: f64,
     /// Gate rejections in a row after which a component's filter starts
-    /// again at the measurement (the part moved); 0: no gate.
-    #[arg(long, default_value_t = 3)]
+    /// again at the measurement (the part moved); 0, the default: no gate
+    /// (3 is the gate's own setting; docs/perception.md says why it is off).
+    #[arg(long, default_value_t = 0)]
     pub gate_reinit_after: u32,
     /// Bus options.
     #[command(flatten)]
