@@ -490,6 +490,34 @@ impl BridgeCore {
         }
     }
 
+    /// What hand and joint targets must both pass: this arm's, fresh, and
+    /// no hold in force (held, targets are not taken: the sender should
+    /// not send any, and the arm rejoins on fresh ones after the hold).
+    /// `Err` carries what the caller returns: the counter to bump (`None`
+    /// for a target on the wrong key, with an error).
+    fn admit(
+        &self,
+        (what, arm, stamp_us, now_us): (&str, u16, u64, u64),
+        (stale, held): (&'static str, &'static str),
+        errors: &mut Vec<String>,
+    ) -> Result<(), Option<&'static str>> {
+        if arm != self.config.arm {
+            errors.push(format!(
+                "{what} for arm {arm} on {}'s key",
+                self.config.name
+            ));
+            return Err(None);
+        }
+        let age_ms = now_us.saturating_sub(stamp_us) / 1000;
+        if age_ms > self.config.input_stale_ms {
+            return Err(Some(stale));
+        }
+        if self.holds.reason().is_some() {
+            return Err(Some(held));
+        }
+        Ok(())
+    }
+
     /// Take one hand target, or say why not; returns the counter to bump.
     fn take_target(
         &mut self,
@@ -498,21 +526,13 @@ impl BridgeCore {
         target: &HandTarget,
         errors: &mut Vec<String>,
     ) -> Option<&'static str> {
-        if target.arm != self.config.arm {
-            errors.push(format!(
-                "target for arm {} on {}'s key",
-                target.arm, self.config.name
-            ));
-            return None;
-        }
-        let age_ms = now_us.saturating_sub(target.stamp_us) / 1000;
-        if age_ms > self.config.input_stale_ms {
-            return Some("stale_target");
-        }
-        if self.holds.reason().is_some() {
-            // Held: targets are not taken (the agent should not send any);
-            // the arm rejoins on fresh ones after the hold.
-            return Some("target_while_held");
+        let admitted = self.admit(
+            ("target", target.arm, target.stamp_us, now_us),
+            ("stale_target", "target_while_held"),
+            errors,
+        );
+        if let Err(counter) = admitted {
+            return counter;
         }
         if let Some(goal) = self.joint_goal {
             if target.stamp_us < goal.stamp_us {
@@ -565,19 +585,13 @@ impl BridgeCore {
         target: &JointTarget,
         errors: &mut Vec<String>,
     ) -> Option<&'static str> {
-        if target.arm != self.config.arm {
-            errors.push(format!(
-                "joint target for arm {} on {}'s key",
-                target.arm, self.config.name
-            ));
-            return None;
-        }
-        let age_ms = now_us.saturating_sub(target.stamp_us) / 1000;
-        if age_ms > self.config.input_stale_ms {
-            return Some("stale_joint_target");
-        }
-        if self.holds.reason().is_some() {
-            return Some("joint_target_while_held");
+        let admitted = self.admit(
+            ("joint target", target.arm, target.stamp_us, now_us),
+            ("stale_joint_target", "joint_target_while_held"),
+            errors,
+        );
+        if let Err(counter) = admitted {
+            return counter;
         }
         if self
             .last_hand_stamp_us
